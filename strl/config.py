@@ -1,0 +1,171 @@
+"""Frozen configuration dataclasses and the presets `tiny`, `small` and `paper`.
+
+Every constructor takes one of these; checkpoints store them as plain dicts (`asdict`) so a
+model rebuilds from the file alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Literal
+
+__all__ = [
+    "ModelConfig",
+    "DataConfig",
+    "TrainConfig",
+    "Preset",
+    "PRESETS",
+    "get_preset",
+    "config_from_dict",
+    "to_dict",
+]
+
+N_ACTIONS = 4  # left, right, up, down (DESIGN section 3)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of STRL (paper section 4) or of the Decision Transformer baseline.
+
+    The paper gives L = 6, d = 256 and T_s = 4 only. Our choices where it is silent:
+    n_heads = 8, d_hidden = 4 d, alpha = 0.5, theta = 1.0, sigmoid surrogate with slope 4,
+    no bias on W_Q/W_K/W_V/W_O (eq. 5 writes X W), biases on the MLP (eq. after 7).
+    """
+
+    kind: Literal["strl", "dt"] = "strl"
+    state_dim: int = 2
+    n_actions: int = N_ACTIONS
+    d_model: int = 256
+    n_layers: int = 6
+    n_heads: int = 8  # our choice: the paper does not give the head count
+    d_hidden: int = 1024  # our choice: 4 d; the paper does not give d_hidden
+    t_steps: int = 4  # T_s, micro-steps of the multi-step LIF (paper: T = 4)
+    alpha: float = 0.5  # LIF leak factor (paper eq. 3); our choice, not given in the paper
+    theta: float = 1.0  # LIF threshold (paper eq. 4); our choice, not given in the paper
+    surrogate: Literal["sigmoid", "arctan"] = "sigmoid"
+    surrogate_slope: float = 4.0
+    attention: Literal["causal", "bidirectional"] = "causal"
+    max_len: int = 100  # positions of the learnable positional embedding p (paper: T_max)
+    max_timestep: int = 1000  # size of the timestep embedding table E_t
+    qkv_bias: bool = False
+    dropout: float = 0.0  # DT only (kzl/decision-transformer uses 0.1); STRL has no dropout
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("strl", "dt"):
+            raise ValueError(f"kind must be 'strl' or 'dt', got {self.kind!r}")
+        if self.attention not in ("causal", "bidirectional"):
+            raise ValueError(f"attention must be 'causal' or 'bidirectional', got {self.attention!r}")
+        if self.surrogate not in ("sigmoid", "arctan"):
+            raise ValueError(f"surrogate must be 'sigmoid' or 'arctan', got {self.surrogate!r}")
+        if self.d_model % self.n_heads:
+            raise ValueError(f"d_model={self.d_model} is not divisible by n_heads={self.n_heads}")
+        if not 0.0 <= self.alpha < 1.0:
+            raise ValueError(f"alpha must lie in [0, 1), got {self.alpha}")
+        for name in ("state_dim", "n_actions", "d_model", "n_layers", "d_hidden", "t_steps", "max_len"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """The 21x21 maze dataset (paper section 5): mazes, truncation and the split by layout."""
+
+    n_mazes: int = 50_000
+    size: int = 21
+    t_max: int = 100  # episode truncation; ~40% of 21x21 expert paths are longer than 100
+    seed: int = 0
+    split: tuple[float, float, float] = (0.70, 0.15, 0.15)
+    obs: Literal["xy", "xy+walls"] = "xy"
+    step_reward: float = -0.1
+    goal_reward: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.size < 5 or self.size % 2 == 0:
+            raise ValueError(f"maze size must be odd and >= 5, got {self.size}")
+        if self.n_mazes < 3:
+            raise ValueError(f"n_mazes must be >= 3 (one per split), got {self.n_mazes}")
+        if abs(sum(self.split) - 1.0) > 1e-9 or min(self.split) <= 0:
+            raise ValueError(f"split fractions must be positive and sum to 1, got {self.split}")
+        if self.obs not in ("xy", "xy+walls"):
+            raise ValueError(f"obs must be 'xy' or 'xy+walls', got {self.obs!r}")
+        if self.t_max < 1:
+            raise ValueError(f"t_max must be >= 1, got {self.t_max}")
+
+    @property
+    def state_dim(self) -> int:
+        return 2 if self.obs == "xy" else 6
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation (paper section 5): AdamW lr 1e-3, wd 1e-4, cosine, clip 1.0, batch 32, 10 epochs."""
+
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    batch_size: int = 32
+    epochs: int = 10
+    grad_clip: float = 1.0
+    seed: int = 0
+    max_steps: int | None = None  # stop after this many optimiser steps in total (tests, smoke runs)
+    eval_batch_size: int = 256
+    rollouts: int = 100  # closed-loop episodes on held-out test mazes
+    rollout_t_max: int = 200  # closed-loop horizon (>= 200, DESIGN section 3)
+
+    def __post_init__(self) -> None:
+        if self.lr <= 0 or self.batch_size < 1 or self.epochs < 1 or self.grad_clip <= 0:
+            raise ValueError("lr, grad_clip must be > 0 and batch_size, epochs >= 1")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named bundle of the three configs."""
+
+    model: ModelConfig
+    data: DataConfig
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+PRESETS: dict[str, Preset] = {
+    # tiny: trains in a few minutes on 2 CPU cores; used by tests and `make run`.
+    "tiny": Preset(
+        model=ModelConfig(d_model=32, n_layers=2, n_heads=2, d_hidden=64, t_steps=4),
+        data=DataConfig(n_mazes=1000),
+        train=TrainConfig(epochs=3, rollouts=50),
+    ),
+    # small: a CPU-sized run (tens of minutes on 2 cores).
+    "small": Preset(
+        model=ModelConfig(d_model=64, n_layers=2, n_heads=4, d_hidden=256, t_steps=4),
+        data=DataConfig(n_mazes=5000),
+        train=TrainConfig(epochs=5, rollouts=100),
+    ),
+    # paper: the paper's exact hyperparameters (L = 6, d = 256, T_s = 4, 50,000 mazes, 10 epochs).
+    "paper": Preset(model=ModelConfig(), data=DataConfig(), train=TrainConfig()),
+}
+
+
+def get_preset(name: str) -> Preset:
+    """Return a preset by name, with a clear error for an unknown one."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}") from None
+
+
+def config_from_dict(cls: type, data: dict[str, Any]) -> Any:
+    """Rebuild a config dataclass from its `asdict` form, refusing unknown keys."""
+    names = {f.name for f in fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} fields: {', '.join(sorted(unknown))}")
+    kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """Plain-type dict of a config (tuples become lists for JSON and weights_only loading)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items()}
+
+
+

@@ -1,0 +1,163 @@
+"""STRL: the spiking transformer for offline RL (paper section 4), read top to bottom.
+
+Shapes are time-first, (T_s, B, S, d): T_s LIF micro-steps, batch, sequence, width.
+    token   e_t = W_s s~_t + W_a onehot(a_{t-1}) + W_r G_t + E_t(t) + p_t        (section 4.1)
+    encode  X = LIF(repeat(e, T_s))                                               (multi-step expansion)
+    block   Q, K, V = LIF(X W_Q), LIF(X W_K), LIF(X W_V)                          (eq. 5-6)
+            A = softmax(Q K^T / sqrt(d/h) + mask) V ;  A' = LIF(A W_O)            (eq. 7)
+            Z = LayerNorm(X + A') ;  Y = LIF(LIF(Z W_1 + b_1) W_2 + b_2) ;  out = Z + Y
+    head    logits = W_out mean_T(X^(L)) + b_out                                  (eq. 8)
+The mask is causal by default (the policy is pi(a_t | s_1:t, a_1:t-1, G_1:t, t_1:t), eq. 17);
+`attention="bidirectional"` lets every token see the whole trajectory, which is what the
+paper's 99.64% needs (DESIGN section 4). Padded keys are always masked.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from strl.config import ModelConfig
+from strl.lif import LIF
+
+__all__ = ["STRL", "TokenEmbedding", "AttentionCore", "ResidualAdd", "attention_mask", "make_lif"]
+
+
+def make_lif(cfg: ModelConfig) -> LIF:
+    return LIF(cfg.alpha, cfg.theta, cfg.surrogate, cfg.surrogate_slope)
+
+
+def attention_mask(mask: Tensor, causal: bool) -> Tensor:
+    """Boolean (B, 1, S, S) mask, True where query i may attend to key j."""
+    allowed = mask[:, None, None, :]  # padded keys are never seen
+    if causal:
+        s = mask.shape[1]
+        allowed = allowed & torch.ones(s, s, dtype=torch.bool, device=mask.device).tril()
+    return allowed
+
+
+class TokenEmbedding(nn.Module):
+    """One token per step: the sum of state, previous-action, return-to-go, timestep and position."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.state = nn.Linear(cfg.state_dim, cfg.d_model, bias=False)  # W_s
+        self.prev_action = nn.Embedding(cfg.n_actions + 1, cfg.d_model)  # W_a onehot(.), index |A| = "no action"
+        self.rtg = nn.Linear(1, cfg.d_model, bias=False)  # W_r
+        self.timestep = nn.Embedding(cfg.max_timestep, cfg.d_model)  # E_t
+        self.position = nn.Parameter(torch.zeros(cfg.max_len, cfg.d_model))  # p
+        nn.init.normal_(self.position, std=0.02)
+
+    def forward(self, states: Tensor, prev_actions: Tensor, rtg: Tensor, timesteps: Tensor) -> Tensor:
+        s = states.shape[1]
+        return (
+            self.state(states)
+            + self.prev_action(prev_actions)
+            + self.rtg(rtg.unsqueeze(-1))
+            + self.timestep(timesteps)
+            + self.position[:s]
+        )  # (B, S, d)
+
+
+class AttentionCore(nn.Module):
+    """softmax(Q K^T / sqrt(d_h) + mask) V per head and micro-step; the host op of the block.
+
+    A module of its own so that energy hooks see its spike inputs and exporters mark it as a
+    host boundary. Inputs (T_s, B, S, d) spikes, `allowed` (B, 1, S, S); output (T_s, B, S, d).
+    """
+
+    def __init__(self, n_heads: int) -> None:
+        super().__init__()
+        self.n_heads = n_heads
+
+    def forward(self, q: Tensor, k: Tensor, v: Tensor, allowed: Tensor) -> Tensor:
+        t, b, s, d = q.shape
+        h = self.n_heads
+        q, k, v = (x.reshape(t, b, s, h, d // h).transpose(2, 3) for x in (q, k, v))  # (T, B, h, S, d_h)
+        scores = q @ k.transpose(-1, -2) / math.sqrt(d // h)  # (T, B, h, S, S)
+        scores = scores.masked_fill(~allowed, float("-inf"))
+        out = torch.softmax(scores, dim=-1) @ v  # (T, B, h, S, d_h)
+        return out.transpose(2, 3).reshape(t, b, s, d)
+
+
+class ResidualAdd(nn.Module):
+    """x + y, as a module so that energy hooks count residual additions."""
+
+    def forward(self, x: Tensor, y: Tensor) -> Tensor:
+        return x + y
+
+
+class SpikingSelfAttention(nn.Module):
+    """Spiking Q, K, V (eq. 5-6), softmax attention (eq. 7), then LIF(A W_O)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        d = cfg.d_model
+        self.q_proj, self.k_proj, self.v_proj = (nn.Linear(d, d, bias=cfg.qkv_bias) for _ in range(3))
+        self.q_lif, self.k_lif, self.v_lif = make_lif(cfg), make_lif(cfg), make_lif(cfg)
+        self.core = AttentionCore(cfg.n_heads)
+        self.o_proj = nn.Linear(d, d, bias=cfg.qkv_bias)
+        self.o_lif = make_lif(cfg)
+
+    def forward(self, x: Tensor, allowed: Tensor) -> Tensor:
+        q = self.q_lif(self.q_proj(x))
+        k = self.k_lif(self.k_proj(x))
+        v = self.v_lif(self.v_proj(x))
+        return self.o_lif(self.o_proj(self.core(q, k, v, allowed)))
+
+
+class SpikingMLP(nn.Module):
+    """Y = LIF(LIF(Z W_1 + b_1) W_2 + b_2)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.fc1 = nn.Linear(cfg.d_model, cfg.d_hidden)
+        self.lif1 = make_lif(cfg)
+        self.fc2 = nn.Linear(cfg.d_hidden, cfg.d_model)
+        self.lif2 = make_lif(cfg)
+
+    def forward(self, z: Tensor) -> Tensor:
+        return self.lif2(self.fc2(self.lif1(self.fc1(z))))
+
+
+class STRLBlock(nn.Module):
+    """Z = LayerNorm(X + A') ; output Z + Y."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.attn = SpikingSelfAttention(cfg)
+        self.res1 = ResidualAdd()
+        self.norm = nn.LayerNorm(cfg.d_model)
+        self.mlp = SpikingMLP(cfg)
+        self.res2 = ResidualAdd()
+
+    def forward(self, x: Tensor, allowed: Tensor) -> Tensor:
+        z = self.norm(self.res1(x, self.attn(x, allowed)))
+        return self.res2(z, self.mlp(z))
+
+
+class STRL(nn.Module):
+    """The spiking transformer policy; `forward` returns action logits (B, S, |A|)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        if cfg.kind != "strl":
+            raise ValueError(f"STRL needs a config of kind 'strl', got {cfg.kind!r}")
+        self.cfg = cfg
+        self.embed = TokenEmbedding(cfg)
+        self.encode = make_lif(cfg)
+        self.blocks = nn.ModuleList(STRLBlock(cfg) for _ in range(cfg.n_layers))
+        self.head = nn.Linear(cfg.d_model, cfg.n_actions)
+
+    def forward(self, states: Tensor, prev_actions: Tensor, rtg: Tensor, timesteps: Tensor, mask: Tensor) -> Tensor:
+        """states (B, S, d_s) normalised; prev_actions, timesteps (B, S) long; rtg (B, S); mask (B, S) bool."""
+        if states.shape[1] > self.cfg.max_len:
+            raise ValueError(f"sequence length {states.shape[1]} exceeds max_len {self.cfg.max_len}")
+        e = self.embed(states, prev_actions, rtg, timesteps)  # (B, S, d)
+        x = self.encode(e.unsqueeze(0).expand(self.cfg.t_steps, *e.shape))  # (T_s, B, S, d) spikes
+        allowed = attention_mask(mask, self.cfg.attention == "causal")
+        for block in self.blocks:
+            x = block(x, allowed)
+        return self.head(x.mean(0))  # (B, S, |A|)
