@@ -80,7 +80,9 @@ class DecisionTransformer(nn.Module):
         if s > self.cfg.max_len:
             raise ValueError(f"sequence length {s} exceeds max_len {self.cfg.max_len}")
         # a_t is the next step's previous action; the last a_t is never seen by an s token causally.
-        actions = torch.cat([prev_actions[:, 1:], torch.full_like(prev_actions[:, :1], self.cfg.n_actions)], dim=1)
+        nxt = torch.cat([prev_actions[:, 1:], torch.full_like(prev_actions[:, :1], self.cfg.n_actions)], dim=1)
+        nxt_valid = torch.cat([mask[:, 1:], torch.zeros_like(mask[:, :1])], dim=1)
+        actions = torch.where(nxt_valid, nxt, torch.full_like(nxt, self.cfg.n_actions))  # unknown a_t -> dummy index
         time = self.embed_timestep(timesteps)
         tokens = torch.stack(
             [self.embed_return(rtg.unsqueeze(-1)) + time, self.embed_state(states) + time, self.embed_action(actions) + time],

@@ -1,0 +1,140 @@
+"""The one checkpoint format and its one loader.
+
+A checkpoint is a dict of plain types and tensors: `format_version`, `kind` (strl | dt),
+`model_config`, `train_config`, `data_config`, `state_dict`, `normalization`, `metrics`,
+`dataset` (plus `resume` state in the rolling `last.pt`). It is written atomically (temp file,
+then rename) and read only with `torch.load(..., weights_only=True)`, so a pickle that would run
+code is refused before anything runs. Anything that is not a checkpoint of ours raises
+`CheckpointError` with a one-line message.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from strl.config import DataConfig, ModelConfig, TrainConfig, config_from_dict, to_dict
+from strl.data import Normalization
+
+__all__ = ["FORMAT_VERSION", "Checkpoint", "CheckpointError", "save_checkpoint", "load_checkpoint", "build_model", "atomic_write"]
+
+FORMAT_VERSION = 1
+_REQUIRED = ("format_version", "kind", "model_config", "train_config", "data_config", "state_dict", "normalization", "metrics", "dataset")
+
+
+class CheckpointError(ValueError):
+    """A file that is not a readable strl checkpoint of this format version."""
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A loaded checkpoint with its configs rebuilt."""
+
+    path: Path
+    kind: str
+    model_config: ModelConfig
+    train_config: TrainConfig
+    data_config: DataConfig
+    state_dict: dict[str, torch.Tensor]
+    normalization: Normalization
+    metrics: dict[str, Any]
+    dataset: dict[str, Any]
+    resume: dict[str, Any] | None = None
+
+    def build_model(self) -> nn.Module:
+        """The model in eval mode with the checkpoint's weights."""
+        model = build_model(self.model_config)
+        model.load_state_dict(self.state_dict)
+        return model.eval()
+
+
+def build_model(cfg: ModelConfig) -> nn.Module:
+    """STRL or the Decision Transformer, by cfg.kind."""
+    from strl.dt import DecisionTransformer
+    from strl.model import STRL
+
+    return STRL(cfg) if cfg.kind == "strl" else DecisionTransformer(cfg)
+
+
+def atomic_write(path: Path, write: Any) -> None:
+    """Call write(fileobj) on a temp file next to path, then rename it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_checkpoint(
+    path: Path,
+    model: nn.Module,
+    model_config: ModelConfig,
+    train_config: TrainConfig,
+    data_config: DataConfig,
+    normalization: Normalization,
+    metrics: dict[str, Any],
+    dataset: dict[str, Any],
+    resume: dict[str, Any] | None = None,
+) -> None:
+    blob: dict[str, Any] = {
+        "format_version": FORMAT_VERSION,
+        "kind": model_config.kind,
+        "model_config": to_dict(model_config),
+        "train_config": to_dict(train_config),
+        "data_config": to_dict(data_config),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        "normalization": normalization.to_dict(),
+        "metrics": metrics,
+        "dataset": dataset,
+    }
+    if resume is not None:
+        blob["resume"] = resume
+    atomic_write(Path(path), lambda fh: torch.save(blob, fh))
+
+
+def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
+    """Load and validate a checkpoint; raise CheckpointError (one line) for anything else."""
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"{path}: no such file")
+    if not path.is_file():
+        raise CheckpointError(f"{path}: not a file")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # truncated zip, random bytes, a pickle with code: all refused
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"{path}: not a strl checkpoint ({type(exc).__name__}: {reason[:160]})") from None
+    if not isinstance(blob, dict) or not all(k in blob for k in _REQUIRED):
+        raise CheckpointError(f"{path}: not a strl checkpoint (missing keys)")
+    if blob["format_version"] != FORMAT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint format {blob['format_version']!r} is not supported (expected {FORMAT_VERSION})")
+    if blob["kind"] not in ("strl", "dt"):
+        raise CheckpointError(f"{path}: unknown model kind {blob['kind']!r}")
+    try:
+        ckpt = Checkpoint(
+            path=path,
+            kind=blob["kind"],
+            model_config=config_from_dict(ModelConfig, blob["model_config"]),
+            train_config=config_from_dict(TrainConfig, blob["train_config"]),
+            data_config=config_from_dict(DataConfig, blob["data_config"]),
+            state_dict=blob["state_dict"],
+            normalization=Normalization.from_dict(blob["normalization"]),
+            metrics=blob["metrics"],
+            dataset=blob["dataset"],
+            resume=blob.get("resume"),
+        )
+        build_model(ckpt.model_config).load_state_dict(ckpt.state_dict)
+    except (TypeError, ValueError, KeyError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: invalid checkpoint contents ({str(exc).splitlines()[0][:160]})") from None
+    return ckpt

@@ -1,0 +1,157 @@
+"""Commands `strl-data`, `strl-train` and `strl-eval` (thin: parse, call the library, print)."""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Sequence
+
+from strl.cliutil import emit, make_parser, run_main, to_json
+
+__all__ = ["data_main", "train_main", "eval_main", "render_table"]
+
+
+def render_table(title: str, rows: list[dict[str, Any]]) -> str:
+    """A rich table as plain text (columns from the first row's keys)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    for key in rows[0] if rows else []:
+        table.add_column(str(key), justify="right" if not isinstance(rows[0][key], str) else "left")
+    for row in rows:
+        table.add_row(*(f"{v:.4f}" if isinstance(v, float) else ("-" if v is None else str(v)) for v in row.values()))
+    console = Console(width=160, record=True, file=open("/dev/null", "w"), force_terminal=False)  # noqa: SIM115
+    console.print(table)
+    return console.export_text()
+
+
+def _add_data_options(p) -> None:
+    p.add_argument("--preset", default="tiny", help="tiny | small | paper")
+    p.add_argument("--mazes", type=int, default=None, help="number of mazes (default: the preset's)")
+    p.add_argument("--data-seed", type=int, default=None, help="seed of the maze generator")
+    p.add_argument("--t-max", type=int, default=None, help="episode truncation T_max (paper: 100)")
+    p.add_argument("--obs", choices=["xy", "xy+walls"], default=None, help="observation: (x, y), or plus 4 wall bits")
+    p.add_argument("--cache-dir", type=Path, default=None, help="dataset cache folder (default $STRL_CACHE or ~/.cache/strl)")
+
+
+def _data_config(args):
+    from strl.config import get_preset
+
+    cfg = get_preset(args.preset).data
+    over = {k: v for k, v in {"n_mazes": args.mazes, "seed": args.data_seed, "t_max": args.t_max, "obs": args.obs}.items() if v is not None}
+    return replace(cfg, **over)
+
+
+def data_main(argv: Sequence[str] | None = None) -> int:
+    p = make_parser("strl-data", "Generate (or find in the cache) the 21x21 maze dataset.")
+    _add_data_options(p)
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        from strl.data import load_or_build
+
+        cfg = _data_config(args)
+        t0 = time.perf_counter()
+        ds, path = load_or_build(cfg, args.cache_dir, progress=True)
+        out = {
+            "path": str(path), "mazes": cfg.n_mazes, "seconds": round(time.perf_counter() - t0, 2),
+            **{f"{k}_trajectories": int(len(v)) for k, v in ds.splits.items()},
+            "duplicates_removed": ds.duplicates_removed,
+            "reached_goal_within_t_max": float((ds.trajectories.path_length <= cfg.t_max).mean()),
+        }
+        rows = [{"field": k, "value": v} for k, v in out.items()]
+        emit(to_json(out) if args.format == "json" else render_table("maze dataset", rows), args.output)
+        return 0
+
+    return run_main("strl-data", body)
+
+
+def train_main(argv: Sequence[str] | None = None) -> int:
+    p = make_parser("strl-train", "Train STRL or the Decision Transformer on the maze benchmark.")
+    _add_data_options(p)
+    p.add_argument("--model", choices=["strl", "dt"], default="strl", help="which model")
+    p.add_argument("--attention", choices=["causal", "bidirectional"], default="causal", help="attention mask")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimiser steps")
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--seed", type=int, default=None, help="training seed")
+    p.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes on test mazes")
+    p.add_argument("--rollout-t-max", type=int, default=None, help="closed-loop horizon")
+    p.add_argument("--out", type=Path, default=Path("runs/train"), help="run folder (resumes from its last.pt)")
+    p.add_argument("--no-resume", action="store_true", help="start over even if OUT/last.pt exists")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        from strl.config import get_preset
+        from strl.train import train
+
+        preset = get_preset(args.preset)
+        data_cfg = _data_config(args)
+        model_cfg = replace(preset.model, kind=args.model, attention=args.attention, state_dim=data_cfg.state_dim,
+                            dropout=0.1 if args.model == "dt" else 0.0, max_len=data_cfg.t_max)
+        over = {"epochs": args.epochs, "max_steps": args.max_steps, "batch_size": args.batch_size, "lr": args.lr,
+                "seed": args.seed, "rollouts": args.rollouts, "rollout_t_max": args.rollout_t_max}
+        train_cfg = replace(preset.train, **{k: v for k, v in over.items() if v is not None})
+        result = train(model_cfg, data_cfg, train_cfg, args.out, cache_dir=args.cache_dir, resume=not args.no_resume)
+        print(f"strl-train: best checkpoint {result.best}", file=sys.stderr)
+        if args.format == "json":
+            emit(to_json({"best": str(result.best), "history": result.history, **result.test}), args.output)
+        else:
+            emit(render_table(f"{model_cfg.kind} training", result.history) + _summary_table(model_cfg.kind, result.test), args.output)
+        return 0
+
+    return run_main("strl-train", body)
+
+
+def _summary_row(name: str, metrics: dict) -> dict[str, Any]:
+    t, c = metrics.get("test", {}), metrics.get("closed_loop", {})
+    return {
+        "model": name, "test_loss": t.get("loss"), "test_accuracy": t.get("accuracy"), "path_fidelity": t.get("path_fidelity"),
+        "success_rate": c.get("success_rate"), "spl": c.get("spl"), "length_ratio": c.get("path_length_ratio"),
+        "rollout_t_max": c.get("t_max"), "target_return": c.get("target_return"),
+    }
+
+
+def _summary_table(name: str, metrics: dict) -> str:
+    return render_table("test and closed loop", [_summary_row(name, metrics)]) if metrics else ""
+
+
+def eval_main(argv: Sequence[str] | None = None) -> int:
+    p = make_parser("strl-eval", "Evaluate a checkpoint: test-split accuracy, confusion, path fidelity, closed loop.")
+    p.add_argument("checkpoint", type=Path)
+    p.add_argument("--split", choices=["train", "val", "test"], default="test")
+    p.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes (default: the checkpoint's)")
+    p.add_argument("--rollout-t-max", type=int, default=None, help="closed-loop horizon (default: the checkpoint's)")
+    p.add_argument("--target-return", type=float, default=None, help="conditioning return (default: median G_1 of train)")
+    p.add_argument("--cache-dir", type=Path, default=None)
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        from strl.checkpoint import load_checkpoint
+        from strl.data import load_or_build
+        from strl.evaluate import default_target_return, evaluate_split, rollout
+
+        ckpt = load_checkpoint(args.checkpoint)
+        ds, _ = load_or_build(ckpt.data_config, args.cache_dir)
+        model = ckpt.build_model()
+        split = ds.split(args.split)
+        metrics = evaluate_split(model, split, ckpt.normalization, ckpt.model_config.n_actions, ckpt.train_config.eval_batch_size)
+        n = ckpt.train_config.rollouts if args.rollouts is None else args.rollouts
+        t_max = args.rollout_t_max or ckpt.train_config.rollout_t_max
+        target = default_target_return(ds.split("train")) if args.target_return is None else args.target_return
+        mazes = [ds.maze(i) for i in split.maze_index[:n]]
+        closed = rollout(model, mazes, ckpt.normalization, ckpt.data_config, target, t_max, ckpt.model_config.max_len).to_dict()
+        result = {"checkpoint": str(args.checkpoint), "kind": ckpt.kind, "attention": ckpt.model_config.attention,
+                  "split": args.split, "test": metrics, "closed_loop": closed}
+        if args.format == "json":
+            emit(to_json(result), args.output)
+        else:
+            name = f"{ckpt.kind} ({ckpt.model_config.attention})"
+            emit(render_table(f"{args.split} split and closed loop", [_summary_row(name, result)]), args.output)
+        return 0
+
+    return run_main("strl-eval", body)

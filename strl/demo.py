@@ -1,0 +1,48 @@
+"""The main job behind `make run`: a small maze dataset, tiny STRL (causal and bidirectional)
+and tiny DT trained and evaluated, and a side-by-side table; everything under --out."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Sequence
+
+from strl.cli import _summary_row, render_table
+from strl.config import get_preset
+from strl.data import load_or_build
+from strl.train import train, write_json
+
+__all__ = ["main", "MODELS"]
+
+MODELS: dict[str, dict[str, str]] = {
+    "strl-causal": {"kind": "strl", "attention": "causal"},
+    "strl-bidirectional": {"kind": "strl", "attention": "bidirectional"},
+    "dt": {"kind": "dt", "attention": "causal"},
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m strl.demo", description=__doc__)
+    p.add_argument("--out", type=Path, default=Path("runs/demo"))
+    p.add_argument("--preset", default="tiny")
+    args = p.parse_args(argv)
+    preset = get_preset(args.preset)
+    t0 = time.perf_counter()
+    dataset, path = load_or_build(preset.data, args.out / "cache", progress=True)
+    print(f"dataset: {path} ({len(dataset.trajectories)} mazes)", file=sys.stderr)
+    rows = []
+    for name, over in MODELS.items():
+        cfg = replace(preset.model, **over, dropout=0.1 if over["kind"] == "dt" else 0.0)
+        result = train(cfg, preset.data, preset.train, args.out / name, dataset=dataset)
+        rows.append({**_summary_row(name, result.test), "checkpoint": str(result.best)})
+    write_json(args.out / "summary.json", rows)
+    print(render_table(f"{args.preset} preset: test split and closed loop", rows))
+    print(f"everything is under {args.out}/ (summary.json, <model>/best.pt, metrics.csv); {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

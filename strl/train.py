@@ -1,0 +1,161 @@
+"""Training (paper section 5): AdamW, cosine annealing per step, gradient clipping, masked CE.
+
+`train(...)` is the importable entry point: it builds (or loads from the cache) the dataset,
+trains for `epochs`, writes per-epoch train/val loss and accuracy as `metrics.csv` and
+`metrics.json`, keeps `best.pt` by validation accuracy and a rolling `last.pt` with optimiser,
+scheduler and position, so that a rerun in the same folder resumes where it stopped. At the end
+the best checkpoint is evaluated on the test split and in closed loop (`test_metrics.json`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from tqdm import tqdm
+
+from strl.checkpoint import atomic_write, build_model, load_checkpoint, save_checkpoint
+from strl.config import DataConfig, ModelConfig, TrainConfig, to_dict
+from strl.data import MazeDataset, load_or_build, to_batch
+from strl.evaluate import _trim, default_target_return, evaluate_split, masked_loss_and_correct, rollout
+
+__all__ = ["TrainResult", "train", "final_evaluation", "write_json"]
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    out_dir: Path
+    best: Path
+    last: Path
+    history: list[dict]
+    test: dict
+
+
+def write_json(path: Path, obj: object) -> None:
+    atomic_write(path, lambda fh: fh.write(json.dumps(obj, indent=2).encode()))
+
+
+def _save_history(out_dir: Path, history: list[dict]) -> None:
+    write_json(out_dir / "metrics.json", history)
+    atomic_write(out_dir / "metrics.csv", lambda fh: fh.write(pd.DataFrame(history).to_csv(index=False).encode()))
+
+
+def _dataset_info(ds: MazeDataset, path: Path | None) -> dict:
+    return {
+        "name": "maze21",
+        "cache_file": str(path) if path else None,
+        "sizes": {k: int(len(v)) for k, v in ds.splits.items()},
+        "duplicates_removed": int(ds.duplicates_removed),
+        "reached_goal_fraction": float((ds.trajectories.path_length <= ds.config.t_max).mean()),
+    }
+
+
+def train(
+    model_cfg: ModelConfig,
+    data_cfg: DataConfig,
+    train_cfg: TrainConfig,
+    out_dir: Path,
+    *,
+    dataset: MazeDataset | None = None,
+    cache_dir: Path | None = None,
+    resume: bool = True,
+    progress: bool = True,
+    evaluate_at_end: bool = True,
+) -> TrainResult:
+    """Train one model in out_dir (resuming from out_dir/last.pt when it exists)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ds_path = None
+    if dataset is None:
+        dataset, ds_path = load_or_build(data_cfg, cache_dir, progress=progress)
+    if model_cfg.state_dim != data_cfg.state_dim:
+        raise ValueError(f"model state_dim {model_cfg.state_dim} does not match the data's {data_cfg.state_dim} (obs={data_cfg.obs})")
+    norm = dataset.normalization()
+    train_set, val_set = dataset.split("train"), dataset.split("val")
+    info = _dataset_info(dataset, ds_path)
+
+    torch.manual_seed(train_cfg.seed)
+    model = build_model(model_cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
+    steps_per_epoch = math.ceil(len(train_set) / train_cfg.batch_size)
+    total = steps_per_epoch * train_cfg.epochs
+    if train_cfg.max_steps is not None:
+        total = min(total, train_cfg.max_steps)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total)
+    step, history, best_acc = 0, [], -1.0
+    last, best = out_dir / "last.pt", out_dir / "best.pt"
+    if resume and last.exists():
+        state = load_checkpoint(last).resume or {}
+        model.load_state_dict(load_checkpoint(last).state_dict)
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        step, history, best_acc = state["step"], state["history"], state["best_val_accuracy"]
+
+    def save_last(epoch_losses: list[float], epoch_correct: int, epoch_tokens: int) -> None:
+        save_checkpoint(last, model, model_cfg, train_cfg, data_cfg, norm, {"history": history}, info, resume={
+            "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "step": step, "history": history,
+            "best_val_accuracy": best_acc, "epoch_losses": epoch_losses, "epoch_correct": epoch_correct, "epoch_tokens": epoch_tokens,
+        })
+
+    bar = tqdm(total=total, initial=step, desc=f"train {model_cfg.kind}", unit="batch", disable=None if progress else True)
+    resumed = load_checkpoint(last).resume if (resume and last.exists() and step) else None
+    while step < total:
+        epoch, k0 = divmod(step, steps_per_epoch)
+        order = np.random.default_rng([train_cfg.seed, epoch]).permutation(len(train_set))
+        losses = list(resumed["epoch_losses"]) if resumed else []
+        correct = resumed["epoch_correct"] if resumed else 0
+        tokens = resumed["epoch_tokens"] if resumed else 0
+        resumed = None
+        t0 = time.perf_counter()
+        model.train()
+        for k in range(k0, steps_per_epoch):
+            b = _trim(to_batch(train_set.subset(order[k * train_cfg.batch_size : (k + 1) * train_cfg.batch_size]), norm, model_cfg.n_actions))
+            logits = model(b["states"], b["prev_actions"], b["rtg"], b["timesteps"], b["mask"])
+            loss, c = masked_loss_and_correct(logits, b["actions"], b["mask"])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), train_cfg.grad_clip)
+            opt.step()
+            sched.step()
+            step += 1
+            losses.append(float(loss.detach()))
+            correct, tokens = correct + int(c), tokens + int(b["mask"].sum())
+            bar.update(1)
+            bar.set_postfix(epoch=epoch + 1, loss=f"{losses[-1]:.3f}")
+            if step >= total:
+                break
+        val = evaluate_split(model, val_set, norm, model_cfg.n_actions, train_cfg.eval_batch_size)
+        history.append({
+            "epoch": epoch + 1, "step": step, "lr": sched.get_last_lr()[0],
+            "train_loss": float(np.mean(losses)), "train_loss_std": float(np.std(losses)), "train_accuracy": correct / max(tokens, 1),
+            "val_loss": val["loss"], "val_accuracy": val["accuracy"], "seconds": time.perf_counter() - t0,
+        })
+        if val["accuracy"] > best_acc:
+            best_acc = val["accuracy"]
+            save_checkpoint(best, model, model_cfg, train_cfg, data_cfg, norm, {"history": history, "best_epoch": epoch + 1}, info)
+        _save_history(out_dir, history)
+        save_last([], 0, 0)
+    bar.close()
+    test = final_evaluation(best, dataset) if evaluate_at_end else {}
+    if test:
+        write_json(out_dir / "test_metrics.json", test)
+    return TrainResult(out_dir, best, last, history, test)
+
+
+def final_evaluation(best: Path, dataset: MazeDataset) -> dict:
+    """Test-split metrics and closed-loop rollouts of the best checkpoint; stored in it too."""
+    ckpt = load_checkpoint(best)
+    model, tc = ckpt.build_model(), ckpt.train_config
+    test = evaluate_split(model, dataset.split("test"), ckpt.normalization, ckpt.model_config.n_actions, tc.eval_batch_size)
+    idx = dataset.split("test").maze_index[: tc.rollouts]
+    target = default_target_return(dataset.split("train"))
+    closed = rollout(model, [dataset.maze(i) for i in idx], ckpt.normalization, ckpt.data_config, target, tc.rollout_t_max, ckpt.model_config.max_len)
+    result = {"test": test, "closed_loop": closed.to_dict(), "best_epoch": ckpt.metrics.get("best_epoch")}
+    save_checkpoint(best, model, ckpt.model_config, tc, ckpt.data_config, ckpt.normalization, {**ckpt.metrics, **result}, ckpt.dataset)
+    return result

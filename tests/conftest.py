@@ -1,0 +1,43 @@
+"""Small, fresh fixtures shared by the tests."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from strl.config import DataConfig, ModelConfig, TrainConfig, get_preset
+from strl.data import MazeDataset, build_dataset
+
+
+@pytest.fixture(scope="session")
+def data_cfg() -> DataConfig:
+    return DataConfig(n_mazes=60, seed=3)
+
+
+@pytest.fixture(scope="session")
+def dataset(data_cfg: DataConfig) -> MazeDataset:
+    return build_dataset(data_cfg, workers=1)
+
+
+@pytest.fixture()
+def model_cfg() -> ModelConfig:
+    return replace(get_preset("tiny").model, d_model=16, n_layers=2, n_heads=2, d_hidden=32, t_steps=2)
+
+
+@pytest.fixture()
+def train_cfg() -> TrainConfig:
+    return TrainConfig(epochs=2, batch_size=8, max_steps=4, rollouts=4, rollout_t_max=30, eval_batch_size=64)
+
+
+@pytest.fixture(scope="session")
+def trained_run(tmp_path_factory: pytest.TempPathFactory, dataset: MazeDataset) -> Path:
+    """A tiny STRL trained for a few steps; returns the run folder (best.pt, last.pt, metrics)."""
+    from strl.train import train
+
+    cfg = replace(get_preset("tiny").model, d_model=16, n_layers=2, n_heads=2, d_hidden=32, t_steps=2)
+    out = tmp_path_factory.mktemp("run")
+    train(cfg, dataset.config, TrainConfig(epochs=1, batch_size=8, max_steps=3, rollouts=3, rollout_t_max=20), out,
+          dataset=dataset, progress=False)
+    return out

@@ -1,0 +1,134 @@
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+from strl.checkpoint import build_model
+from strl.config import ModelConfig
+from strl.dt import DecisionTransformer
+from strl.lif import LIF
+from strl.model import STRL
+
+
+def _inputs(b: int = 3, s: int = 12, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    mask = torch.ones(b, s, dtype=torch.bool)
+    mask[0, 8:] = False  # one padded trajectory
+    return {
+        "states": torch.randn(b, s, 2, generator=g) * 2,
+        "prev_actions": torch.randint(0, 5, (b, s), generator=g),
+        "rtg": torch.randn(b, s, generator=g) * 3,
+        "timesteps": torch.arange(s).expand(b, s).clone(),
+        "mask": mask,
+    }
+
+
+def test_lif_hand_worked() -> None:
+    lif = LIF(alpha=0.5, theta=1.0)
+    current = torch.tensor([[0.6], [0.6], [0.6], [2.0], [1.0]])
+    # u: 0.6 -> 0.9 -> 1.05 spike (reset 0) -> 2.0 spike -> 1.0 (not > theta)
+    assert lif(current).flatten().tolist() == [0.0, 0.0, 1.0, 1.0, 0.0]
+
+
+@pytest.mark.parametrize("surrogate", ["sigmoid", "arctan"])
+def test_lif_spikes_are_binary_and_gradient_flows(surrogate: str) -> None:
+    lif = LIF(surrogate=surrogate)
+    x = (torch.randn(4, 50) * 2).requires_grad_()
+    out = lif(x)
+    assert set(out.unique().tolist()) <= {0.0, 1.0}
+    out.sum().backward()
+    assert x.grad is not None and x.grad.abs().sum() > 0
+
+
+def test_lif_refuses_bad_parameters() -> None:
+    with pytest.raises(ValueError):
+        LIF(alpha=1.0)
+    with pytest.raises(ValueError):
+        LIF(surrogate="relu")
+
+
+def test_strl_spikes_are_binary(model_cfg: ModelConfig) -> None:
+    model = STRL(model_cfg)
+    outs = []
+    hooks = [m.register_forward_hook(lambda _m, _i, o: outs.append(o)) for m in model.modules() if isinstance(m, LIF)]
+    logits = model(**_inputs())
+    for h in hooks:
+        h.remove()
+    assert logits.shape == (3, 12, 4)
+    n_lif = 1 + model_cfg.n_layers * 6  # encoder + q, k, v, o, mlp1, mlp2 per block
+    assert len(outs) == n_lif
+    for o in outs:
+        assert o.shape[0] == model_cfg.t_steps
+        assert set(o.unique().tolist()) <= {0.0, 1.0}
+
+
+@pytest.mark.parametrize("kind", ["strl", "dt"])
+def test_causal_future_does_not_leak(model_cfg: ModelConfig, kind: str) -> None:
+    model = build_model(replace(model_cfg, kind=kind)).eval()
+    base = _inputs()
+    ref = model(**base)
+    t = 5
+    for name in ("states", "prev_actions", "rtg"):
+        changed = {k: v.clone() for k, v in base.items()}
+        if name == "prev_actions":
+            changed[name][:, t + 1 :] = (changed[name][:, t + 1 :] + 1) % 5
+        else:
+            changed[name][:, t + 1 :] += 5.0
+        out = model(**changed)
+        assert torch.equal(out[:, : t + 1], ref[:, : t + 1]), name
+        assert not torch.equal(out[:, t + 1 :], ref[:, t + 1 :]), name
+
+
+@pytest.mark.parametrize("kind", ["strl", "dt"])
+def test_bidirectional_sees_the_future(model_cfg: ModelConfig, kind: str) -> None:
+    model = build_model(replace(model_cfg, kind=kind, attention="bidirectional", theta=0.2)).eval()
+    base = _inputs()
+    changed = {k: v.clone() for k, v in base.items()}
+    changed["states"][:, 6:] += 5.0
+    assert not torch.equal(model(**changed)[:, :6], model(**base)[:, :6])
+
+
+@pytest.mark.parametrize("kind", ["strl", "dt"])
+def test_padding_changes_nothing(model_cfg: ModelConfig, kind: str) -> None:
+    model = build_model(replace(model_cfg, kind=kind, attention="bidirectional")).eval()
+    base = _inputs()
+    changed = {k: v.clone() for k, v in base.items()}
+    changed["states"][0, 8:] = 99.0  # padded positions of trajectory 0
+    assert torch.equal(model(**changed)[0, :8], model(**base)[0, :8])
+    alone = {k: v[:1, :8] for k, v in base.items()}
+    assert torch.allclose(model(**alone)[0], model(**base)[0, :8], atol=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["strl", "dt"])
+def test_gradients_reach_every_parameter(model_cfg: ModelConfig, kind: str) -> None:
+    torch.manual_seed(0)
+    cfg = replace(model_cfg, kind=kind, theta=0.2)  # a low threshold so that every layer fires
+    model = build_model(cfg)
+    inputs = _inputs(b=4, s=12)
+    inputs["prev_actions"][:, -1] = torch.arange(4)  # every action embedding row is used
+    model(**inputs).pow(2).sum().backward()
+    used = {n for n, _ in model.named_parameters() if not n.startswith(("embed.timestep", "embed_timestep", "embed.prev_action", "embed_action"))}
+    for name, p in model.named_parameters():
+        if name in used:
+            assert p.grad is not None and p.grad.abs().sum() > 0, name
+    emb = model.embed.timestep.weight.grad if kind == "strl" else model.embed_timestep.weight.grad
+    assert emb[:12].abs().sum(1).gt(0).all() and emb[12:].abs().sum() == 0  # only the looked-up rows
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError, match="divisible"):
+        ModelConfig(d_model=30, n_heads=4)
+    with pytest.raises(ValueError, match="attention"):
+        ModelConfig(attention="sideways")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="kind"):
+        STRL(ModelConfig(kind="dt"))
+    with pytest.raises(ValueError, match="kind"):
+        DecisionTransformer(ModelConfig(kind="strl"))
+
+
+def test_sequence_longer_than_window_refused(model_cfg: ModelConfig) -> None:
+    model = STRL(replace(model_cfg, max_len=10))
+    with pytest.raises(ValueError, match="max_len"):
+        model(**_inputs(s=12))
