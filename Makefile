@@ -1,6 +1,8 @@
 # Two commands do all set-up on a fresh machine:
 #   make run    create .venv, install, train tiny STRL + DT, evaluate, print a table (runs/demo/)
 #   make test   create .venv, install, run the test suite
+#   make lava-env  build .venv-lava (Python 3.10, lava-nc 0.10.0, numpy<2, no torch) for the live
+#                  bit-exactness tests of export/fixed_point.py; skipped (exit 0) without Python 3.10
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -9,7 +11,14 @@ STAMP := $(VENV)/.installed
 TORCH_SPEC ?= torch==2.13.0
 RUN_DIR ?= runs/demo
 
-.PHONY: run test test-slow venv clean
+# lava-nc 0.10.0 needs Python 3.10 (DESIGN.md section 7). PY310 may be set; otherwise pyenv's 3.10,
+# python3.10 on PATH, or pyenv's default location, whichever runs.
+LAVA_VENV := .venv-lava
+LAVA_STAMP := $(LAVA_VENV)/.installed
+LAVA_SPEC := lava-nc==0.10.0 numpy<2
+PY310 ?=
+
+.PHONY: run test test-slow venv clean lava-env bench
 
 venv: $(STAMP)
 
@@ -29,5 +38,26 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow
 
+lava-env:
+	@if [ -f $(LAVA_STAMP) ] && $(LAVA_VENV)/bin/python -c "import lava.proc.lif.models" 2>/dev/null; then \
+		echo "lava-env: $(LAVA_VENV) is up to date"; exit 0; fi; \
+	py="$(PY310)"; \
+	for cand in "$$(pyenv prefix 3.10 2>/dev/null | head -n1)/bin/python" python3.10 \
+	            "$${PYENV_ROOT:-$$HOME/.pyenv}/versions/3.10.13/bin/python"; do \
+		[ -n "$$py" ] && break; \
+		if "$$cand" -c 'import sys; assert sys.version_info[:2] == (3, 10)' 2>/dev/null; then py="$$cand"; fi; \
+	done; \
+	if [ -z "$$py" ]; then \
+		echo "lava-env: no Python 3.10 found (set PY310=...); the live Lava tests will be skipped"; exit 0; fi; \
+	echo "lava-env: building $(LAVA_VENV) with $$py"; \
+	rm -rf $(LAVA_VENV) && "$$py" -m venv $(LAVA_VENV) && \
+	$(LAVA_VENV)/bin/python -m pip install -q --upgrade pip && \
+	$(LAVA_VENV)/bin/python -m pip install -q $(foreach s,$(LAVA_SPEC),"$(s)") && \
+	$(LAVA_VENV)/bin/python -c "import lava.proc.lif.models, lava.proc.dense.models" && \
+	touch $(LAVA_STAMP)
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_fixed_point.py
+
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) $(LAVA_VENV) runs .pytest_cache

@@ -1,0 +1,438 @@
+"""Bit-accurate fixed-point simulation of Lava `Dense` + `LIF` chains (DESIGN.md section 7).
+
+Integer-only (numpy int64), vectorised over time-independent work, batch and neurons, and equal
+bit for bit to lava-nc 0.10.0's `PyDenseModelBitAcc` (`lava/proc/dense/models.py`) and
+`PyLifModelBitAcc` (`lava/proc/lif/models.py`) run with `Loihi2SimCfg(select_tag="fixed_pt")`.
+Read from that source; per Dense + LIF layer and step t, all integers:
+
+Dense (weights clipped and truncated once, `lava/utils/weightutils.py`):
+    sign mode    mixed [-256, 255], excitatory [0, 255], inhibitory [-255, 0]  (clip_weights)
+    truncation   k = 8 - num_weight_bits + (1 if mixed); w = (w >> k) << k, on |w| if inhibitory
+    a_t          (W x_t) << weight_exp if weight_exp > 0 else (W x_t) >> -weight_exp  (floor)
+    delay        Dense sends last step's sum: the LIF sees a_{t-1} (a_0 = 0); one step per Dense
+LIF (PyLifModelBitAcc; ds_offset = 1, dm_offset = 0):
+    p = u * (4096 - (du + 1));   u = sign(p) * (|p| >> 12)            (truncation toward 0)
+    u = u + (a << 6);  u > 2^23: u -= 2^24;  u <= -2^23: u += 2^24    (24-bit wrap)
+    q = v * (4096 - dv);         v = sign(q) * (|q| >> 12) + u + (bias_mant << bias_exp)
+    v = clip(v, -(2^23 - 1), 2^23 - 1);   s = v > (vth << 6);   v[s] = 0   (u is kept)
+
+Input to the first Dense is binary spikes (num_message_bits = 0; Lava turns any non-zero into
+1, we refuse non-binary input instead) or graded spikes (num_message_bits > 0, integers).
+
+Range contract. A value Loihi cannot hold is refused with `ValueError` when a `LayerParams` is
+built (du, dv: 12-bit unsigned; vth: 17-bit unsigned; bias_mant: 13-bit signed; bias_exp:
+0..7; weight_exp: -8..7; weights: 8-bit in their sign mode and on the `num_weight_bits` grid;
+`LayerParams.from_lava` clips and truncates raw weights as Lava does). At run time the synaptic
+input of a step must satisfy |a| <= 2^17 (`A_IN_LIMIT`): then `a << 6` moves u by at most 2^23,
+the single wrap above keeps u inside 24 bits and lava-nc's int32 arithmetic is exact; beyond
+it lava-nc itself stops being a 24-bit machine (one wrap of a too-large sum, int32 overflow), so
+`run_chain` raises `FixedPointOverflowError` rather than guess.
+
+`run_chain` is the fast path; `reference_step` / `reference_run` are a slow scalar pure-Python
+transcription of the same equations, kept beside it and compared bit for bit in the tests.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Sequence
+
+import numpy as np
+
+__all__ = [
+    "SignMode",
+    "LayerParams",
+    "ChainTrace",
+    "FixedPointOverflowError",
+    "clip_weights",
+    "truncate_weights",
+    "dense_current",
+    "lif_steps",
+    "run_chain",
+    "reference_step",
+    "reference_run",
+    "DECAY_SHIFT",
+    "DECAY_UNITY",
+    "ACT_SHIFT",
+    "VTH_SHIFT",
+    "UV_BITS",
+    "A_IN_LIMIT",
+    "GRADED_LIMIT",
+]
+
+# Bit widths of lava-nc 0.10.0 AbstractPyLifModelFixed.__init__ (lava/proc/lif/models.py).
+DECAY_SHIFT = 12  # decays are 12-bit fractions: factor (4096 - d) / 4096
+DECAY_UNITY = 1 << DECAY_SHIFT
+ACT_SHIFT = 6  # synaptic input is MSB-aligned by 6 bits before it is added to u
+VTH_SHIFT = 6  # so is the threshold mantissa
+UV_BITS = 24  # u and v are 24-bit state variables
+_UV_HALF = 1 << (UV_BITS - 1)  # 2^23
+_V_MAX = _UV_HALF - 1  # v saturates at +-(2^23 - 1)
+DS_OFFSET = 1  # Loihi 1-bit offset added to du (so du = 4095 gives decay factor 0)
+DM_OFFSET = 0  # ... and to dv (0 in lava-nc's model)
+A_IN_LIMIT = 1 << 17  # |a| per step beyond which lava-nc's arithmetic is no 24-bit wrap (see above)
+GRADED_LIMIT = 1 << 23  # graded spike payloads are 24-bit signed: |x| < 2^23
+
+# Ranges Loihi can hold (PyLifModelBitAcc docstring; Dense weight_exp is a 4-bit signed field).
+_DU_DV_MAX = (1 << 12) - 1
+_VTH_MAX = (1 << 17) - 1
+_BIAS_MANT_MIN, _BIAS_MANT_MAX = -(1 << 12), (1 << 12) - 1
+_BIAS_EXP_MIN, _BIAS_EXP_MAX = 0, 7
+_WEIGHT_EXP_MIN, _WEIGHT_EXP_MAX = -8, 7
+
+
+class SignMode(IntEnum):
+    """Weight sign modes, numbered as `lava.utils.weightutils.SignMode`."""
+
+    MIXED = 1
+    EXCITATORY = 2
+    INHIBITORY = 3
+
+
+class FixedPointOverflowError(ValueError):
+    """A run left the range in which lava-nc's fixed-point models are a 24-bit machine."""
+
+
+def _weight_range(sign_mode: SignMode) -> tuple[int, int]:
+    """Closed range of 8-bit weights in a sign mode (lava clip_weights with num_bits=8)."""
+    return {SignMode.MIXED: (-256, 255), SignMode.EXCITATORY: (0, 255), SignMode.INHIBITORY: (-255, 0)}[sign_mode]
+
+
+def clip_weights(weights: np.ndarray, sign_mode: SignMode) -> np.ndarray:
+    """Clip integer weights to the 8-bit range of their sign mode, as lava's `clip_weights`."""
+    lo, hi = _weight_range(SignMode(sign_mode))
+    return np.clip(np.asarray(weights, dtype=np.int64), lo, hi)
+
+
+def truncate_weights(weights: np.ndarray, sign_mode: SignMode, num_weight_bits: int) -> np.ndarray:
+    """Drop low bits as lava's `truncate_weights`: floor shifts, on the magnitude if inhibitory."""
+    sign_mode = SignMode(sign_mode)
+    w = np.asarray(weights, dtype=np.int64)
+    k = 8 - num_weight_bits + int(sign_mode == SignMode.MIXED)
+    if sign_mode == SignMode.INHIBITORY:
+        return -(((-w) >> k) << k)
+    return (w >> k) << k
+
+
+def _int_array(name: str, value: object, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    """A read-only int64 copy of `value`; refuses non-integers and wrong shapes."""
+    arr = np.asarray(value)
+    if arr.dtype == bool:
+        arr = arr.astype(np.int64)
+    if not np.issubdtype(arr.dtype, np.integer):
+        if not (np.issubdtype(arr.dtype, np.floating) and np.all(np.isfinite(arr)) and np.all(arr == np.round(arr))):
+            raise ValueError(f"{name} must hold integers, got dtype {arr.dtype} with non-integer values")
+    arr = arr.astype(np.int64)
+    if shape is not None:
+        try:
+            arr = np.broadcast_to(arr, shape)
+        except ValueError:
+            raise ValueError(f"{name} has shape {arr.shape}, expected {shape} or a scalar") from None
+    arr = np.array(arr)  # own, contiguous copy
+    arr.flags.writeable = False
+    return arr
+
+
+def _check_range(name: str, arr: np.ndarray, lo: int, hi: int) -> None:
+    if arr.size and (arr.min() < lo or arr.max() > hi):
+        bad = arr.min() if arr.min() < lo else arr.max()
+        raise ValueError(f"{name} = {int(bad)} is outside [{lo}, {hi}], which Loihi cannot hold")
+
+
+@dataclass(frozen=True, eq=False)
+class LayerParams:
+    """Integer parameters of one Lava `Dense` (n_out x n_in) feeding one `LIF` of n_out neurons.
+
+    Holds exactly what the chip holds: `weights` are 8-bit mantissas already clipped to the sign
+    mode and on the `num_weight_bits` grid (use `from_lava` to clip and truncate raw weights the
+    way Lava's Dense does). Effective synaptic weight = weights * 2^weight_exp. Threshold: a
+    spike when v > vth << 6. Bias added to v each step: bias_mant << bias_exp (per neuron).
+    `graded` is Lava's num_message_bits > 0 on this Dense (integer input instead of 0/1).
+    """
+
+    weights: np.ndarray
+    vth: int
+    weight_exp: int = 0
+    num_weight_bits: int = 8
+    sign_mode: SignMode = SignMode.MIXED
+    du: int = 4095
+    dv: int = 0
+    bias_mant: np.ndarray | int = 0
+    bias_exp: np.ndarray | int = 0
+    graded: bool = False
+    _w_t: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        w = _int_array("weights", self.weights)
+        if w.ndim != 2 or 0 in w.shape:
+            raise ValueError(f"weights must be a non-empty 2-D (n_out, n_in) array, got shape {w.shape}")
+        set_(self, "weights", w)
+        for name, lo, hi in (
+            ("vth", 0, _VTH_MAX),
+            ("du", 0, _DU_DV_MAX),
+            ("dv", 0, _DU_DV_MAX),
+            ("weight_exp", _WEIGHT_EXP_MIN, _WEIGHT_EXP_MAX),
+            ("num_weight_bits", 1, 8),
+        ):
+            value = getattr(self, name)
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+                raise ValueError(f"{name} must be an int, got {value!r}")
+            _check_range(name, np.asarray(value), lo, hi)
+            set_(self, name, int(value))
+        try:
+            set_(self, "sign_mode", SignMode(self.sign_mode))
+        except ValueError:
+            raise ValueError(f"sign_mode must be one of {[m.name for m in SignMode]}, got {self.sign_mode!r}") from None
+        lo, hi = _weight_range(self.sign_mode)
+        _check_range(f"a weight in sign mode {self.sign_mode.name}", w, lo, hi)
+        off_grid = w != truncate_weights(w, self.sign_mode, self.num_weight_bits)
+        if off_grid.any():
+            raise ValueError(
+                f"weight {int(w[off_grid][0])} is not on the {self.num_weight_bits}-bit {self.sign_mode.name} grid "
+                "(Loihi cannot hold it); use LayerParams.from_lava to truncate as Lava does"
+            )
+        n = w.shape[0]
+        bm = _int_array("bias_mant", self.bias_mant, (n,))
+        be = _int_array("bias_exp", self.bias_exp, (n,))
+        _check_range("bias_mant", bm, _BIAS_MANT_MIN, _BIAS_MANT_MAX)
+        _check_range("bias_exp", be, _BIAS_EXP_MIN, _BIAS_EXP_MAX)
+        set_(self, "bias_mant", bm)
+        set_(self, "bias_exp", be)
+        set_(self, "graded", bool(self.graded))
+        w_t = np.ascontiguousarray(w.T.astype(np.float64))  # exact: |w| <= 256
+        w_t.flags.writeable = False
+        set_(self, "_w_t", w_t)
+
+    @classmethod
+    def from_lava(cls, weights: np.ndarray, **kwargs: object) -> "LayerParams":
+        """Build from raw Dense weights, clipping and truncating them as lava-nc's Dense does."""
+        mode = SignMode(kwargs.get("sign_mode", SignMode.MIXED))
+        bits = int(kwargs.get("num_weight_bits", 8))  # type: ignore[call-overload]
+        w = truncate_weights(clip_weights(_int_array("weights", weights), mode), mode, bits)
+        return cls(weights=w, **kwargs)  # type: ignore[arg-type]
+
+    @property
+    def n_in(self) -> int:
+        return int(self.weights.shape[1])
+
+    @property
+    def n_out(self) -> int:
+        return int(self.weights.shape[0])
+
+    @property
+    def effective_bias(self) -> np.ndarray:
+        """bias_mant << bias_exp, added to v every step (PyLifModelBitAcc.scale_bias)."""
+        return self.bias_mant << self.bias_exp
+
+
+@dataclass(frozen=True)
+class ChainTrace:
+    """Per-layer state after every step: u[l], v[l], s[l] of shape (T, B, n_l), int64 / bool."""
+
+    u: list[np.ndarray]
+    v: list[np.ndarray]
+    s: list[np.ndarray]
+
+
+def _shift(a: np.ndarray, exp: int) -> np.ndarray:
+    """Lava's weight-exponent scaling: left shift, or arithmetic (floor) right shift."""
+    return a << exp if exp > 0 else a >> -exp
+
+
+def _trunc_shift(p: np.ndarray) -> np.ndarray:
+    """sign(p) * (|p| >> 12), i.e. p / 4096 truncated toward zero."""
+    return np.sign(p) * (np.abs(p) >> DECAY_SHIFT)
+
+
+def dense_current(layer: LayerParams, x: np.ndarray) -> np.ndarray:
+    """Synaptic input a = (W x) scaled by 2^weight_exp, for x of shape (..., n_in); int64.
+
+    The product runs in float64 BLAS, exact because |W x| <= 256 * n_in * 2^23 < 2^53 for the
+    inputs `run_chain` admits; the result is converted back to int64 before the shift.
+    """
+    acc = x.astype(np.float64, copy=False) @ layer._w_t
+    return _shift(acc.astype(np.int64), layer.weight_exp)
+
+
+def lif_steps(layer: LayerParams, a: np.ndarray, record: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run one LIF population over a (T, B, n) int64 input; return u, v (int64) and s (bool).
+
+    With record=False only s is filled (u and v come back as the final state, shape (B, n)).
+    """
+    steps = a.shape[0]
+    u = np.zeros(a.shape[1:], dtype=np.int64)
+    v = np.zeros_like(u)
+    bias = layer.effective_bias
+    vth = layer.vth << VTH_SHIFT
+    u_keep = DECAY_UNITY - (layer.du + DS_OFFSET)  # 0 when du = 4095: u is this step's input only
+    v_keep = DECAY_UNITY - (layer.dv + DM_OFFSET)
+    a6 = a << ACT_SHIFT
+    s_all = np.zeros(a.shape, dtype=bool)
+    u_all = np.zeros(a.shape, dtype=np.int64) if record else None
+    v_all = np.zeros(a.shape, dtype=np.int64) if record else None
+    for t in range(steps):
+        if u_keep:
+            u = _trunc_shift(u * u_keep) + a6[t]
+            u = np.where(u > _UV_HALF, u - 2 * _UV_HALF, u)
+            u = np.where(u <= -_UV_HALF, u + 2 * _UV_HALF, u)
+        else:
+            u = a6[t]  # |a| <= 2^17 checked by the caller, so no wrap is possible here
+        if v_keep == DECAY_UNITY:
+            v = v + u + bias
+        else:
+            v = _trunc_shift(v * v_keep) + u + bias
+        np.clip(v, -_V_MAX, _V_MAX, out=v)
+        s = v > vth
+        v[s] = 0
+        s_all[t] = s
+        if record:
+            u_all[t] = u  # type: ignore[index]
+            v_all[t] = v  # type: ignore[index]
+    if not record:
+        return u, v, s_all
+    return u_all, v_all, s_all  # type: ignore[return-value]
+
+
+def _check_input(layers: Sequence[LayerParams], x: np.ndarray) -> np.ndarray:
+    if not layers:
+        raise ValueError("a chain needs at least one layer")
+    for i in range(1, len(layers)):
+        if layers[i].n_in != layers[i - 1].n_out:
+            raise ValueError(f"layer {i} expects {layers[i].n_in} inputs but layer {i - 1} has {layers[i - 1].n_out} neurons")
+    x = np.asarray(x)
+    if x.dtype == bool:
+        x = x.astype(np.int64)
+    if not np.issubdtype(x.dtype, np.integer):
+        raise ValueError(f"input must be integers (spikes or graded payloads), got dtype {x.dtype}")
+    if x.ndim == 2:
+        x = x[:, None, :]
+    if x.ndim != 3 or x.shape[-1] != layers[0].n_in or x.shape[0] < 1:
+        raise ValueError(f"input must have shape (T, n_in) or (T, B, n_in) with n_in={layers[0].n_in}, got {x.shape}")
+    x = x.astype(np.int64)
+    if layers[0].graded:
+        if x.size and np.abs(x).max() >= GRADED_LIMIT:
+            raise ValueError(f"graded input must satisfy |x| < 2^23 (24-bit payload), got {int(np.abs(x).max())}")
+    elif x.size and (x.min() < 0 or x.max() > 1):
+        raise ValueError("binary input must hold only 0 and 1 (set graded=True on the first layer for payloads)")
+    return x
+
+
+def run_chain(
+    layers: Sequence[LayerParams], x: np.ndarray, *, delay: bool = True, record: bool = True
+) -> ChainTrace:
+    """Run a feed-forward chain Dense_0 -> LIF_0 -> Dense_1 -> LIF_1 ... on input x.
+
+    x: (T, n_in) or (T, B, n_in) integers (0/1 unless the first layer is graded). delay=True
+    reproduces Lava's one-step buffer in each Dense (layer l sees its input l+1 steps late);
+    delay=False feeds every layer in the same step (the STRL micro-step alignment). The chain
+    has no recurrence, so each Dense runs over all T steps in one matrix product and only the
+    LIF recursion loops over time. Raises `FixedPointOverflowError` if |a| > 2^17 anywhere.
+    """
+    inp = _check_input(layers, x)
+    trace = ChainTrace(u=[], v=[], s=[])
+    for i, layer in enumerate(layers):
+        a = dense_current(layer, inp)
+        if a.size and np.abs(a).max() > A_IN_LIMIT:
+            raise FixedPointOverflowError(
+                f"layer {i}: synaptic input |a| = {int(np.abs(a).max())} exceeds 2^17; u would move by more than "
+                "its 24-bit range in one step (lower weight_exp or the weights)"
+            )
+        if delay:  # Dense sends last step's accumulation; step 0 sends the zero-initialised buffer
+            a = np.concatenate([np.zeros_like(a[:1]), a[:-1]])
+        u, v, s = lif_steps(layer, a, record=record)
+        trace.u.append(u)
+        trace.v.append(v)
+        trace.s.append(s)
+        inp = s.astype(np.int64)
+    return trace
+
+
+# --------------------------------------------------------------------------------------------
+# Slow scalar reference: the same equations one neuron, one synapse and one step at a time, in
+# Python ints, written to mirror lava-nc's source line by line rather than for speed.
+# --------------------------------------------------------------------------------------------
+
+
+def _ref_trunc_div(p: int) -> int:
+    """sign(p) * (|p| >> 12) on a Python int."""
+    return (1 if p > 0 else -1 if p < 0 else 0) * (abs(p) >> DECAY_SHIFT)
+
+
+def _ref_lif_neuron(u: int, v: int, a: int, layer: LayerParams, j: int) -> tuple[int, int, bool]:
+    u = _ref_trunc_div(u * (DECAY_UNITY - (layer.du + DS_OFFSET)))
+    u += a << ACT_SHIFT
+    if u > _UV_HALF:
+        u -= 2 * _UV_HALF
+    elif u <= -_UV_HALF:
+        u += 2 * _UV_HALF
+    bias = int(layer.bias_mant[j]) << int(layer.bias_exp[j])
+    v = _ref_trunc_div(v * (DECAY_UNITY - (layer.dv + DM_OFFSET))) + u + bias
+    v = max(-_V_MAX, min(_V_MAX, v))
+    spiked = v > (layer.vth << VTH_SHIFT)
+    return u, (0 if spiked else v), spiked
+
+
+def _ref_dense(layer: LayerParams, x: Sequence[int]) -> list[int]:
+    out = []
+    for j in range(layer.n_out):
+        acc = 0
+        for i in range(layer.n_in):
+            acc += int(layer.weights[j, i]) * int(x[i])
+        e = layer.weight_exp
+        out.append(acc << e if e > 0 else acc >> -e)
+    return out
+
+
+def reference_step(
+    layers: Sequence[LayerParams], state: dict[str, list[list[int]]], x_t: Sequence[int], *, delay: bool = True
+) -> dict[str, list[list[int]]]:
+    """One step of a chain for one sample, scalar Python ints. Returns the new state.
+
+    state: {"u": [[...] per layer], "v": ..., "s": [[0/1] per layer], "buf": [[a] per layer]}
+    (start from `reference_state(layers)`); "buf" is each Dense's buffered sum (Lava's a_buff).
+    Each Dense accumulates this step's input (x_t, or the spikes the layer below just sent);
+    with delay=True its LIF receives the sum buffered at the previous step, exactly like Lava's
+    Dense, which sends a_buff before it receives.
+    """
+    new: dict[str, list[list[int]]] = {"u": [], "v": [], "s": [], "buf": []}
+    for i, layer in enumerate(layers):
+        src = list(x_t) if i == 0 else new["s"][i - 1]  # this step's spikes of the layer below
+        acc = _ref_dense(layer, src)
+        a_in = state["buf"][i] if delay else acc
+        us, vs, ss = [], [], []
+        for j in range(layer.n_out):
+            u, v, s = _ref_lif_neuron(state["u"][i][j], state["v"][i][j], a_in[j], layer, j)
+            us.append(u)
+            vs.append(v)
+            ss.append(int(s))
+        new["u"].append(us)
+        new["v"].append(vs)
+        new["s"].append(ss)
+        new["buf"].append(acc)
+    return new
+
+
+def reference_state(layers: Sequence[LayerParams]) -> dict[str, list[list[int]]]:
+    """All-zero state for `reference_step`."""
+    zeros = [[0] * layer.n_out for layer in layers]
+    return {k: [list(z) for z in zeros] for k in ("u", "v", "s", "buf")}
+
+
+def reference_run(layers: Sequence[LayerParams], x: np.ndarray, *, delay: bool = True) -> ChainTrace:
+    """`reference_step` over x of shape (T, n_in) (one sample); same output layout as run_chain."""
+    state = reference_state(layers)
+    rows: dict[str, list[list[list[int]]]] = {"u": [], "v": [], "s": []}
+    for x_t in np.asarray(x).tolist():
+        state = reference_step(layers, state, x_t, delay=delay)
+        for k in rows:
+            rows[k].append(state[k])
+    def stack(k: str, i: int, dtype: type) -> np.ndarray:
+        return np.array([step[i] for step in rows[k]], dtype=dtype)[:, None, :]
+    n = len(layers)
+    return ChainTrace(
+        u=[stack("u", i, np.int64) for i in range(n)],
+        v=[stack("v", i, np.int64) for i in range(n)],
+        s=[stack("s", i, bool) for i in range(n)],
+    )
