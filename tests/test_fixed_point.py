@@ -1,0 +1,231 @@
+"""export.fixed_point: bit for bit against lava-nc 0.10.0 (golden vectors, and live when
+.venv-lava exists), against its own scalar reference, and refusing what Loihi cannot hold."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from export.fixed_point import (
+    A_IN_LIMIT,
+    FixedPointOverflowError,
+    LayerParams,
+    SignMode,
+    reference_run,
+    run_chain,
+    truncate_weights,
+)
+from export.lava_cases import Case, load_cases, random_cases, save_cases
+
+ROOT = Path(__file__).resolve().parents[1]
+GOLDEN = ROOT / "tests" / "golden" / "lava_fixed_pt.npz"
+LAVA_PY = ROOT / ".venv-lava" / "bin" / "python"
+V_MAX = (1 << 23) - 1
+
+
+def layers_of(case: Case) -> list[LayerParams]:
+    """Our parameters for a case: raw Lava weights clipped and truncated as Lava's Dense does."""
+    return [
+        LayerParams.from_lava(
+            spec.weights, vth=spec.vth, weight_exp=spec.weight_exp, num_weight_bits=spec.num_weight_bits,
+            sign_mode=SignMode(spec.sign_mode), du=spec.du, dv=spec.dv, bias_mant=spec.bias_mant,
+            bias_exp=spec.bias_exp, graded=(i == 0 and case.graded),
+        )
+        for i, spec in enumerate(case.layers)
+    ]
+
+
+def assert_matches(case: Case, label: str) -> None:
+    trace = run_chain(layers_of(case), case.x, delay=True)
+    assert len(case.results) == len(case.layers), f"{label}: no Lava results stored"
+    for i, res in enumerate(case.results):
+        for name, ours in (("u", trace.u[i][:, 0]), ("v", trace.v[i][:, 0]), ("s", trace.s[i][:, 0].astype(np.int64))):
+            diff = np.argwhere(ours != res[name])
+            assert diff.size == 0, f"{label} layer {i} {name}: first difference at (step, neuron) {tuple(diff[0])}"
+
+
+GOLDEN_CASES = load_cases(GOLDEN)
+
+
+@pytest.mark.parametrize("k", range(len(GOLDEN_CASES)))
+def test_simulator_equals_golden_lava_vectors(k: int) -> None:
+    assert_matches(GOLDEN_CASES[k], f"golden case {k} ({GOLDEN_CASES[k].flavour})")
+
+
+def test_golden_vectors_cover_the_contract() -> None:
+    cases = GOLDEN_CASES
+    assert len(cases) >= 20 and all(c.x.shape[0] >= 200 and len(c.layers) >= 2 for c in cases)
+    layers = [spec for c in cases for spec in c.layers]
+    assert {spec.sign_mode for spec in layers} == {1, 2, 3}
+    assert set(range(-7, 8)) <= {spec.weight_exp for spec in layers}
+    assert any(np.any(spec.bias_mant != 0) for spec in layers)
+    assert any(np.abs(spec.weights).max() > 255 for spec in layers), "some raw weights must need clipping"
+    assert {c.graded for c in cases} == {True, False}
+    results = [r for c in cases for r in c.results]
+    assert sum(int((r["u"] < 0).sum()) for r in results) > 0, "negative currents"
+    assert sum(int((r["v"] == -V_MAX).sum()) for r in results) > 0, "negative voltage saturation"
+    # a jump in u larger than any one step's input (|a << 6| <= 2^23) is a 24-bit wrap
+    wraps = sum(int((np.abs(np.diff(r["u"], axis=0)) > (1 << 23) + 4096).sum()) for r in results)
+    assert wraps > 0, "current wrap"
+    assert sum(int(r["s"].sum()) for r in results) > 1000, "spikes"
+    assert GOLDEN.stat().st_size < 1_000_000
+
+
+@pytest.mark.lava
+@pytest.mark.skipif(not LAVA_PY.exists(), reason="no .venv-lava (run `make lava-env`; needs Python 3.10)")
+def test_simulator_equals_live_lava(tmp_path: Path) -> None:
+    cases = random_cases(seed=1, n_cases=20)  # fresh cases, not the golden ones
+    save_cases(cases, tmp_path / "in.npz")
+    proc = subprocess.run(
+        [str(LAVA_PY), "-m", "export.lava_reference", str(tmp_path / "in.npz"), str(tmp_path / "out.npz")],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    for k, case in enumerate(load_cases(tmp_path / "out.npz")):
+        assert_matches(case, f"live case {k} ({case.flavour})")
+
+
+def test_lava_reference_refuses_missing_input(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "export.lava_reference", str(tmp_path / "nope.npz"), str(tmp_path / "o.npz")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "does not exist" in proc.stderr
+
+
+# ------------------------------------------------------------------ vectorised == scalar reference
+
+
+@st.composite
+def chains(draw):  # -> (layers, x, delay)
+    n_layers = draw(st.integers(1, 3))
+    widths = draw(st.lists(st.integers(1, 5), min_size=n_layers + 1, max_size=n_layers + 1))
+    graded = draw(st.booleans())
+    steps = draw(st.integers(1, 24))
+    layers = []
+    for i in range(n_layers):
+        mode = draw(st.sampled_from(list(SignMode)))
+        bits = draw(st.integers(1, 8))
+        raw = np.array(draw(st.lists(st.integers(-300, 300), min_size=widths[i] * widths[i + 1],
+                                     max_size=widths[i] * widths[i + 1]))).reshape(widths[i + 1], widths[i])
+        layers.append(LayerParams.from_lava(
+            raw, sign_mode=mode, num_weight_bits=bits,
+            weight_exp=draw(st.integers(-8, 7)),
+            vth=draw(st.one_of(st.integers(0, 300), st.integers(0, (1 << 17) - 1))),
+            du=draw(st.one_of(st.just(4095), st.integers(0, 4095))),
+            dv=draw(st.one_of(st.just(2048), st.integers(0, 4095))),
+            bias_mant=draw(st.integers(-4096, 4095)), bias_exp=draw(st.integers(0, 7)),
+            graded=graded and i == 0,
+        ))
+    hi = draw(st.sampled_from([1, 100, 5000, (1 << 23) - 1])) if graded else 1
+    lo = -hi if graded else 0
+    x = np.array(draw(st.lists(st.integers(lo, hi), min_size=steps * widths[0], max_size=steps * widths[0])))
+    return layers, x.reshape(steps, widths[0]), draw(st.booleans())
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@given(chains())
+def test_vectorised_equals_scalar_reference(chain) -> None:
+    layers, x, delay = chain
+    try:
+        fast = run_chain(layers, x, delay=delay)
+    except FixedPointOverflowError:
+        assume(False)
+    slow = reference_run(layers, x, delay=delay)
+    for i in range(len(layers)):
+        for name in ("u", "v", "s"):
+            np.testing.assert_array_equal(getattr(fast, name)[i], getattr(slow, name)[i], err_msg=f"layer {i} {name}")
+
+
+def test_batch_is_independent_samples() -> None:
+    case = GOLDEN_CASES[3]
+    layers = layers_of(case)
+    rng = np.random.default_rng(0)
+    x = (rng.random((50, 4, layers[0].n_in)) < 0.4).astype(np.int64)
+    batched = run_chain(layers, x)
+    for b in range(4):
+        single = run_chain(layers, x[:, b])
+        for i in range(len(layers)):
+            np.testing.assert_array_equal(batched.v[i][:, b], single.v[i][:, 0])
+            np.testing.assert_array_equal(batched.s[i][:, b], single.s[i][:, 0])
+
+
+def test_record_false_gives_the_same_spikes() -> None:
+    case = GOLDEN_CASES[7]
+    full = run_chain(layers_of(case), case.x)
+    lean = run_chain(layers_of(case), case.x, record=False)
+    for a, b in zip(full.s, lean.s):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_weights_are_clipped_and_truncated_as_lava() -> None:
+    raw = np.array([[300, -300, 3, -3, 1, -1]])
+    assert LayerParams.from_lava(raw, vth=1).weights.tolist() == [[254, -256, 2, -4, 0, -2]]
+    assert LayerParams.from_lava(raw, vth=1, sign_mode=SignMode.EXCITATORY).weights.tolist() == [[255, 0, 3, 0, 1, 0]]
+    assert LayerParams.from_lava(raw, vth=1, sign_mode=SignMode.INHIBITORY).weights.tolist() == [[0, -255, 0, -3, 0, -1]]
+    assert truncate_weights(np.array([-5, -7]), SignMode.INHIBITORY, 6).tolist() == [-4, -4]  # on |w|, toward 0
+
+
+# ------------------------------------------------------------------ refusals
+
+GOOD = dict(weights=np.array([[2, -4]]), vth=10)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(du=4096), "du"), (dict(du=-1), "du"), (dict(dv=5000), "dv"),
+        (dict(vth=1 << 17), "vth"), (dict(vth=-1), "vth"), (dict(vth=1.5), "vth"),
+        (dict(bias_mant=4096), "bias_mant"), (dict(bias_mant=-4097), "bias_mant"),
+        (dict(bias_exp=8), "bias_exp"), (dict(bias_exp=-1), "bias_exp"),
+        (dict(weight_exp=8), "weight_exp"), (dict(weight_exp=-9), "weight_exp"),
+        (dict(num_weight_bits=9), "num_weight_bits"), (dict(num_weight_bits=0), "num_weight_bits"),
+        (dict(sign_mode=0), "sign_mode"),
+        (dict(weights=np.array([[3, 2]])), "grid"),  # odd weight in mixed 8-bit mode
+        (dict(weights=np.array([[258, 2]])), "outside"),
+        (dict(weights=np.array([[-2, 2]]), sign_mode=SignMode.EXCITATORY), "outside"),
+        (dict(weights=np.array([[0.5, 2]])), "integers"),
+        (dict(weights=np.array([2, 4])), "2-D"),
+        (dict(bias_mant=np.array([1, 2, 3])), "shape"),
+    ],
+)
+def test_out_of_range_parameters_are_refused(change: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        LayerParams(**{**GOOD, **change})
+
+
+def test_parameters_are_frozen_and_read_only() -> None:
+    layer = LayerParams(**GOOD)
+    with pytest.raises(AttributeError):
+        layer.vth = 3  # type: ignore[misc]
+    with pytest.raises(ValueError):
+        layer.weights[0, 0] = 8
+
+
+@pytest.mark.parametrize(
+    "x, graded, message",
+    [
+        (np.zeros((5, 3), dtype=np.int64), False, "shape"),
+        (np.full((5, 2), 0.5), False, "integers"),
+        (np.full((5, 2), 2), False, "binary"),
+        (np.full((5, 2), 1 << 23), True, "2\\^23"),
+        (np.zeros((0, 2), dtype=np.int64), False, "shape"),
+    ],
+)
+def test_malformed_input_is_refused(x: np.ndarray, graded: bool, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        run_chain([LayerParams(**GOOD, graded=graded)], x)
+
+
+def test_chain_shape_mismatch_and_overflow_are_refused() -> None:
+    with pytest.raises(ValueError, match="expects"):
+        run_chain([LayerParams(**GOOD), LayerParams(weights=np.zeros((1, 3), dtype=np.int64), vth=1)], np.zeros((4, 2), int))
+    big = LayerParams(weights=np.full((1, 2), 254), vth=1, weight_exp=7, graded=True)
+    with pytest.raises(FixedPointOverflowError, match="2\\^17"):
+        run_chain([big], np.full((3, 2), 10))
+    ok = LayerParams(weights=np.full((1, 1), 2), vth=1, graded=True)
+    run_chain([ok], np.full((3, 1), A_IN_LIMIT // 2))  # exactly at the limit is allowed
