@@ -110,6 +110,7 @@ class TrainConfig:
     eval_batch_size: int = 256
     rollouts: int = 100  # closed-loop episodes on held-out test mazes
     rollout_t_max: int = 200  # closed-loop horizon (>= 200, DESIGN section 3)
+    save_every: int = 100  # optimiser steps between rolling last.pt saves (resume points)
 
     def __post_init__(self) -> None:
         if self.lr <= 0 or self.batch_size < 1 or self.epochs < 1 or self.grad_clip <= 0:

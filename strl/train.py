@@ -90,21 +90,26 @@ def train(
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total)
     step, history, best_acc = 0, [], -1.0
     last, best = out_dir / "last.pt", out_dir / "best.pt"
+    resumed: dict | None = None
     if resume and last.exists():
-        state = load_checkpoint(last).resume or {}
-        model.load_state_dict(load_checkpoint(last).state_dict)
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        step, history, best_acc = state["step"], state["history"], state["best_val_accuracy"]
+        previous = load_checkpoint(last)
+        resumed = previous.resume
+        if resumed is None:
+            raise ValueError(f"{last}: has no resume state")
+        model.load_state_dict(previous.state_dict)
+        opt.load_state_dict(resumed["optimizer"])
+        sched.load_state_dict(resumed["scheduler"])
+        torch.set_rng_state(resumed["torch_rng"])
+        step, history, best_acc = resumed["step"], resumed["history"], resumed["best_val_accuracy"]
 
     def save_last(epoch_losses: list[float], epoch_correct: int, epoch_tokens: int) -> None:
         save_checkpoint(last, model, model_cfg, train_cfg, data_cfg, norm, {"history": history}, info, resume={
             "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "step": step, "history": history,
             "best_val_accuracy": best_acc, "epoch_losses": epoch_losses, "epoch_correct": epoch_correct, "epoch_tokens": epoch_tokens,
+            "torch_rng": torch.get_rng_state(),
         })
 
     bar = tqdm(total=total, initial=step, desc=f"train {model_cfg.kind}", unit="batch", disable=None if progress else True)
-    resumed = load_checkpoint(last).resume if (resume and last.exists() and step) else None
     while step < total:
         epoch, k0 = divmod(step, steps_per_epoch)
         order = np.random.default_rng([train_cfg.seed, epoch]).permutation(len(train_set))
@@ -130,6 +135,8 @@ def train(
             bar.set_postfix(epoch=epoch + 1, loss=f"{losses[-1]:.3f}")
             if step >= total:
                 break
+            if step % train_cfg.save_every == 0 and k + 1 < steps_per_epoch:
+                save_last(losses, correct, tokens)  # a mid-epoch resume point
         val = evaluate_split(model, val_set, norm, model_cfg.n_actions, train_cfg.eval_batch_size)
         history.append({
             "epoch": epoch + 1, "step": step, "lr": sched.get_last_lr()[0],
