@@ -161,7 +161,8 @@ class LayerParams:
     bias_mant: np.ndarray | int = 0
     bias_exp: np.ndarray | int = 0
     graded: bool = False
-    _w_t: np.ndarray = field(init=False, repr=False)
+    _w_t: dict = field(init=False, repr=False)  # transposed weights as exact float32 / float64
+    _row_abs_max: int = field(init=False, repr=False)  # max over neurons of sum |w|
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -201,9 +202,12 @@ class LayerParams:
         set_(self, "bias_mant", bm)
         set_(self, "bias_exp", be)
         set_(self, "graded", bool(self.graded))
-        w_t = np.ascontiguousarray(w.T.astype(np.float64))  # exact: |w| <= 256
-        w_t.flags.writeable = False
+        w_t = {}
+        for dtype in (np.float32, np.float64):  # exact: |w| <= 256
+            w_t[dtype] = np.ascontiguousarray(w.T.astype(dtype))
+            w_t[dtype].flags.writeable = False
         set_(self, "_w_t", w_t)
+        set_(self, "_row_abs_max", int(np.abs(w).sum(axis=1).max()))
 
     @classmethod
     def from_lava(cls, weights: np.ndarray, **kwargs: object) -> "LayerParams":
@@ -241,58 +245,109 @@ def _shift(a: np.ndarray, exp: int) -> np.ndarray:
     return a << exp if exp > 0 else a >> -exp
 
 
-def _trunc_shift(p: np.ndarray) -> np.ndarray:
-    """sign(p) * (|p| >> 12), i.e. p / 4096 truncated toward zero."""
-    return np.sign(p) * (np.abs(p) >> DECAY_SHIFT)
+def _decay(x: np.ndarray, keep: int, out: np.ndarray, tmp: np.ndarray) -> np.ndarray:
+    """out = sign(p) * (|p| >> 12) with p = x * keep: Lava's decay, truncated toward zero.
+
+    Computed as (p + (2^k - 1 if p < 0 else 0)) >> k, which is truncation toward zero of
+    p / 2^k; when keep = 2^m the product is skipped and k = 12 - m (alpha = 0.5 gives k = 1).
+    """
+    if keep == DECAY_UNITY:
+        return np.copyto(out, x) or out
+    m = keep.bit_length() - 1
+    if keep and keep == 1 << m:
+        p, k = x, DECAY_SHIFT - m
+    else:
+        p, k = np.multiply(x, keep, out=out), DECAY_SHIFT
+    if keep == 0:
+        return np.multiply(x, 0, out=out)
+    np.right_shift(p, 63, out=tmp)  # -1 where p < 0, else 0
+    if k == 1:
+        np.subtract(p, tmp, out=out)
+    else:
+        np.bitwise_and(tmp, (1 << k) - 1, out=tmp)
+        np.add(p, tmp, out=out)
+    return np.right_shift(out, k, out=out)
+
+
+def _wrap24(u: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Lava's single 24-bit wrap (u > 2^23: -2^24; u <= -2^23: +2^24) for u in [-2^24, 2^24].
+
+    On that domain it equals ((u + 2^23 - 1) mod 2^24) - (2^23 - 1), three ufuncs; the |a| <= 2^17
+    contract keeps u there (|decayed u| <= 2^23 and |a << 6| <= 2^23).
+    """
+    np.add(u, _UV_HALF - 1, out=out)
+    np.bitwise_and(out, (1 << UV_BITS) - 1, out=out)
+    return np.subtract(out, _UV_HALF - 1, out=out)
 
 
 def dense_current(layer: LayerParams, x: np.ndarray) -> np.ndarray:
     """Synaptic input a = (W x) scaled by 2^weight_exp, for x of shape (..., n_in); int64.
 
-    The product runs in float64 BLAS, exact because |W x| <= 256 * n_in * 2^23 < 2^53 for the
-    inputs `run_chain` admits; the result is converted back to int64 before the shift.
+    The product runs in float BLAS on integers, where every partial sum is bounded by
+    max|x| * max_row sum|w|: float32 when that bound is below 2^24 (spikes into fewer than 2^16
+    inputs), else float64 (exact below 2^53: |x| < 2^23, |w| <= 256, n_in < 2^22). The result is
+    converted back to int64 before the shift.
     """
-    acc = x.astype(np.float64, copy=False) @ layer._w_t
+    x_max = 1 if x.size == 0 else int(np.abs(x).max())
+    bound = x_max * layer._row_abs_max
+    if bound >= 1 << 53:
+        raise FixedPointOverflowError(f"W x may reach {bound}, beyond exact integer accumulation (2^53)")
+    dtype = np.float32 if bound < 1 << 24 else np.float64
+    acc = x.astype(dtype) @ layer._w_t[dtype]
     return _shift(acc.astype(np.int64), layer.weight_exp)
 
 
 def lif_steps(layer: LayerParams, a: np.ndarray, record: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run one LIF population over a (T, B, n) int64 input; return u, v (int64) and s (bool).
 
-    With record=False only s is filled (u and v come back as the final state, shape (B, n)).
+    With record=False u and v come back as the final state only, shape (B, n). The loop body is
+    a fixed list of in-place ufuncs writing straight into the recorded arrays (no copies): this
+    loop is where the simulator spends its time. With du = 4095 (no current memory, our LIF's
+    mapping) u does not depend on its past, so it is computed for all steps at once.
     """
-    steps = a.shape[0]
-    u = np.zeros(a.shape[1:], dtype=np.int64)
-    v = np.zeros_like(u)
-    bias = layer.effective_bias
+    steps, shape = a.shape[0], a.shape[1:]
     vth = layer.vth << VTH_SHIFT
     u_keep = DECAY_UNITY - (layer.du + DS_OFFSET)  # 0 when du = 4095: u is this step's input only
     v_keep = DECAY_UNITY - (layer.dv + DM_OFFSET)
-    a6 = a << ACT_SHIFT
-    s_all = np.zeros(a.shape, dtype=bool)
-    u_all = np.zeros(a.shape, dtype=np.int64) if record else None
-    v_all = np.zeros(a.shape, dtype=np.int64) if record else None
+    a6 = np.left_shift(a, ACT_SHIFT)
+    s_all = np.empty(a.shape, dtype=bool)
+    v_all = np.empty(a.shape, dtype=np.int64) if record else np.empty((2,) + shape, dtype=np.int64)
+    tmp = np.empty(shape, dtype=np.int64)
+    if u_keep == 0:
+        u_all = _wrap24(a6, out=a6)  # u_t = wrap(a_t << 6), every step at once
+        drive = u_all + layer.effective_bias  # what v gains each step besides its decayed self
+        u_rows = None
+    else:
+        u_all = np.empty(a.shape, dtype=np.int64) if record else np.empty((2,) + shape, dtype=np.int64)
+        drive = None
+        u_rows = u_all
+    u_prev = np.zeros(shape, dtype=np.int64)
+    v_prev = np.zeros(shape, dtype=np.int64)
+    bias = layer.effective_bias
     for t in range(steps):
-        if u_keep:
-            u = _trunc_shift(u * u_keep) + a6[t]
-            u = np.where(u > _UV_HALF, u - 2 * _UV_HALF, u)
-            u = np.where(u <= -_UV_HALF, u + 2 * _UV_HALF, u)
+        r = t if record else t % 2
+        if u_rows is not None:  # u = wrap(trunc(u * u_keep / 4096) + (a << 6))
+            u = u_rows[r]
+            _decay(u_prev, u_keep, out=u, tmp=tmp)
+            np.add(u, a6[t], out=u)
+            _wrap24(u, out=u)
+            u_prev = u
+        v = v_all[r]  # v = clip(trunc(v * v_keep / 4096) + u + bias); spike if v > vth << 6; reset
+        _decay(v_prev, v_keep, out=v, tmp=tmp)
+        if drive is not None:
+            np.add(v, drive[t], out=v)
         else:
-            u = a6[t]  # |a| <= 2^17 checked by the caller, so no wrap is possible here
-        if v_keep == DECAY_UNITY:
-            v = v + u + bias
-        else:
-            v = _trunc_shift(v * v_keep) + u + bias
-        np.clip(v, -_V_MAX, _V_MAX, out=v)
-        s = v > vth
-        v[s] = 0
-        s_all[t] = s
-        if record:
-            u_all[t] = u  # type: ignore[index]
-            v_all[t] = v  # type: ignore[index]
+            np.add(v, u, out=v)
+            np.add(v, bias, out=v)
+        # Upper saturation is not computed: vth << 6 <= (2^17 - 1) * 64 < 2^23 - 1, so a v above
+        # 2^23 - 1 spikes and resets to 0 whether clipped or not. The lower bound is real.
+        np.maximum(v, -_V_MAX, out=v)
+        s = np.greater(v, vth, out=s_all[t])
+        np.copyto(v, 0, where=s)
+        v_prev = v
     if not record:
-        return u, v, s_all
-    return u_all, v_all, s_all  # type: ignore[return-value]
+        return (u_all[-1] if u_rows is None else u_prev.copy()), v_prev.copy(), s_all
+    return u_all, v_all, s_all
 
 
 def _check_input(layers: Sequence[LayerParams], x: np.ndarray) -> np.ndarray:

@@ -3,7 +3,7 @@
 The reference side of the contract in `export.fixed_point`. Runs in the Python 3.10 Lava
 environment (`make lava-env`) and imports only numpy, lava and `export.lava_cases` (numpy only):
 
-    .venv-lava/bin/python -m export.lava_reference IN.npz OUT.npz [--monitor]
+    .venv-lava/bin/python -m export.lava_reference IN.npz OUT.npz [--monitor] [--timing]
 
 IN.npz holds cases written by `export.lava_cases.save_cases`; OUT.npz is the same cases with
 Lava's results (`c<k>/l<i>/{u,v,s}`, shape (T, n_i)). Per case the network is
@@ -12,7 +12,8 @@ RingBuffer(x) -> Dense_0 -> LIF_0 -> Dense_1 -> LIF_1 -> ..., each Dense given t
 graded, else 0), each LIF `du`, `dv`, `vth`, `bias_mant`, `bias_exp`; it runs T steps under
 `Loihi2SimCfg(select_tag="fixed_pt")`. Each LIF runs lava's own `PyLifModelBitAcc` through a
 subclass that only copies u, v and the spikes after each step (fast); with `--monitor` they are
-read through Lava `Monitor` processes instead (slow; both give identical files).
+read through Lava `Monitor` processes instead (slow; both give identical files). `--timing`
+stores each case's wall seconds of `run()` as `c<k>/lava_run_s` (for benchmarks/).
 The golden-vector regeneration command is in `export.lava_cases`.
 """
 
@@ -131,12 +132,15 @@ def run_case(case: Case, monitor: bool = False) -> tuple[list[dict[str, np.ndarr
 
 def main(argv: list[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
-    monitor = "--monitor" in args
-    if monitor:
-        args.remove("--monitor")
-    if len(args) != 2 or args[0] in ("-h", "--help"):
+    flags = {flag for flag in ("--monitor", "--timing") if flag in args}
+    args = [a for a in args if a not in flags]
+    monitor, timing = "--monitor" in flags, "--timing" in flags
+    if args[:1] in (["-h"], ["--help"]):
         print(__doc__)
-        return 0 if args and args[0] in ("-h", "--help") else 2
+        return 0
+    if len(args) != 2:
+        print("error: usage: python -m export.lava_reference IN.npz OUT.npz [--monitor] [--timing]", file=sys.stderr)
+        return 2
     src, out = Path(args[0]), Path(args[1])
     if not src.is_file():
         print(f"error: input file {src} does not exist", file=sys.stderr)
@@ -146,6 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     for case in cases:
         case.results, seconds = run_case(case, monitor=monitor)
         total += seconds
+        if timing:  # off by default: regenerated golden files hold only deterministic data
+            case.lava_run_s = seconds
     save_cases(cases, out)
     print(f"ran {len(cases)} cases in lava-nc fixed_pt ({total:.2f} s of run time); wrote {out}")
     return 0
