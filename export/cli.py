@@ -1,0 +1,105 @@
+"""`strl-export --to TARGET CKPT -o PATH`: deploy a trained STRL checkpoint to a target.
+
+The targets are one registry dict, `TARGETS` (name -> `Target`); each target is a function
+`run(ckpt, args) -> dict` that writes its files and returns a summary, printed as a table or
+JSON (`--format`). Every target refuses a bad checkpoint, an existing output without `--force`
+and an unwritable path with one line on stderr and exit 2, and never leaves a half-written file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from strl.cliutil import UserError, emit, make_parser, run_main, to_json
+
+__all__ = ["Target", "TARGETS", "main"]
+
+
+@dataclass(frozen=True)
+class Target:
+    """One export target: a one-line help and the function that writes it."""
+
+    help: str
+    run: Callable[[Any, argparse.Namespace], dict[str, Any]]
+    kinds: tuple[str, ...] = ("strl",)
+
+
+def _need_output(args: argparse.Namespace) -> Path:
+    if args.output is None:
+        raise UserError(f"--to {args.to} needs -o PATH")
+    return Path(args.output)
+
+
+def _nir(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
+    from export.nir import export_nir
+
+    return export_nir(ckpt, _need_output(args), force=args.force, segments=args.segments, quantized=args.quantized)
+
+
+TARGETS: dict[str, Target] = {
+    "nir": Target("NIR graph of the whole model, host ops as named Output/Input boundaries (+ JSON sidecar; "
+                  "--segments: each NIR segment too; --quantized: fixed-point integers)", _nir),
+}
+
+
+def _render(summary: dict[str, Any], fmt: str) -> str:
+    if fmt == "json":
+        return to_json(summary)
+    from strl.cli import render_table
+
+    rows = [{"field": k, "value": v if isinstance(v, (int, float, str)) else json.dumps(v)}
+            for k, v in summary.items()]
+    return render_table(f"strl-export --to {summary.get('target', '?')}", rows)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    targets = "\n".join(f"  {k}: {t.help}" for k, t in TARGETS.items())
+    p = make_parser("strl-export", f"Export a trained STRL checkpoint. Targets:\n{targets}")
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    for action in p._actions:
+        if action.dest == "output":
+            action.help = "the file to write (nir, onnx: one file; netx: a folder)"
+    p.add_argument("checkpoint", type=Path, help="checkpoint file (best.pt of a strl-train run)")
+    p.add_argument("--to", required=True, choices=list(TARGETS), help="export target")
+    p.add_argument("--force", action="store_true", help="overwrite existing output files")
+    p.add_argument("--segments", action="store_true", help="nir: also write each NIR-expressible segment as its own graph")
+    p.add_argument("--quantized", action="store_true", help="nir: write the fixed-point integer parameters instead of floats")
+    p.add_argument("--verify", action="store_true", help="check the written file against the model on the test split")
+    p.add_argument("--cache-dir", type=Path, default=None, help="dataset cache folder for --verify")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = build_parser()
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        from strl.checkpoint import load_checkpoint
+
+        target = TARGETS[args.to]
+        ckpt = load_checkpoint(args.checkpoint)
+        if ckpt.kind not in target.kinds:
+            raise UserError(f"{args.checkpoint}: --to {args.to} exports {'/'.join(target.kinds)} checkpoints, not {ckpt.kind}")
+        t0 = time.perf_counter()
+        try:
+            summary = target.run(ckpt, args)
+        except FileExistsError as exc:
+            raise UserError(str(exc)) from None
+        except OSError as exc:  # h5py, onnx or the file system refusing a path
+            raise UserError(f"cannot write {args.output}: {exc.strerror or str(exc).splitlines()[0]}") from None
+        summary = {"target": args.to, "checkpoint": str(args.checkpoint), **summary,
+                   "seconds": round(time.perf_counter() - t0, 3)}
+        emit(_render(summary, args.format), None)  # -o names the exported file; the summary goes to stdout
+        return 0
+
+    return run_main("strl-export", body)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

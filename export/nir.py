@@ -1,0 +1,499 @@
+"""STRL as a NIR graph (PyPI `nir`): the spiking part as NIR nodes, the rest as host boundaries.
+
+NIR has no primitive for an activation x activation matmul, softmax, LayerNorm, a mean over
+time or a table lookup (DESIGN.md section 7). So the graph holds what NIR can express and marks
+the rest as explicit host boundaries: every host op reads named `Output` nodes (`to_host.<op>...`)
+and writes named `Input` nodes (`from_host.<op>`); the graph metadata and a JSON sidecar describe
+each host op, its inputs and outputs.
+
+    NIR node            from                         per micro-step (dt = DT_S)
+    Linear / Affine     every nn.Linear on chip      y = W x (+ b)
+    LIF                 every strl.lif.LIF           tau = dt / (1 - alpha), r = tau / dt, v_leak = 0,
+                                                     v_threshold = theta, v_reset = 0 (hard reset),
+                                                     per-neuron float64 arrays of shape (N,)
+    converging edges    ResidualAdd (res1, res2)     a node's input is the sum of its in-edges,
+                                                     added in edge order (the order torch adds them)
+    host ops            embed (lookups and real-valued projections), blocks.<i>.attn.core
+                        (softmax(QK^T/sqrt(d_h) + mask) V), blocks.<i>.norm (LayerNorm),
+                        head.mean (mean over the T_s micro-steps, before the head Affine)
+
+With tau = dt/(1-alpha) and r = tau/dt the forward-Euler NIR LIF, v <- v + dt/tau (v_leak - v
++ r I), is exactly U <- alpha U + I. snnTorch 1.0.0's `import_from_nir` hard-codes dt = 1e-4 s,
+so DT_S is 1e-4 s (recorded in the metadata, as is the reset mode); any dt gives the same
+dynamics to a reader that uses the recorded one.
+
+Segments (`--segments`) are the graph's maximal non-branching chains of NIR nodes: each has one
+input (the sum of its first node's in-edges, supplied by the host) and one output, the unit
+any NIR reader runs (snnTorch's importer takes one Input and one Output). A block's spiking
+MLP (fc1, lif1, fc2, lif2) is one; the residual stream's fan-out and sums are where chains end.
+
+`--quantized` writes the fixed-point integer parameters of `export.quantize` instead: weights
+are the 8-bit mantissas as integers, each layer's weight exponent, threshold mantissa, du and
+dv go into the node metadata, and the LIF parameters describe the integer neuron in units of
+one weight mantissa step (theta = vth_mant << 6 >> ... see `quantized_graph`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from export.output import atomic_output, check_targets
+from strl.lif import LIF
+from strl.model import STRL, attention_mask
+
+__all__ = [
+    "DT_S",
+    "RESET_MODE",
+    "FORMAT",
+    "HostOp",
+    "Segment",
+    "ExportedGraph",
+    "build_graph",
+    "graph_segments",
+    "partition_summary",
+    "host_ops_from_metadata",
+    "write_nir",
+    "export_nir",
+    "HostRunner",
+    "run_partitioned",
+    "reference_segment_runner",
+]
+
+DT_S = 1e-4  # seconds per LIF micro-step; snnTorch 1.0.0 import_nir.py hard-codes dt = 1e-4
+RESET_MODE = "zero"  # hard reset to v_reset = 0 (strl/lif.py)
+FORMAT = "strl-nir/1"
+
+
+@dataclass(frozen=True)
+class HostOp:
+    """An op that runs on the host: reads `inputs` (Output nodes; each the sum of its in-edges,
+    in edge order, or model inputs for `embed`) and writes `outputs` (Input nodes)."""
+
+    name: str
+    kind: str
+    description: str
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    params: dict[str, list[int]] = field(default_factory=dict)  # checkpoint state_dict key -> shape
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "kind": self.kind, "description": self.description,
+                "inputs": list(self.inputs), "outputs": list(self.outputs), "params": self.params}
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A maximal non-branching chain of NIR nodes; its input is the sum of `sources`."""
+
+    name: str
+    nodes: tuple[str, ...]
+    sources: tuple[str, ...]  # whole-graph nodes whose outputs are summed (edge order) into nodes[0]
+    consumers: tuple[str, ...]  # whole-graph nodes that read nodes[-1]
+    graph: Any  # nir.NIRGraph: Input "input" -> nodes -> Output "output"
+
+
+@dataclass(frozen=True)
+class ExportedGraph:
+    graph: Any  # nir.NIRGraph of the whole model
+    host_ops: tuple[HostOp, ...]
+    quantized: bool
+
+
+# ---------------------------------------------------------------------------- building the graph
+
+
+def _lif_node(n: int, lif: LIF, metadata: dict[str, Any] | None = None) -> Any:
+    import nir
+
+    tau = DT_S / (1.0 - lif.alpha)
+    return nir.LIF(
+        tau=np.full(n, tau, dtype=np.float64),
+        r=np.full(n, tau / DT_S, dtype=np.float64),
+        v_leak=np.zeros(n, dtype=np.float64),
+        v_threshold=np.full(n, lif.theta, dtype=np.float64),
+        v_reset=np.zeros(n, dtype=np.float64),
+        metadata={"alpha": lif.alpha, "dt": DT_S, "reset": RESET_MODE, **(metadata or {})},
+    )
+
+
+def _linear_node(linear: nn.Linear, metadata: dict[str, Any] | None = None) -> Any:
+    import nir
+
+    w = linear.weight.detach().cpu().numpy().astype(np.float32)
+    if linear.bias is None:
+        return nir.Linear(weight=w, metadata=dict(metadata or {}))
+    return nir.Affine(weight=w, bias=linear.bias.detach().cpu().numpy().astype(np.float32), metadata=dict(metadata or {}))
+
+
+class _Builder:
+    """Collects nodes, edges and host ops in the order torch computes them."""
+
+    def __init__(self) -> None:
+        self.nodes: dict[str, Any] = {}
+        self.edges: list[tuple[str, str]] = []
+        self.host_ops: list[HostOp] = []
+
+    def node(self, name: str, node: Any, *sources: str) -> str:
+        self.nodes[name] = node
+        self.edges += [(s, name) for s in sources]
+        return name
+
+    def host(self, op: HostOp, sources: dict[str, tuple[str, ...]], widths: dict[str, int]) -> None:
+        """Add a host op: Output nodes for its inputs (fed by `sources`), Input nodes for its outputs."""
+        import nir
+
+        for port in op.inputs:
+            if port in sources:
+                self.node(port, nir.Output(output_type={"output": np.array([widths[port]])}), *sources[port])
+        for port in op.outputs:
+            self.node(port, nir.Input(input_type={"input": np.array([widths[port]])}))
+        self.host_ops.append(op)
+
+
+def _params(model: nn.Module, prefix: str) -> dict[str, list[int]]:
+    return {f"{prefix}.{k}": list(v.shape) for k, v in model.get_submodule(prefix).state_dict().items()}
+
+
+def build_graph(model: STRL, weights: Callable[[str, nn.Linear], Any] | None = None,
+                lif_node: Callable[[str, LIF, int], Any] | None = None, quantized: bool = False) -> ExportedGraph:
+    """The whole STRL as a NIR graph with host boundaries (see the module docstring).
+
+    `weights(name, linear)` and `lif_node(name, lif, n)` build the nodes; the defaults write the
+    float parameters. `export.nir.quantized_graph` passes integer ones.
+    """
+    import nir
+
+    cfg = model.cfg
+    d, t_s = cfg.d_model, cfg.t_steps
+    mk_linear = weights or (lambda name, lin: _linear_node(lin))
+    mk_lif = lif_node or (lambda name, lif, n: _lif_node(n, lif))
+    b = _Builder()
+    mask_kind = "causal" if cfg.attention == "causal" else "bidirectional"
+    b.host(HostOp("embed", "token_embedding",
+                  "e = W_s s~ + W_a[a_prev] + W_r G + E_t[t] + p[pos] (real-valued projections and table lookups), "
+                  f"the same e on each of the T_s={t_s} micro-steps",
+                  ("states", "prev_actions", "rtg", "timesteps"), ("from_host.embed",), _params(model, "embed")),
+           {}, {"from_host.embed": d})
+    x = (b.node("encode", mk_lif("encode", model.encode, d), "from_host.embed"),)  # X_0: spikes
+    for i, block in enumerate(model.blocks):
+        p = f"blocks.{i}"
+        att = block.attn
+        qkv = []
+        for which in ("q", "k", "v"):
+            proj = b.node(f"{p}.attn.{which}_proj", mk_linear(f"{p}.attn.{which}_proj", getattr(att, f"{which}_proj")), *x)
+            qkv.append(b.node(f"{p}.attn.{which}_lif", mk_lif(f"{p}.attn.{which}_lif", getattr(att, f"{which}_lif"), d), proj))
+        core_in = tuple(f"to_host.{p}.attn.core.{w}" for w in ("q", "k", "v"))
+        b.host(HostOp(f"{p}.attn.core", "spiking_attention_core",
+                      f"A = softmax(Q K^T / sqrt(d_h) + mask) V per micro-step and head (heads={cfg.n_heads}, "
+                      f"d_h={d // cfg.n_heads}); mask: {mask_kind} over valid tokens, padded keys never seen",
+                      core_in, (f"from_host.{p}.attn.core",)),
+               {port: (src,) for port, src in zip(core_in, qkv)}, {**{port: d for port in core_in}, f"from_host.{p}.attn.core": d})
+        o = b.node(f"{p}.attn.o_proj", mk_linear(f"{p}.attn.o_proj", att.o_proj), f"from_host.{p}.attn.core")
+        a = b.node(f"{p}.attn.o_lif", mk_lif(f"{p}.attn.o_lif", att.o_lif, d), o)
+        b.host(HostOp(f"{p}.norm", "layer_norm",
+                      f"Z = LayerNorm(X + A') over d={d} (eps={block.norm.eps}); its input is res1: the sum of the in-edges of "
+                      f"to_host.{p}.norm in edge order", (f"to_host.{p}.norm",), (f"from_host.{p}.norm",), _params(model, f"{p}.norm")),
+               {f"to_host.{p}.norm": (*x, a)}, {f"to_host.{p}.norm": d, f"from_host.{p}.norm": d})
+        z = f"from_host.{p}.norm"
+        h = b.node(f"{p}.mlp.fc1", mk_linear(f"{p}.mlp.fc1", block.mlp.fc1), z)
+        h = b.node(f"{p}.mlp.lif1", mk_lif(f"{p}.mlp.lif1", block.mlp.lif1, cfg.d_hidden), h)
+        h = b.node(f"{p}.mlp.fc2", mk_linear(f"{p}.mlp.fc2", block.mlp.fc2), h)
+        y = b.node(f"{p}.mlp.lif2", mk_lif(f"{p}.mlp.lif2", block.mlp.lif2, d), h)
+        x = (z, y)  # res2: X_{i+1} = Z + Y, as converging edges into every consumer
+    b.host(HostOp("head.mean", "mean_over_micro_steps",
+                  f"m = (1/T_s) sum_t X_t over the T_s={t_s} micro-steps of the last block's output (res2 of the last block: "
+                  "the sum of the in-edges of to_host.head.mean); valid once, after the last micro-step",
+                  ("to_host.head.mean",), ("from_host.head.mean",)),
+           {"to_host.head.mean": x}, {"to_host.head.mean": d, "from_host.head.mean": d})
+    head = b.node("head", mk_linear("head", model.head), "from_host.head.mean")
+    b.node("logits", nir.Output(output_type={"output": np.array([cfg.n_actions])}), head)
+    metadata = _graph_metadata(model, b.host_ops, quantized)
+    graph = nir.NIRGraph(nodes=b.nodes, edges=b.edges, metadata=metadata)
+    return ExportedGraph(graph, tuple(b.host_ops), quantized)
+
+
+def _graph_metadata(model: STRL, host_ops: list[HostOp], quantized: bool) -> dict[str, Any]:
+    cfg = model.cfg
+    return {
+        "format": FORMAT,
+        "dt": DT_S,
+        "reset": RESET_MODE,
+        "t_steps": cfg.t_steps,
+        "time": "each graph step is one LIF micro-step; a token runs T_s micro-steps; neuron state is reset per token sequence",
+        "edge_sum": "a node's input is the sum of its in-edges, added in edge order",
+        "quantized": "yes" if quantized else "no",
+        "model_config": json.dumps({k: getattr(cfg, k) for k in cfg.__dataclass_fields__}, sort_keys=True),
+        "host_ops": json.dumps([op.to_dict() for op in host_ops]),
+    }
+
+
+def host_ops_from_metadata(graph: Any) -> list[dict[str, Any]]:
+    """The host-op descriptions stored in a graph's metadata."""
+    return json.loads(graph.metadata["host_ops"])
+
+
+# ------------------------------------------------------------------------------------ segments
+
+
+def _is_compute(node: Any) -> bool:
+    import nir
+
+    return not isinstance(node, (nir.Input, nir.Output))
+
+
+def graph_segments(exported: ExportedGraph) -> list[Segment]:
+    """The maximal non-branching chains of NIR nodes, each as its own one-in, one-out graph."""
+    import nir
+
+    g = exported.graph
+    preds: dict[str, list[str]] = {n: [] for n in g.nodes}
+    succs: dict[str, list[str]] = {n: [] for n in g.nodes}
+    for s, t in g.edges:
+        succs[s].append(t)
+        preds[t].append(s)
+
+    def continues(n: str) -> str | None:  # the next node of n's chain, if any
+        if len(succs[n]) != 1:
+            return None
+        nxt = succs[n][0]
+        return nxt if _is_compute(g.nodes[nxt]) and len(preds[nxt]) == 1 else None
+
+    starts = [n for n, node in g.nodes.items() if _is_compute(node)
+              and not (len(preds[n]) == 1 and _is_compute(g.nodes[preds[n][0]]) and continues(preds[n][0]) == n)]
+    segments = []
+    for start in starts:
+        chain = [start]
+        while (nxt := continues(chain[-1])) is not None:
+            chain.append(nxt)
+        first, last = g.nodes[chain[0]], g.nodes[chain[-1]]
+        nodes = {"input": nir.Input(input_type={"input": np.array(first.input_type["input"])})}
+        nodes.update({n: g.nodes[n] for n in chain})
+        nodes["output"] = nir.Output(output_type={"output": np.array(last.output_type["output"])})
+        edges = [("input", chain[0]), *zip(chain, chain[1:]), (chain[-1], "output")]
+        name = _segment_name(chain)
+        meta = {**{k: g.metadata[k] for k in ("format", "dt", "reset", "t_steps", "quantized")},
+                "segment": name, "sources": json.dumps(preds[chain[0]]), "consumers": json.dumps(succs[chain[-1]])}
+        segments.append(Segment(name, tuple(chain), tuple(preds[chain[0]]), tuple(succs[chain[-1]]),
+                                nir.NIRGraph(nodes=nodes, edges=[tuple(e) for e in edges], metadata=meta)))
+    return segments
+
+
+def _segment_name(chain: list[str]) -> str:
+    if len(chain) == 1:
+        return chain[0]
+    common = ".".join(os.path.commonprefix([c.split(".") for c in chain])) or chain[0]
+    first = chain[0].rsplit(".", 1)[-1]
+    return f"{common}.{first.removesuffix('_proj')}" if first.endswith("_proj") else common
+
+
+# ---------------------------------------------------------------------------- partition summary
+
+
+def partition_summary(exported: ExportedGraph) -> dict[str, Any]:
+    """Neurons and synapses on chip (NIR nodes), ops on the host, per micro-step and per token."""
+    import nir
+
+    g = exported.graph
+    preds: dict[str, list[str]] = {n: [] for n in g.nodes}
+    for s, t in g.edges:
+        preds[t].append(s)
+    neurons = sum(int(n.v_threshold.size) for n in g.nodes.values() if isinstance(n, nir.LIF))
+    n_lif = sum(isinstance(n, nir.LIF) for n in g.nodes.values())
+    spike_fed = graded_fed = 0
+    n_syn_layers = 0
+    for name, node in g.nodes.items():
+        if isinstance(node, (nir.Linear, nir.Affine)):
+            n_syn_layers += 1
+            if all(isinstance(g.nodes[p], nir.LIF) for p in preds[name]):
+                spike_fed += int(node.weight.size)
+            else:
+                graded_fed += int(node.weight.size)
+    t_s = int(g.metadata["t_steps"])
+    host_kinds: dict[str, int] = {}
+    for op in exported.host_ops:
+        host_kinds[op.kind] = host_kinds.get(op.kind, 0) + 1
+    return {
+        "lif_layers": n_lif,
+        "neurons_on_chip": neurons,
+        "synapse_layers": n_syn_layers,
+        "synapses_on_chip": spike_fed + graded_fed,
+        "synapses_spike_fed": spike_fed,
+        "synapses_graded_fed": graded_fed,
+        "neuron_updates_per_token": neurons * t_s,
+        "host_ops": len(exported.host_ops),
+        "host_ops_by_kind": host_kinds,
+        "host_boundary_nodes": sum(isinstance(n, (nir.Input, nir.Output)) and k != "logits" for k, n in g.nodes.items()),
+        "note": "synapses_graded_fed are Linear layers whose input is real-valued (host outputs, residual sums): "
+                "on chip only as graded spikes (Loihi 2); the energy model prices them as host MACs (DESIGN.md section 6)",
+    }
+
+
+# --------------------------------------------------------------------------------------- writing
+
+
+def write_nir(exported: ExportedGraph, out: Path, force: bool = False, segments: bool = False,
+              summary: dict[str, Any] | None = None) -> list[Path]:
+    """Write the whole graph, its JSON sidecar (`<out>.host.json`) and optionally each segment
+    (`<stem>.segments/<name>.nir`). Returns the written paths. Nothing is left half-written:
+    every file goes to a temp file first; on any failure the ones already renamed are removed."""
+    import nir
+
+    out = Path(out)
+    sidecar = out.with_name(out.name + ".host.json")
+    seg_dir = out.with_name(out.stem + ".segments")
+    segs = graph_segments(exported) if segments else []
+    targets = [out, sidecar, *(seg_dir / f"{s.name}.nir" for s in segs)]
+    check_targets(targets, force)
+    side = {
+        "format": FORMAT,
+        "nir_file": out.name,
+        "dt": DT_S,
+        "reset": RESET_MODE,
+        "quantized": exported.quantized,
+        "edge_sum": exported.graph.metadata["edge_sum"],
+        "host_ops": [op.to_dict() for op in exported.host_ops],
+        "segments": [{"name": s.name, "nodes": list(s.nodes), "sources": list(s.sources), "consumers": list(s.consumers),
+                      "file": f"{seg_dir.name}/{s.name}.nir"} for s in segs],
+        "partition": summary if summary is not None else partition_summary(exported),
+    }
+    written: list[Path] = []
+    try:
+        with atomic_output(out, force) as tmp:
+            nir.write(tmp, exported.graph)
+        written.append(out)
+        with atomic_output(sidecar, force) as tmp:
+            tmp.write_text(json.dumps(side, indent=2) + "\n")
+        written.append(sidecar)
+        for s, t in zip(segs, targets[2:]):
+            with atomic_output(t, force) as tmp:
+                nir.write(tmp, s.graph)
+            written.append(t)
+    except BaseException:
+        for p in written:
+            p.unlink(missing_ok=True)
+        raise
+    return written
+
+
+def export_nir(ckpt: Any, out: Path, force: bool = False, segments: bool = False, quantized: bool = False) -> dict[str, Any]:
+    """`strl-export --to nir`: write the checkpoint's STRL as NIR; return the summary."""
+    model = ckpt.build_model()
+    check_targets([Path(out), Path(out).with_name(Path(out).name + ".host.json")], force)
+    exported = quantized_graph(model) if quantized else build_graph(model)
+    summary = partition_summary(exported)
+    paths = write_nir(exported, Path(out), force=force, segments=segments, summary=summary)
+    return {"files": len(paths), "output": str(out), "bytes": sum(p.stat().st_size for p in paths),
+            "quantized": quantized, "segments": len(paths) - 2, **summary}
+
+
+def quantized_graph(model: STRL) -> ExportedGraph:
+    raise ValueError("--quantized is not available yet")
+
+
+# ------------------------------------------------------------- running: host ops + NIR segments
+
+
+class HostRunner:
+    """The host ops of an exported STRL, run with the model's own torch modules."""
+
+    def __init__(self, model: STRL) -> None:
+        self.model = model.eval()
+
+    def __call__(self, op: dict[str, Any], inputs: list[Tensor], batch: dict[str, Tensor]) -> Tensor:
+        m, t_s = self.model, self.model.cfg.t_steps
+        if op["kind"] == "token_embedding":
+            e = m.embed(batch["states"], batch["prev_actions"], batch["rtg"], batch["timesteps"])
+            return e.unsqueeze(0).expand(t_s, *e.shape)
+        if op["kind"] == "spiking_attention_core":
+            allowed = attention_mask(batch["mask"], m.cfg.attention == "causal")
+            return m.get_submodule(op["name"])(*inputs, allowed)
+        if op["kind"] == "layer_norm":
+            return m.get_submodule(op["name"])(inputs[0])
+        if op["kind"] == "mean_over_micro_steps":
+            return inputs[0].mean(0, keepdim=True)  # one step: the head reads it once
+        raise ValueError(f"unknown host op kind {op['kind']!r}")
+
+
+SegmentRunner = Callable[[Segment, Tensor], Tensor]  # (segment, input (T, ..., n)) -> output (T, ..., m)
+
+
+def reference_segment_runner(segment: Segment, x: Tensor) -> Tensor:
+    """Run a float segment from its NIR parameters alone (forward Euler with the recorded dt)."""
+    import nir
+
+    for name in segment.nodes:
+        node = segment.graph.nodes[name]
+        if isinstance(node, (nir.Linear, nir.Affine)):
+            bias = torch.from_numpy(node.bias) if isinstance(node, nir.Affine) else None
+            x = torch.nn.functional.linear(x, torch.from_numpy(node.weight), bias)
+        elif isinstance(node, nir.LIF):
+            dt = float(segment.graph.metadata["dt"])
+            alpha = torch.from_numpy(1.0 - dt / node.tau).float()
+            gain = torch.from_numpy(node.r * dt / node.tau).float()
+            theta, v_reset = torch.from_numpy(node.v_threshold).float(), torch.from_numpy(node.v_reset).float()
+            u, out = torch.zeros_like(x[0]), []
+            for i_t in x:
+                u = alpha * u + gain * i_t
+                s = (u > theta).to(x.dtype)
+                out.append(s)
+                u = torch.where(s > 0, v_reset, u)
+            x = torch.stack(out)
+        else:
+            raise ValueError(f"segment {segment.name}: cannot run node {name} of type {type(node).__name__}")
+    return x
+
+
+def run_partitioned(exported: ExportedGraph, batch: dict[str, Tensor], host: HostRunner,
+                    run_segment: SegmentRunner = reference_segment_runner) -> tuple[Tensor, dict[str, Tensor]]:
+    """Run the whole model as host ops + NIR segments; return logits (B, S, |A|) and the value of
+    every graph node. Each segment and host op runs over all T_s micro-steps in turn (no value
+    crosses back to an earlier micro-step, so this equals stepping the whole graph per micro-step)."""
+    g = exported.graph
+    preds: dict[str, list[str]] = {n: [] for n in g.nodes}
+    for s, t in g.edges:
+        preds[t].append(s)
+    values: dict[str, Tensor] = {}
+
+    def summed(names: list[str]) -> Tensor:
+        total = values[names[0]]
+        for n in names[1:]:
+            total = total + values[n]
+        return total
+
+    segments = {s.nodes[0]: s for s in graph_segments(exported)}
+    host_by_output = {o: op for op in host_ops_from_metadata(g) for o in op["outputs"]}
+    pending = [n for n in g.nodes if n in segments or n in host_by_output or n == "logits"]
+    while pending:  # every producer appears before its consumers after a few passes
+        progressed = False
+        for n in list(pending):
+            if n in host_by_output:
+                op = host_by_output[n]
+                ins = [p for p in op["inputs"] if p in g.nodes]
+                if not all(all(p in values for p in preds[i]) for i in ins):
+                    continue
+                values[n] = host(op, [summed(preds[i]) for i in ins], batch)
+            elif n == "logits":
+                if not all(p in values for p in preds[n]):
+                    continue
+                values[n] = summed(preds[n])
+            else:
+                seg = segments[n]
+                if not all(p in values for p in seg.sources):
+                    continue
+                out = run_segment(seg, summed(list(seg.sources)))
+                values[seg.nodes[-1]] = out
+            pending.remove(n)
+            progressed = True
+        if not progressed:
+            raise ValueError(f"graph cannot be scheduled; stuck at {pending[:3]}")
+    return values["logits"][0], values
+
