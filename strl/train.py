@@ -47,6 +47,8 @@ def _save_history(out_dir: Path, history: list[dict]) -> None:
 
 
 def _dataset_info(ds: MazeDataset, path: Path | None) -> dict:
+    if not isinstance(ds, MazeDataset):  # maze2d or mixed data (strl.datasets) describe themselves
+        return ds.info()
     return {
         "name": "maze21",
         "cache_file": str(path) if path else None,
@@ -74,8 +76,9 @@ def train(
     ds_path = None
     if dataset is None:
         dataset, ds_path = load_or_build(data_cfg, cache_dir, progress=progress)
-    if model_cfg.state_dim != data_cfg.state_dim:
-        raise ValueError(f"model state_dim {model_cfg.state_dim} does not match the data's {data_cfg.state_dim} (obs={data_cfg.obs})")
+    data_dim = data_cfg.state_dim if isinstance(dataset, MazeDataset) else dataset.state_dim
+    if model_cfg.state_dim != data_dim:
+        raise ValueError(f"model state_dim {model_cfg.state_dim} does not match the data's {data_dim} (obs={data_cfg.obs})")
     norm = dataset.normalization()
     train_set, val_set = dataset.split("train"), dataset.split("val")
     info = _dataset_info(dataset, ds_path)
@@ -159,6 +162,10 @@ def final_evaluation(best: Path, dataset: MazeDataset) -> dict:
     """Test-split metrics and closed-loop rollouts of the best checkpoint; stored in it too."""
     ckpt = load_checkpoint(best)
     model, tc = ckpt.build_model(), ckpt.train_config
+    if not isinstance(dataset, MazeDataset):  # maze2d or mixed data (strl.datasets) evaluate themselves
+        result = {**dataset.evaluate(model, ckpt), "best_epoch": ckpt.metrics.get("best_epoch")}
+        save_checkpoint(best, model, ckpt.model_config, tc, ckpt.data_config, ckpt.normalization, {**ckpt.metrics, **result}, ckpt.dataset)
+        return result
     test = evaluate_split(model, dataset.split("test"), ckpt.normalization, ckpt.model_config.n_actions, tc.eval_batch_size)
     idx = dataset.split("test").maze_index[: tc.rollouts]
     target = default_target_return(dataset.split("train"))
