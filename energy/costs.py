@@ -1,0 +1,195 @@
+"""Hardware cost profiles (shipped as data in `energy/data/profiles.toml`) and pricing.
+
+A profile prices nine op kinds (OP_KINDS) in pJ per op, each with its unit and citation. On a
+neuromorphic profile the ops the chip cannot run are marked `host = true` and priced at the
+profile named by `host` (CMOS), reported as host work on their own line, never as zero.
+    energy_J = sum_k count_k * pJ_k * 1e-12
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = ["OP_KINDS", "PJ_TO_J", "OpCost", "CostProfile", "ProfileError", "builtin_profiles", "load_profile_file",
+           "load_profiles", "op_counts", "price", "resolve"]
+
+PJ_TO_J = 1e-12  # joules per picojoule
+OP_KINDS = ("ac", "ac_attention", "mac", "add", "nonlinear", "neuron_update_active", "neuron_update_inactive", "spike", "weight_read")
+PROFILE_KINDS = ("cmos", "neuromorphic")
+SCHEMA_VERSION = 1
+
+
+class ProfileError(ValueError):
+    """A malformed, unknown or clashing cost profile."""
+
+
+@dataclass(frozen=True)
+class OpCost:
+    """The price of one op kind: `pj` per op, or `host` (priced at the host profile)."""
+
+    pj: float | None
+    unit: str
+    source: str
+    host: bool = False
+
+    def __post_init__(self) -> None:
+        if self.host == (self.pj is not None):
+            raise ValueError("give either pj or host = true")
+        if self.pj is not None and (not isinstance(self.pj, (int, float)) or not math.isfinite(self.pj) or self.pj < 0):
+            raise ValueError(f"pj must be a finite number >= 0, got {self.pj!r}")
+        if not self.unit or not self.source:
+            raise ValueError("unit and source must be non-empty")
+
+
+@dataclass(frozen=True)
+class CostProfile:
+    name: str
+    description: str
+    kind: str
+    ops: dict[str, OpCost]
+    assumptions: tuple[str, ...] = ()
+    host: str | None = None
+    origin: str = "builtin"
+
+    def __post_init__(self) -> None:
+        if self.kind not in PROFILE_KINDS:
+            raise ValueError(f"kind must be one of {', '.join(PROFILE_KINDS)}, got {self.kind!r}")
+        missing = [k for k in OP_KINDS if k not in self.ops]
+        unknown = sorted(set(self.ops) - set(OP_KINDS))
+        if missing or unknown:
+            raise ValueError(f"ops missing {missing} / unknown {unknown}; a profile prices exactly {', '.join(OP_KINDS)}")
+        on_host = [k for k, c in self.ops.items() if c.host]
+        if on_host and not self.host:
+            raise ValueError(f"ops {on_host} are host work but the profile names no host profile")
+
+    @classmethod
+    def from_dict(cls, name: str, d: dict[str, Any], origin: str = "builtin") -> "CostProfile":
+        allowed = {"description", "kind", "ops", "assumptions", "host"}
+        unknown = sorted(set(d) - allowed)
+        if unknown:
+            raise ValueError(f"unknown keys {unknown}")
+        if not isinstance(d.get("ops"), dict):
+            raise ValueError("missing [ops] table")
+        ops = {}
+        for k, v in d["ops"].items():
+            if not isinstance(v, dict) or set(v) - {"pj", "unit", "source", "host"}:
+                raise ValueError(f"op {k!r} must be a table of pj or host, unit, source")
+            ops[k] = OpCost(v.get("pj"), str(v.get("unit", "")), str(v.get("source", "")), bool(v.get("host", False)))
+        return cls(name, str(d.get("description", "")), str(d.get("kind", "")), ops,
+                   tuple(str(a) for a in d.get("assumptions", ())), d.get("host"), origin)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name, "description": self.description, "kind": self.kind, "host": self.host, "origin": self.origin,
+            "assumptions": list(self.assumptions),
+            "ops": {k: {"pj": c.pj, "host": c.host, "unit": c.unit, "source": c.source} for k, c in self.ops.items()},
+        }
+
+
+def _parse(text: str, origin: str) -> dict[str, CostProfile]:
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ProfileError(f"{origin}: not valid TOML ({exc})") from None
+    if doc.get("schema_version") != SCHEMA_VERSION:
+        raise ProfileError(f"{origin}: schema_version must be {SCHEMA_VERSION}, got {doc.get('schema_version')!r}")
+    if not isinstance(doc.get("profiles"), dict) or not doc["profiles"]:
+        raise ProfileError(f"{origin}: no [profiles.NAME] tables")
+    out = {}
+    for name, body in doc["profiles"].items():
+        try:
+            if not isinstance(body, dict):
+                raise ValueError("must be a table")
+            out[name] = CostProfile.from_dict(name, body, origin)
+        except ValueError as exc:
+            raise ProfileError(f"{origin}: profile {name!r}: {exc}") from None
+    return out
+
+
+def builtin_profiles() -> dict[str, CostProfile]:
+    """The shipped profiles: cmos45-fp32, cmos45-int8, loihi, truenorth."""
+    text = resources.files("energy").joinpath("data/profiles.toml").read_text(encoding="utf-8")
+    return _parse(text, "energy/data/profiles.toml")
+
+
+def load_profile_file(path: str | Path) -> dict[str, CostProfile]:
+    path = Path(path)
+    if not path.is_file():
+        raise ProfileError(f"{path}: no such profile file")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ProfileError(f"{path}: cannot read ({exc})") from None
+    return _parse(text, str(path))
+
+
+def load_profiles(files: list[str | Path] = ()) -> dict[str, CostProfile]:
+    """Built-in profiles plus those of user files; clashing names and unknown hosts are refused."""
+    profiles = builtin_profiles()
+    for f in files:
+        for name, prof in load_profile_file(f).items():
+            if name in profiles:
+                raise ProfileError(f"{f}: profile {name!r} is already defined ({profiles[name].origin})")
+            profiles[name] = prof
+    for prof in profiles.values():
+        if prof.host is not None:
+            host = profiles.get(prof.host)
+            if host is None:
+                raise ProfileError(f"profile {prof.name!r}: unknown host profile {prof.host!r}")
+            if host.kind != "cmos" or any(c.host for c in host.ops.values()):
+                raise ProfileError(f"profile {prof.name!r}: host profile {prof.host!r} must be of kind cmos and price every op")
+    return profiles
+
+
+def resolve(names: list[str] | None, profiles: dict[str, CostProfile]) -> list[CostProfile]:
+    """Profiles by name (all when names is empty), refusing unknown ones."""
+    if not names:
+        return list(profiles.values())
+    unknown = [n for n in names if n not in profiles]
+    if unknown:
+        raise ProfileError(f"unknown profile {unknown[0]!r}; choose from {', '.join(profiles)}")
+    return [profiles[n] for n in dict.fromkeys(names)]
+
+
+def op_counts(totals: dict[str, Any]) -> dict[str, int]:
+    """Counts per OP_KIND from the totals of energy.hooks.OpCounts.totals() (plus ac/mac_attention)."""
+    ac_att, mac_att = int(totals.get("ac_attention", 0)), int(totals.get("mac_attention", 0))
+    synaptic = int(totals["ac"]) - ac_att + int(totals["mac"]) - mac_att
+    return {
+        "ac": int(totals["ac"]) - ac_att,
+        "ac_attention": ac_att,
+        "mac": int(totals["mac"]),
+        "add": int(totals["adds"]),
+        "nonlinear": int(totals["nonlinear"]),
+        "neuron_update_active": int(totals["neuron_updates_active"]),
+        "neuron_update_inactive": int(totals["neuron_updates"]) - int(totals["neuron_updates_active"]),
+        "spike": int(totals["spikes"]),
+        "weight_read": synaptic,
+    }
+
+
+def price(counts: dict[str, int], profile: CostProfile, profiles: dict[str, CostProfile]) -> dict[str, Any]:
+    """Joules per op kind, split into chip and host work: {op: {count, pj_per_op, joules, where}}."""
+    host = profiles[profile.host] if profile.host else None
+    breakdown = {}
+    for op in OP_KINDS:
+        cost = profile.ops[op]
+        if cost.host and host is not None:  # CostProfile.__post_init__ guarantees a host name
+            pj, where = host.ops[op].pj, f"host ({host.name})"
+        else:
+            pj, where = cost.pj, "chip" if profile.kind == "neuromorphic" else profile.name
+        n = int(counts.get(op, 0))
+        breakdown[op] = {"count": n, "pj_per_op": pj, "joules": n * float(pj) * PJ_TO_J, "where": where}
+    chip = sum(b["joules"] for b in breakdown.values() if not b["where"].startswith("host"))
+    on_host = sum(b["joules"] for b in breakdown.values() if b["where"].startswith("host"))
+    return {"breakdown": breakdown, "joules_chip": chip, "joules_host": on_host, "joules_total": chip + on_host}

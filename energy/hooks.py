@@ -1,0 +1,438 @@
+"""Exact operation counting with forward hooks: `with count_ops(model) as counts: model(...)`.
+
+Every count comes from the tensors of the call (DESIGN.md section 6), never from a rate times a
+dense size. Per call and per micro-step:
+    Linear        binary input (all valid entries 0 or 1): AC  = nnz(x) * d_out
+                  anything else:                           MAC = numel(x) * d_out, and MAC_nnz = nnz(x) * d_out
+                  bias (if any): one add per output element
+    attention     Q K^T: the coincident (1, 1) pairs over allowed (causal, unpadded) query-key pairs
+                  (AC if Q and K are binary, else MAC = pairs * d); softmax(.) V with binary V:
+                  AC = sum_j nnz(v_j) * (valid queries that see key j), else MAC = pairs * d;
+                  scale and softmax: one nonlinear op per allowed score, per head
+    LIF           neurons * T_s updates (active = non-zero input current), spikes (= hard resets)
+    LayerNorm     one nonlinear op per element;  GELU likewise
+    residual add  numel adds; the token embedding's 5-term sum 4 adds per element
+    Embedding     a lookup, counted as onehot @ W: AC = d_out per index
+Only valid tokens count: the model's `mask` argument (B, S) is captured by a pre-hook on the
+root module on every call (or set with `counts.set_mask`); a sequence of k * S tokens (the
+Decision Transformer's interleaved G, s, a) uses the mask repeated k times per step. A leading
+dimension beyond (B, S) is the micro-step dimension.
+Each record also carries its ANN equivalent (`ann`): the same op in one pass with every synaptic
+op a MAC (a LIF becomes one activation per neuron). A module type with no counter in
+`COUNTERS` is listed in `counts.uncounted`, never counted as zero. Hooks keep no tensors; they
+are removed in `finally`, also after an error.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from strl.dt import CausalSelfAttention, DecisionTransformer, GPT2Block
+from strl.lif import LIF
+from strl.model import STRL, AttentionCore, ResidualAdd, SpikingMLP, SpikingSelfAttention, STRLBlock, TokenEmbedding
+
+__all__ = ["LayerCounts", "OpCounts", "CountingError", "count_ops", "COUNTERS", "ROOT_NAME", "NONLINEAR_OPS", "ANN_FIELDS"]
+
+ROOT_NAME = "model"  # the dotted path reported for the root module's own ops
+NONLINEAR_OPS = ("softmax", "scale", "layernorm", "gelu", "mean", "dropout")
+STEP_FIELDS = ("ac", "mac", "spikes", "neuron_updates")
+ANN_FIELDS = ("mac", "mac_attention", "add", "nonlinear")  # the op as a dense ANN would run it, one pass
+
+
+class CountingError(RuntimeError):
+    """A tensor whose token dimensions do not match the current mask."""
+
+
+@dataclass
+class LayerCounts:
+    """Exact counts of one module (dotted path), summed over calls. `neurons` is per pass."""
+
+    name: str
+    kind: str
+    calls: int = 0
+    neurons: int = 0
+    neuron_updates: int = 0
+    neuron_updates_active: int = 0
+    spikes: int = 0
+    resets: int = 0
+    inputs: int = 0  # valid input elements seen by a synaptic layer (all passes)
+    inputs_nnz: int = 0
+    dense: int = 0  # synaptic ops if every input were non-zero
+    ac: int = 0
+    mac: int = 0
+    mac_nnz: int = 0
+    adds: int = 0
+    nonlinear: dict[str, int] = field(default_factory=dict)
+    ann: dict[str, int] = field(default_factory=lambda: dict.fromkeys(ANN_FIELDS, 0))
+    per_step: dict[str, list[int]] = field(default_factory=dict)
+
+    def step(self, name: str, values: list[int]) -> None:
+        """Add per-micro-step values of a STEP_FIELDS quantity (and its total)."""
+        setattr(self, name, getattr(self, name) + sum(values))
+        cur = self.per_step.get(name)
+        if cur is None or len(cur) != len(values):
+            if cur is not None and len(cur) not in (0, len(values)):
+                raise CountingError(f"{self.name}: calls with {len(cur)} and {len(values)} micro-steps")
+            self.per_step[name] = list(values)
+        else:
+            self.per_step[name] = [a + b for a, b in zip(cur, values)]
+
+    def add_nonlinear(self, op: str, n: int) -> None:
+        self.nonlinear[op] = self.nonlinear.get(op, 0) + n
+
+    @property
+    def nonlinear_total(self) -> int:
+        return sum(self.nonlinear.values())
+
+    @property
+    def firing_rate(self) -> float | None:
+        return self.spikes / self.neuron_updates if self.neuron_updates else None
+
+    def to_dict(self) -> dict[str, Any]:
+        rate = self.firing_rate
+        return {
+            "name": self.name, "kind": self.kind, "calls": self.calls, "neurons": self.neurons,
+            "spikes": self.spikes, "firing_rate": rate, "sparsity": None if rate is None else 1.0 - rate,
+            "neuron_updates": self.neuron_updates, "neuron_updates_active": self.neuron_updates_active,
+            "resets": self.resets, "inputs": self.inputs, "inputs_nnz": self.inputs_nnz,
+            "input_sparsity": 1.0 - self.inputs_nnz / self.inputs if self.inputs else None,
+            "dense": self.dense, "ac": self.ac, "mac": self.mac, "mac_nnz": self.mac_nnz, "adds": self.adds,
+            "nonlinear": self.nonlinear_total, "nonlinear_by_op": dict(self.nonlinear), "ann": dict(self.ann),
+            "per_step": {k: list(v) for k, v in self.per_step.items()},
+        }
+
+
+@dataclass
+class OpCounts:
+    """What `count_ops` yields: layers in first-call order, uncounted modules, valid tokens."""
+
+    layers: dict[str, LayerCounts] = field(default_factory=dict)
+    uncounted: dict[str, dict[str, Any]] = field(default_factory=dict)
+    tokens: int = 0  # valid (unpadded) decisions seen by the root module
+    trajectories: int = 0  # sequences with at least one valid token
+    forward_calls: int = 0
+    time_first: bool = False  # without a mask: is dim 0 of every tensor the micro-step?
+    _mask: Tensor | None = None
+    _mask_cache: dict[int, tuple[Tensor, int]] = field(default_factory=dict)
+
+    @property
+    def mask(self) -> Tensor | None:
+        """The (B, S) validity mask of the current call (None: every token is valid)."""
+        return self._mask
+
+    def set_mask(self, mask: Tensor | None) -> None:
+        self._mask = None if mask is None else mask.detach().to(torch.bool)
+        self._mask_cache = {}
+
+    def layer(self, name: str, kind: str) -> LayerCounts:
+        rec = self.layers.get(name)
+        if rec is None:
+            rec = self.layers[name] = LayerCounts(name, kind)
+        return rec
+
+    # --- token validity -------------------------------------------------------------------
+    def valid(self, token_shape: torch.Size) -> tuple[Tensor | None, bool, int]:
+        """(mask broadcastable to token_shape or None, whether dim 0 is the micro-step, valid tokens per step)."""
+        m = self._mask
+        if m is None:
+            time = self.time_first and len(token_shape) >= 2
+            per_step = 1
+            for n in token_shape[1:] if time else token_shape:
+                per_step *= int(n)
+            return None, time, per_step
+        b, s = m.shape
+        if len(token_shape) in (2, 3) and token_shape[-2] == b and token_shape[-1] % s == 0 and token_shape[-1] > 0:
+            k = token_shape[-1] // s
+            if k not in self._mask_cache:
+                mk = m if k == 1 else m.repeat_interleave(k, dim=1)
+                self._mask_cache[k] = (mk, int(mk.sum()))
+            mk, n = self._mask_cache[k]
+            return mk, len(token_shape) == 3, n
+        raise CountingError(f"token dimensions {tuple(token_shape)} do not match the mask {tuple(m.shape)}")
+
+    def per_step(self, per_token: Tensor, mask: Tensor | None, time: bool) -> list[int]:
+        """Sum a per-token quantity over valid tokens, one value per micro-step."""
+        if mask is not None:
+            per_token = per_token * mask
+        if time:
+            return per_token.reshape(per_token.shape[0], -1).sum(1).tolist()
+        return [int(per_token.sum())]
+
+    def any_valid(self, per_token: Tensor, mask: Tensor | None) -> bool:
+        if mask is not None:
+            per_token = per_token & mask
+        return bool(per_token.any())
+
+    def totals(self) -> dict[str, Any]:
+        """Sums over layers of every count, plus firing rate and activation sparsity of the LIF layers."""
+        keys = ("neurons", "neuron_updates", "neuron_updates_active", "spikes", "resets", "dense", "ac", "mac", "mac_nnz", "adds")
+        out: dict[str, Any] = {k: sum(getattr(r, k) for r in self.layers.values()) for k in keys}
+        by_op: dict[str, int] = {}
+        ann = dict.fromkeys(ANN_FIELDS, 0)
+        for r in self.layers.values():
+            for op, n in r.nonlinear.items():
+                by_op[op] = by_op.get(op, 0) + n
+            for k in ann:
+                ann[k] += r.ann.get(k, 0)
+        out["ac_attention"] = sum(r.ac for r in self.layers.values() if r.kind == "attention")
+        out["mac_attention"] = sum(r.mac for r in self.layers.values() if r.kind == "attention")
+        out["nonlinear"] = sum(by_op.values())
+        out["nonlinear_by_op"] = by_op
+        out["firing_rate"] = out["spikes"] / out["neuron_updates"] if out["neuron_updates"] else None
+        out["activation_sparsity"] = None if out["firing_rate"] is None else 1.0 - out["firing_rate"]
+        out["ann"] = ann
+        return out
+
+
+Counter = Callable[[OpCounts, LayerCounts, nn.Module, tuple, dict, Any], None]
+
+
+# --- counters ---------------------------------------------------------------------------------
+def _linear(c: OpCounts, rec: LayerCounts, module: nn.Linear, args: tuple, kwargs: dict, out: Any) -> None:
+    x = args[0]
+    d_in, d_out = x.shape[-1], module.out_features
+    m, time, n_tok = c.valid(x.shape[:-1])
+    nz = x != 0
+    nnz = c.per_step(nz.sum(-1), m, time)
+    binary = not c.any_valid((nz & (x != 1)).any(-1), m)
+    dense = [n_tok * d_in * d_out] * len(nnz)
+    rec.inputs += n_tok * d_in * len(nnz)
+    rec.inputs_nnz += sum(nnz)
+    rec.dense += sum(dense)
+    if binary:
+        rec.step("ac", [n * d_out for n in nnz])
+        rec.step("mac", [0] * len(nnz))
+    else:
+        rec.step("ac", [0] * len(nnz))
+        rec.step("mac", dense)
+        rec.mac_nnz += sum(n * d_out for n in nnz)
+    rec.ann["mac"] += n_tok * d_in * d_out
+    if module.bias is not None:
+        rec.adds += n_tok * d_out * len(nnz)
+        rec.ann["add"] += n_tok * d_out
+
+
+def _embedding(c: OpCounts, rec: LayerCounts, module: nn.Embedding, args: tuple, kwargs: dict, out: Any) -> None:
+    idx = args[0]
+    m, time, n_tok = c.valid(idx.shape)
+    steps = idx.shape[0] if time else 1
+    ops = [n_tok * module.embedding_dim] * steps  # onehot @ W: nnz = 1 per index
+    rec.dense += sum(ops)
+    rec.inputs += n_tok * module.num_embeddings * steps
+    rec.inputs_nnz += n_tok * steps
+    rec.step("ac", ops)
+    rec.step("mac", [0] * steps)
+    rec.ann["mac"] += n_tok * module.embedding_dim
+
+
+def _lif(c: OpCounts, rec: LayerCounts, module: LIF, args: tuple, kwargs: dict, out: Tensor) -> None:
+    current = args[0]  # (T_s, ..., d)
+    m, time, n_tok = c.valid(current.shape[:-1])
+    if not time:
+        raise CountingError(f"{rec.name}: a LIF input needs a leading micro-step dimension, got {tuple(current.shape)}")
+    d, steps = current.shape[-1], current.shape[0]
+    neurons = n_tok * d
+    rec.neurons += neurons
+    rec.step("neuron_updates", [neurons] * steps)
+    rec.neuron_updates_active += sum(c.per_step((current != 0).sum(-1), m, time))
+    spikes = c.per_step((out != 0).sum(-1), m, time)
+    rec.step("spikes", spikes)
+    rec.resets += sum(spikes)  # hard reset after every spike
+    rec.ann["nonlinear"] += neurons  # the ANN has one activation per neuron
+
+
+def _elementwise(op: str, per_element: int = 1) -> Counter:
+    def count(c: OpCounts, rec: LayerCounts, module: nn.Module, args: tuple, kwargs: dict, out: Any) -> None:
+        x = args[0]
+        m, time, n_tok = c.valid(x.shape[:-1])
+        steps = x.shape[0] if time else 1
+        n = n_tok * x.shape[-1] * per_element
+        if op == "add":
+            rec.adds += n * steps
+            rec.ann["add"] += n
+        else:
+            rec.add_nonlinear(op, n * steps)
+            rec.ann["nonlinear"] += n
+
+    return count
+
+
+def _dropout(c: OpCounts, rec: LayerCounts, module: nn.Dropout, args: tuple, kwargs: dict, out: Any) -> None:
+    if module.training and module.p > 0:  # identity in eval mode: no op
+        _elementwise("dropout")(c, rec, module, args, kwargs, out)
+
+
+def attention_counts(c: OpCounts, rec: LayerCounts, q: Tensor, k: Tensor, v: Tensor, allowed: Tensor, n_heads: int) -> None:
+    """Q K^T, scale, softmax and softmax(.) V over the allowed pairs of valid queries; q, k, v (..., B, S, d)."""
+    m, time, _ = c.valid(q.shape[:-1])
+    see = allowed[:, 0] if m is None else allowed[:, 0] & m[:, :, None]  # (B, S_q, S_k)
+    steps = q.shape[0] if time else 1
+    d = q.shape[-1]
+    pairs = int(see.sum())  # per head and micro-step
+    heads = [t.ne(0).to(torch.float32).reshape(*t.shape[:-1], n_heads, d // n_heads).transpose(-3, -2) for t in (q, k)]
+    coincide = (heads[0] @ heads[1].transpose(-1, -2)) * see[:, None]  # (..., B, h, S_q, S_k)
+    co = coincide.reshape(steps, -1).sum(1, dtype=torch.float64).round().to(torch.int64).tolist()  # exact: integer terms
+    seen_by = see.sum(1)  # (B, S_k): valid queries that see key j
+    av = c.per_step(v.ne(0).sum(-1) * seen_by, None, time)
+    qk_binary = not any(c.any_valid(((t != 0) & (t != 1)).any(-1), m) for t in (q, k))
+    v_binary = not c.any_valid(((v != 0) & (v != 1)).any(-1), m)
+    dense = [pairs * d] * steps
+    rec.dense += 2 * sum(dense)
+    ac = [0] * steps
+    mac = [0] * steps
+    for binary, nnz in ((qk_binary, co), (v_binary, av)):
+        if binary:
+            ac = [a + n for a, n in zip(ac, nnz)]
+        else:
+            mac = [a + n for a, n in zip(mac, dense)]
+            rec.mac_nnz += sum(nnz)
+    rec.step("ac", ac)
+    rec.step("mac", mac)
+    rec.add_nonlinear("scale", pairs * n_heads * steps)
+    rec.add_nonlinear("softmax", pairs * n_heads * steps)
+    rec.ann["mac"] += 2 * pairs * d
+    rec.ann["mac_attention"] += 2 * pairs * d
+    rec.ann["nonlinear"] += 2 * pairs * n_heads
+
+
+def _attention_core(c: OpCounts, rec: LayerCounts, module: AttentionCore, args: tuple, kwargs: dict, out: Any) -> None:
+    q, k, v, allowed = args
+    attention_counts(c, rec, q, k, v, allowed, module.n_heads)
+
+
+def _dt_attention(c: OpCounts, rec: LayerCounts, module: CausalSelfAttention, args: tuple, kwargs: dict, out: Any) -> None:
+    x, allowed = args
+    # Recompute q, k, v without calling the hooked qkv module (its own hook counts the projection).
+    q, k, v = torch.nn.functional.linear(x, module.qkv.weight, module.qkv.bias).split(x.shape[-1], dim=-1)
+    attention_counts(c, rec, q, k, v, allowed, module.n_heads)
+
+
+def _token_embedding(c: OpCounts, rec: LayerCounts, module: TokenEmbedding, args: tuple, kwargs: dict, out: Tensor) -> None:
+    _elementwise("add", per_element=4)(c, rec, module, (out,), kwargs, out)  # 5 terms summed: 4 adds
+
+
+def _gpt2_block(c: OpCounts, rec: LayerCounts, module: GPT2Block, args: tuple, kwargs: dict, out: Tensor) -> None:
+    _elementwise("add", per_element=2)(c, rec, module, (out,), kwargs, out)  # two residual adds
+
+
+def _strl_root(c: OpCounts, rec: LayerCounts, module: STRL, args: tuple, kwargs: dict, out: Tensor) -> None:
+    """The mean over the T_s micro-steps before the head: (T_s - 1) adds and one scale per element."""
+    m, _, n_tok = c.valid(out.shape[:-1])
+    n = n_tok * module.cfg.d_model
+    rec.adds += (module.cfg.t_steps - 1) * n
+    rec.add_nonlinear("mean", n)  # the ANN runs one pass and needs no mean
+
+
+def _dt_root(c: OpCounts, rec: LayerCounts, module: DecisionTransformer, args: tuple, kwargs: dict, out: Tensor) -> None:
+    """Each of the 3 tokens of a step gets the timestep embedding added."""
+    m, _, n_tok = c.valid(out.shape[:-1])
+    n = 3 * n_tok * module.cfg.d_model
+    rec.adds += n
+    rec.ann["add"] += n
+
+
+def _no_ops(c: OpCounts, rec: LayerCounts, module: nn.Module, args: tuple, kwargs: dict, out: Any) -> None:
+    """A pure container: its forward only calls children, which count themselves."""
+
+
+COUNTERS: dict[type[nn.Module], tuple[str, Counter]] = {
+    nn.Linear: ("linear", _linear),
+    nn.Embedding: ("embedding", _embedding),
+    LIF: ("lif", _lif),
+    nn.LayerNorm: ("layernorm", _elementwise("layernorm")),
+    nn.GELU: ("gelu", _elementwise("gelu")),
+    nn.Dropout: ("dropout", _dropout),
+    nn.Identity: ("identity", _no_ops),
+    ResidualAdd: ("residual", _elementwise("add")),
+    AttentionCore: ("attention", _attention_core),
+    CausalSelfAttention: ("attention", _dt_attention),
+    TokenEmbedding: ("embedding-sum", _token_embedding),
+    GPT2Block: ("block-residuals", _gpt2_block),
+    STRL: ("mean-over-steps", _strl_root),
+    DecisionTransformer: ("embedding-time-add", _dt_root),
+    SpikingSelfAttention: ("container", _no_ops),
+    SpikingMLP: ("container", _no_ops),
+    STRLBlock: ("container", _no_ops),
+    nn.Sequential: ("container", _no_ops),
+    nn.ModuleList: ("container", _no_ops),
+}
+
+
+def _counter_for(module: nn.Module) -> tuple[str, Counter] | None:
+    entry = COUNTERS.get(type(module))
+    if entry is None:
+        for klass in type(module).__mro__[1:]:
+            if klass in COUNTERS and klass not in (nn.Sequential, nn.ModuleList):
+                return COUNTERS[klass]
+    return entry
+
+
+def _mask_argument(model: nn.Module) -> Callable[[tuple, dict], Tensor | None] | None:
+    try:
+        sig = inspect.signature(model.forward)
+    except (TypeError, ValueError):
+        return None
+    if "mask" not in sig.parameters:
+        return None
+
+    def get(args: tuple, kwargs: dict) -> Tensor | None:
+        return sig.bind_partial(*args, **kwargs).arguments.get("mask")
+
+    return get
+
+
+@contextmanager
+def count_ops(model: nn.Module, time_first: bool = False) -> Iterator[OpCounts]:
+    """Count every op of every forward call of `model` while the block runs.
+
+    The root module's `mask` argument, when its forward has one, sets the valid tokens of each
+    call; otherwise `counts.set_mask(mask)` does (no mask: every token is valid, and with
+    `time_first` dim 0 is the micro-step). Hooks are removed on exit, also after an error.
+    """
+    counts = OpCounts(time_first=time_first)
+    handles = []
+    get_mask = _mask_argument(model)
+
+    def root_pre(module: nn.Module, args: tuple, kwargs: dict) -> None:
+        if get_mask is not None:
+            mask = get_mask(args, kwargs)
+            if mask is not None:
+                counts.set_mask(mask)
+        counts.forward_calls += 1
+        if counts.mask is not None:
+            counts.tokens += int(counts.mask.sum())
+            counts.trajectories += int(counts.mask.any(1).sum())
+
+    def make_hook(path: str, module: nn.Module):
+        entry = _counter_for(module)
+        if entry is None:
+            def uncounted(mod: nn.Module, args: tuple, kwargs: dict, out: Any) -> None:
+                rec = counts.uncounted.setdefault(path, {"name": path, "type": type(mod).__name__, "calls": 0})
+                rec["calls"] += 1
+            return uncounted
+        kind, fn = entry
+
+        def hook(mod: nn.Module, args: tuple, kwargs: dict, out: Any) -> None:
+            with torch.no_grad():
+                rec = counts.layer(path, kind)
+                rec.calls += 1
+                fn(counts, rec, mod, args, kwargs, out)
+
+        return hook
+
+    try:
+        handles.append(model.register_forward_pre_hook(root_pre, with_kwargs=True))
+        for path, module in model.named_modules():
+            handles.append(module.register_forward_hook(make_hook(path or ROOT_NAME, module), with_kwargs=True))
+        yield counts
+    finally:
+        for h in handles:
+            h.remove()
+        counts.set_mask(None)

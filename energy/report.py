@@ -1,0 +1,229 @@
+"""The energy report: counts of a checkpoint over a split, priced per hardware profile, beside
+the ANN baselines (the DT checkpoint when given, and always the same network as a dense ANN).
+
+    joules_per_decision = joules_total / valid tokens ; joules_per_trajectory = joules_total / trajectories
+The dense ANN is the same network with every synaptic op a MAC, one pass instead of T_s, a LIF
+replaced by one activation per neuron; ANN baselines on a neuromorphic profile are priced on its
+host (CMOS) profile, since an ANN's MACs cannot run on the chip.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from energy.costs import CostProfile, op_counts, price
+from energy.hooks import OpCounts, count_ops
+
+__all__ = ["SCHEMA_VERSION", "EnergyReport", "measure", "build_report", "energy_entry", "ann_op_counts", "layer_op_counts"]
+
+SCHEMA_VERSION = 1
+HIDDEN_KINDS = ("container", "identity")  # pure containers: their children count themselves
+
+
+@dataclass(frozen=True)
+class EnergyReport:
+    """Everything `strl-energy report` prints; JSON round-trips through to_dict/from_dict."""
+
+    checkpoint: str
+    kind: str
+    model: dict[str, Any]
+    split: str
+    tokens: int
+    trajectories: int
+    t_steps: int
+    layers: list[dict[str, Any]]
+    totals: dict[str, Any]
+    per_decision: dict[str, float]
+    per_trajectory: dict[str, float]
+    energy: dict[str, dict[str, Any]]
+    ann_baseline: dict[str, Any]
+    uncounted: list[dict[str, Any]]
+    profiles: dict[str, dict[str, Any]]
+    notes: list[str] = field(default_factory=list)
+    schema_version: int = SCHEMA_VERSION
+
+    def __post_init__(self) -> None:
+        if self.schema_version != SCHEMA_VERSION:
+            raise ValueError(f"energy report schema_version {self.schema_version!r} is not {SCHEMA_VERSION}")
+        if self.tokens < 0 or self.trajectories < 0:
+            raise ValueError("tokens and trajectories must be >= 0")
+        if self.kind not in ("strl", "dt"):
+            raise ValueError(f"kind must be 'strl' or 'dt', got {self.kind!r}")
+        missing = set(self.energy) - set(self.profiles)
+        if missing:
+            raise ValueError(f"energy priced on profiles {sorted(missing)} that the report does not define")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        return {"schema_version": d.pop("schema_version"), **d}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "EnergyReport":
+        names = {f.name for f in fields(cls)}
+        unknown, missing = set(d) - names, {f.name for f in fields(cls) if f.name not in ("notes",)} - set(d)
+        if unknown or missing:
+            raise ValueError(f"not an energy report (unknown keys {sorted(unknown)}, missing {sorted(missing)})")
+        return cls(**d)
+
+
+def _trim(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    s = max(int(batch["mask"].sum(1).max()), 1)
+    return {k: v[:, :s] for k, v in batch.items()}
+
+
+@torch.no_grad()
+def measure(model: nn.Module, traj, norm, n_actions: int, batch_size: int = 64, progress: bool = False) -> OpCounts:
+    """Run the model over the trajectories (strl.data.Trajectories) with count_ops; return the counts."""
+    from strl.data import to_batch
+
+    model.eval()
+    starts = range(0, len(traj), batch_size)
+    if progress:
+        from tqdm import tqdm
+
+        starts = tqdm(starts, desc="counting", unit="batch", disable=None)
+    with count_ops(model) as counts:
+        for start in starts:
+            b = _trim(to_batch(traj.subset(np.arange(start, min(start + batch_size, len(traj)))), norm, n_actions))
+            model(b["states"], b["prev_actions"], b["rtg"], b["timesteps"], b["mask"])
+    return counts
+
+
+def layer_op_counts(layer: dict[str, Any]) -> dict[str, int]:
+    """OP_KINDS counts of one layer entry of the report."""
+    att = layer["kind"] == "attention"
+    return op_counts({**layer, "ac_attention": layer["ac"] if att else 0, "mac_attention": layer["mac"] if att else 0})
+
+
+def ann_op_counts(ann: dict[str, int]) -> dict[str, int]:
+    """OP_KINDS counts of a dense ANN: MACs (weights read by the non-attention ones), adds, nonlinear."""
+    return {"mac": ann["mac"], "add": ann["add"], "nonlinear": ann["nonlinear"], "weight_read": ann["mac"] - ann["mac_attention"]}
+
+
+def energy_entry(counts: dict[str, int], profile: CostProfile, profiles: dict[str, CostProfile], tokens: int, trajectories: int) -> dict[str, Any]:
+    priced = price(counts, profile, profiles)
+    return {
+        "profile": profile.name,
+        "joules_total": priced["joules_total"],
+        "joules_per_decision": priced["joules_total"] / tokens if tokens else None,
+        "joules_per_trajectory": priced["joules_total"] / trajectories if trajectories else None,
+        "joules_chip": priced["joules_chip"],
+        "joules_host": priced["joules_host"],
+        "breakdown": priced["breakdown"],
+    }
+
+
+def _ann_profile(profile: CostProfile, profiles: dict[str, CostProfile]) -> CostProfile:
+    return profiles[profile.host] if profile.kind == "neuromorphic" and profile.host else profile
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return a / b if a is not None and b else None
+
+
+def _model_summary(cfg) -> dict[str, Any]:
+    keys = ("kind", "d_model", "n_layers", "n_heads", "d_hidden", "t_steps", "attention", "alpha", "theta")
+    return {k: getattr(cfg, k) for k in keys}
+
+
+def _counted(path: Path, ckpt, traj, batch_size: int, progress: bool) -> tuple[OpCounts, dict[str, Any]]:
+    counts = measure(ckpt.build_model(), traj, ckpt.normalization, ckpt.model_config.n_actions, batch_size, progress)
+    return counts, counts.totals()
+
+
+def _per(totals: dict[str, Any], n: int) -> dict[str, float]:
+    keys = ("ac", "mac", "mac_nnz", "adds", "nonlinear", "neuron_updates", "spikes", "dense")
+    return {k: totals[k] / n for k in keys} if n else {}
+
+
+def build_report(checkpoint: Path, split: str, profiles: dict[str, CostProfile], chosen: list[CostProfile],
+                 baseline: Path | None = None, max_trajectories: int | None = None, batch_size: int = 64,
+                 cache_dir: Path | None = None, progress: bool = False) -> EnergyReport:
+    """Count the checkpoint (and the baseline) over the split and price on the chosen profiles."""
+    from strl.checkpoint import load_checkpoint
+
+    ckpt = load_checkpoint(checkpoint)
+    base = load_checkpoint(baseline) if baseline is not None else None
+    traj = _split(ckpt, split, max_trajectories, cache_dir)
+    counts, totals = _counted(checkpoint, ckpt, traj, batch_size, progress)
+    tokens, n_traj = counts.tokens, counts.trajectories
+    layers = [r.to_dict() for r in counts.layers.values() if r.kind not in HIDDEN_KINDS]
+    for layer in layers:
+        ops = layer_op_counts(layer)
+        layer["energy_joules"] = {p.name: price(ops, p, profiles)["joules_total"] for p in chosen}
+    energy = {p.name: energy_entry(op_counts(totals), p, profiles, tokens, n_traj) for p in chosen}
+    used = {p.name: p for p in chosen}
+    for p in chosen:
+        if p.host:
+            used[p.host] = profiles[p.host]
+    ann = {"dense_same_network": _ann_side(totals["ann"], chosen, profiles, tokens, n_traj, energy), "checkpoint": None}
+    ann["dense_same_network"]["description"] = (
+        f"the same {ckpt.kind.upper()} network as a dense ANN: every synaptic op a MAC, one pass instead of T_s = "
+        f"{ckpt.model_config.t_steps if ckpt.kind == 'strl' else 1}, each LIF an activation")
+    if base is not None:
+        btraj = _split(base, split, max_trajectories, cache_dir)
+        bcounts, btotals = _counted(baseline, base, btraj, batch_size, progress)
+        side = _ann_side(btotals["ann"], chosen, profiles, bcounts.tokens, bcounts.trajectories, energy)
+        side.update(checkpoint=str(baseline), kind=base.kind, tokens=bcounts.tokens, trajectories=bcounts.trajectories,
+                    totals={k: v for k, v in btotals.items() if k != "ann"},
+                    uncounted=list(bcounts.uncounted.values()), same_trajectories=bcounts.tokens == tokens,
+                    description=f"the {base.kind.upper()} checkpoint, priced as an ANN (every synaptic op a MAC)")
+        ann["checkpoint"] = side
+    return EnergyReport(
+        checkpoint=str(checkpoint), kind=ckpt.kind, model=_model_summary(ckpt.model_config), split=split,
+        tokens=tokens, trajectories=n_traj, t_steps=ckpt.model_config.t_steps if ckpt.kind == "strl" else 1,
+        layers=layers, totals={k: v for k, v in totals.items() if k != "ann"} | {"ann_dense": totals["ann"]},
+        per_decision=_per(totals, tokens), per_trajectory=_per(totals, n_traj), energy=energy, ann_baseline=ann,
+        uncounted=list(counts.uncounted.values()), profiles={n: p.to_dict() for n, p in used.items()},
+        notes=_notes(ckpt, layers, energy, ann),
+    )
+
+
+def _ann_side(ann: dict[str, int], chosen: list[CostProfile], profiles: dict[str, CostProfile], tokens: int,
+              n_traj: int, snn_energy: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    counts = ann_op_counts(ann)
+    energy = {}
+    for p in chosen:
+        on = _ann_profile(p, profiles)
+        entry = energy_entry(counts, on, profiles, tokens, n_traj)
+        entry["priced_on"] = on.name
+        entry["model_over_ann"] = _ratio(snn_energy[p.name]["joules_per_decision"], entry["joules_per_decision"])
+        energy[p.name] = entry
+    return {"counts": dict(ann), "energy": energy}
+
+
+def _split(ckpt, split: str, max_trajectories: int | None, cache_dir: Path | None):
+    from strl.data import load_or_build
+
+    cached = (ckpt.dataset or {}).get("cache_file")
+    if cache_dir is None and cached and Path(cached).is_file():
+        cache_dir = Path(cached).parent
+    ds, _ = load_or_build(ckpt.data_config, cache_dir)
+    traj = ds.split(split)
+    if max_trajectories is not None:
+        if max_trajectories < 1:
+            raise ValueError(f"--max-trajectories must be >= 1, got {max_trajectories}")
+        traj = traj.subset(np.arange(min(max_trajectories, len(traj))))
+    return traj
+
+
+def _notes(ckpt, layers: list[dict[str, Any]], energy: dict[str, Any], ann: dict[str, Any]) -> list[str]:
+    notes = []
+    mac_layers = [la["name"] for la in layers if la["kind"] == "linear" and la["mac"] > 0]
+    if ckpt.kind == "strl" and mac_layers:
+        notes.append(f"{len(mac_layers)} Linear layers of the spiking model see real-valued inputs and run as MACs "
+                     f"(embeddings, post-LayerNorm Z, softmax(QK^T)V, block inputs Z + Y): {', '.join(mac_layers)}")
+    for name, side in (("dense ANN", ann["dense_same_network"]), ("baseline", ann["checkpoint"])):
+        if not side:
+            continue
+        for prof, e in side["energy"].items():
+            r = e["model_over_ann"]
+            if r is not None and r > 1:
+                notes.append(f"on {prof} this model costs {r:.2f}x the {name} per decision")
+    return notes
