@@ -28,6 +28,7 @@ class Target:
     help: str
     run: Callable[[Any, argparse.Namespace], dict[str, Any]]
     kinds: tuple[str, ...] = ("strl",)
+    table: Callable[[dict[str, Any]], str] | None = None  # its own --format table rendering, if any
 
 
 def _need_output(args: argparse.Namespace) -> Path:
@@ -42,7 +43,23 @@ def _nir(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
     return export_nir(ckpt, _need_output(args), force=args.force, segments=args.segments, quantized=args.quantized)
 
 
+def _fixed_point(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
+    from export.fixed_model import export_fixed_point
+
+    return export_fixed_point(ckpt, _need_output(args), force=args.force, verify=args.verify, split=args.split,
+                              limit=args.limit, batch_size=args.batch_size, cache_dir=args.cache_dir)
+
+
+def _fixed_point_table(summary: dict[str, Any]) -> str:
+    from export.fixed_model import render_table
+
+    return render_table(summary)
+
+
 TARGETS: dict[str, Target] = {
+    "fixed-point": Target("Loihi integers of every spiking layer (-o is a folder: fixed_point.npz + .json); --verify: "
+                          "fixed point vs float on --split (spike, action agreement, accuracy)", _fixed_point,
+                          table=_fixed_point_table),
     "nir": Target("NIR graph of the whole model, host ops as named Output/Input boundaries (+ JSON sidecar; "
                   "--segments: each NIR segment too; --quantized: fixed-point integers)", _nir),
 }
@@ -64,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     for action in p._actions:
         if action.dest == "output":
-            action.help = "the file to write (nir, onnx: one file; netx: a folder)"
+            action.help = "the file to write (nir, onnx: one file; netx, fixed-point: a folder)"
     p.add_argument("checkpoint", type=Path, help="checkpoint file (best.pt of a strl-train run)")
     p.add_argument("--to", required=True, choices=list(TARGETS), help="export target")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
@@ -72,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quantized", action="store_true", help="nir: write the fixed-point integer parameters instead of floats")
     p.add_argument("--verify", action="store_true", help="check the written file against the model on the test split")
     p.add_argument("--cache-dir", type=Path, default=None, help="dataset cache folder for --verify")
+    p.add_argument("--split", default="test", choices=["train", "val", "test"], help="fixed-point: split used by --verify")
+    p.add_argument("--limit", type=int, default=None, help="fixed-point: verify on at most this many trajectories")
+    p.add_argument("--batch-size", type=int, default=64, help="fixed-point: trajectories per --verify batch")
     return p
 
 
@@ -95,7 +115,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise UserError(f"cannot write {args.output}: {exc.strerror or str(exc).splitlines()[0]}") from None
         summary = {"target": args.to, "checkpoint": str(args.checkpoint), **summary,
                    "seconds": round(time.perf_counter() - t0, 3)}
-        emit(_render(summary, args.format), None)  # -o names the exported file; the summary goes to stdout
+        text = target.table(summary) if (target.table and args.format == "table") else _render(summary, args.format)
+        emit(text, None)  # -o names the exported file; the summary goes to stdout
         return 0
 
     return run_main("strl-export", body)

@@ -34,7 +34,8 @@ transcription of the same equations, kept beside it and compared bit for bit in 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import functools
+from dataclasses import dataclass
 from enum import IntEnum
 from typing import Sequence
 
@@ -161,8 +162,6 @@ class LayerParams:
     bias_mant: np.ndarray | int = 0
     bias_exp: np.ndarray | int = 0
     graded: bool = False
-    _w_t: dict = field(init=False, repr=False)  # transposed weights as exact float32 / float64
-    _row_abs_max: int = field(init=False, repr=False)  # max over neurons of sum |w|
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -202,12 +201,19 @@ class LayerParams:
         set_(self, "bias_mant", bm)
         set_(self, "bias_exp", be)
         set_(self, "graded", bool(self.graded))
-        w_t = {}
-        for dtype in (np.float32, np.float64):  # exact: |w| <= 256
-            w_t[dtype] = np.ascontiguousarray(w.T.astype(dtype))
-            w_t[dtype].flags.writeable = False
-        set_(self, "_w_t", w_t)
-        set_(self, "_row_abs_max", int(np.abs(w).sum(axis=1).max()))
+
+    @functools.cached_property
+    def _row_abs_max(self) -> int:
+        """max over neurons of sum |w| (bounds every partial sum of W x)."""
+        return int(np.abs(self.weights).sum(axis=1).max())
+
+    def _w_t(self, dtype: type) -> np.ndarray:
+        """Transposed weights as exact floats (|w| <= 256), built once per dtype on first use."""
+        cache = self.__dict__.setdefault("_w_t_cache", {})
+        if dtype not in cache:
+            cache[dtype] = np.ascontiguousarray(self.weights.T.astype(dtype))
+            cache[dtype].flags.writeable = False
+        return cache[dtype]
 
     @classmethod
     def from_lava(cls, weights: np.ndarray, **kwargs: object) -> "LayerParams":
@@ -293,7 +299,7 @@ def dense_current(layer: LayerParams, x: np.ndarray) -> np.ndarray:
     if bound >= 1 << 53:
         raise FixedPointOverflowError(f"W x may reach {bound}, beyond exact integer accumulation (2^53)")
     dtype = np.float32 if bound < 1 << 24 else np.float64
-    acc = x.astype(dtype) @ layer._w_t[dtype]
+    acc = x.astype(dtype) @ layer._w_t(dtype)
     return _shift(acc.astype(np.int64), layer.weight_exp)
 
 

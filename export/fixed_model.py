@@ -1,0 +1,203 @@
+"""The whole STRL with every LIF and every spike-fed Linear in fixed point, host ops in float.
+
+`FixedPointSTRL(model, quantized)` runs the forward pass of `strl.model.STRL` step for step,
+replacing each spiking layer by its Loihi integers from `export.quantize`:
+    dense layers    spikes (0/1) -> Dense (8-bit mantissas, 2^weight_exp) -> LIF, all integers
+    graded layers   float current from the host -> a = round(I vth / theta) -> LIF, integers
+and keeping in float what Loihi cannot run: the token embeddings, Linears fed by real values
+(q/k/v_proj after block 0, o_proj, fc1), softmax attention, LayerNorm, residual sums, the mean
+over micro-steps and the head. LIFs run with `delay=False` (the T_s micro-steps stay aligned;
+on Lava each Dense adds one step of latency, which shifts spike trains but does not change them).
+`compare(...)` runs the float model and the fixed-point one on the same batches and returns the
+per-layer spike agreement, the action agreement and both accuracies over valid tokens.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Iterator
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from export.fixed_point import A_IN_LIMIT, FixedPointOverflowError, dense_current, lif_steps
+from export.quantize import QuantizedSTRL, QuantLayer
+from strl.lif import LIF
+from strl.model import attention_mask
+
+__all__ = ["FixedPointSTRL", "AgreementReport", "compare", "export_fixed_point", "render_table", "verify_batches"]
+
+
+class FixedPointSTRL:
+    """A quantised STRL; call it like the float model. `spikes` keeps the last call's spikes."""
+
+    def __init__(self, model: nn.Module, quantized: QuantizedSTRL) -> None:
+        self.model = model.eval()
+        self.q = quantized
+        self.spikes: dict[str, Tensor] = {}
+        self.clipped: dict[str, int] = {}  # graded inputs clipped to |a| <= 2^17, per layer
+
+    def _lif(self, q: QuantLayer, x: Tensor, linear: nn.Module) -> Tensor:
+        """Spikes (T, B, S, n) of one fixed-point layer fed by x (T, B, S, n_in)."""
+        t, b, s = x.shape[:3]
+        if q.kind == "dense":  # x holds spikes: the Linear runs on chip as a Lava Dense
+            a = dense_current(q.params, x.reshape(t, b * s, -1).to(torch.int64).numpy())
+            if a.size and np.abs(a).max() > A_IN_LIMIT:
+                raise FixedPointOverflowError(f"{q.lif}: synaptic input exceeds 2^17 (weights too large for vth)")
+        else:  # the host computes the current and sends it as graded spikes
+            current = linear(x).reshape(t, b * s, -1).double().numpy()
+            a = np.rint(current * q.current_scale)
+            self.clipped[q.lif] = self.clipped.get(q.lif, 0) + int((np.abs(a) > A_IN_LIMIT).sum())
+            a = np.clip(a, -A_IN_LIMIT, A_IN_LIMIT).astype(np.int64)
+        _, _, spikes = lif_steps(q.params, a, record=False)
+        out = torch.from_numpy(spikes).to(torch.float32).reshape(t, b, s, -1)
+        self.spikes[q.lif] = out
+        return out
+
+    def _block(self, i: int, block: nn.Module, x: Tensor, allowed: Tensor) -> Tensor:
+        p, attn, mlp = f"blocks.{i}", block.attn, block.mlp
+        q = self._lif(self.q.layer(f"{p}.attn.q_lif"), x, attn.q_proj)
+        k = self._lif(self.q.layer(f"{p}.attn.k_lif"), x, attn.k_proj)
+        v = self._lif(self.q.layer(f"{p}.attn.v_lif"), x, attn.v_proj)
+        a = attn.core(q, k, v, allowed)  # host: softmax attention
+        o = self._lif(self.q.layer(f"{p}.attn.o_lif"), a, attn.o_proj)
+        z = block.norm(block.res1(x, o))  # host: residual, LayerNorm
+        h = self._lif(self.q.layer(f"{p}.mlp.lif1"), z, mlp.fc1)
+        y = self._lif(self.q.layer(f"{p}.mlp.lif2"), h, mlp.fc2)
+        return block.res2(z, y)
+
+    @torch.no_grad()
+    def __call__(self, states: Tensor, prev_actions: Tensor, rtg: Tensor, timesteps: Tensor, mask: Tensor) -> Tensor:
+        m, cfg = self.model, self.model.cfg
+        self.spikes, self.clipped = {}, {}
+        e = m.embed(states, prev_actions, rtg, timesteps)  # (B, S, d), host
+        rep = e.unsqueeze(0).expand(cfg.t_steps, *e.shape)  # (T_s, B, S, d)
+        x = self._lif(self.q.layer("encode"), rep, nn.Identity())
+        allowed = attention_mask(mask, cfg.attention == "causal")
+        for i, block in enumerate(m.blocks):
+            x = self._block(i, block, x, allowed)
+        return m.head(x.mean(0))  # (B, S, |A|), host
+
+
+@dataclass
+class AgreementReport:
+    """Fixed point against float over valid tokens: spikes per layer, actions, accuracy."""
+
+    layers: dict[str, dict[str, float]] = field(default_factory=dict)  # lif -> agreement, rates
+    tokens: int = 0
+    action_agreement: float = 0.0
+    float_accuracy: float = 0.0
+    fixed_accuracy: float = 0.0
+    graded_clipped: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"schema_version": 1, "tokens": self.tokens, "action_agreement": self.action_agreement,
+                "float_accuracy": self.float_accuracy, "fixed_accuracy": self.fixed_accuracy,
+                "graded_clipped": self.graded_clipped, "layers": self.layers}
+
+    @property
+    def min_spike_agreement(self) -> float:
+        return min(row["spike_agreement"] for row in self.layers.values())
+
+
+@torch.no_grad()
+def compare(model: nn.Module, quantized: QuantizedSTRL, batches: Iterable[dict[str, Tensor]]) -> AgreementReport:
+    """Run float and fixed-point models on the batches (dicts as `strl.data.to_batch` makes)."""
+    fixed = FixedPointSTRL(model, quantized)
+    float_spikes: dict[str, Tensor] = {}
+    hooks = [mod.register_forward_hook(lambda _m, _i, out, name=name: float_spikes.__setitem__(name, out))
+             for name, mod in model.named_modules() if isinstance(mod, LIF)]
+    equal: dict[str, float] = {}
+    count: dict[str, float] = {}
+    rate_f: dict[str, float] = {}
+    rate_q: dict[str, float] = {}
+    same = correct_f = correct_q = tokens = clipped = 0
+    try:
+        for b in batches:
+            args = (b["states"], b["prev_actions"], b["rtg"], b["timesteps"], b["mask"])
+            logits_f = model(*args)
+            logits_q = fixed(*args)
+            valid = b["mask"]  # (B, S)
+            for name, sq in fixed.spikes.items():
+                sf = float_spikes[name]
+                sel = valid[None, :, :, None].expand_as(sf)
+                equal[name] = equal.get(name, 0.0) + float((sf == sq)[sel].sum())
+                count[name] = count.get(name, 0.0) + float(sel.sum())
+                rate_f[name] = rate_f.get(name, 0.0) + float(sf[sel].sum())
+                rate_q[name] = rate_q.get(name, 0.0) + float(sq[sel].sum())
+            pf, pq, act = logits_f.argmax(-1), logits_q.argmax(-1), b["actions"]
+            same += int((pf == pq)[valid].sum())
+            correct_f += int((pf == act)[valid].sum())
+            correct_q += int((pq == act)[valid].sum())
+            tokens += int(valid.sum())
+            clipped += sum(fixed.clipped.values())
+    finally:
+        for h in hooks:
+            h.remove()
+    n = max(tokens, 1)
+    layers = {name: {"spike_agreement": equal[name] / count[name], "float_rate": rate_f[name] / count[name],
+                     "fixed_rate": rate_q[name] / count[name]} for name in equal}
+    return AgreementReport(layers, tokens, same / n, correct_f / n, correct_q / n, clipped)
+
+
+def verify_batches(ckpt: Any, split: str = "test", limit: int | None = None, batch_size: int = 64,
+                   cache_dir: Path | None = None) -> Iterator[dict[str, Tensor]]:
+    """Batches of a split of the checkpoint's dataset (trailing all-padding positions dropped)."""
+    from strl.data import load_or_build, to_batch
+
+    ds, _ = load_or_build(ckpt.data_config, cache_dir)
+    traj = ds.split(split)
+    n = len(traj) if limit is None else min(limit, len(traj))
+    for start in range(0, n, batch_size):
+        b = to_batch(traj.subset(np.arange(start, min(start + batch_size, n))), ckpt.normalization,
+                     ckpt.model_config.n_actions)
+        s = int(b["mask"].sum(1).max())
+        yield {k: v[:, :s] for k, v in b.items()}
+
+
+def export_fixed_point(ckpt: Any, out_dir: Path, *, force: bool = False, verify: bool = False, split: str = "test",
+                       limit: int | None = None, batch_size: int = 64, cache_dir: Path | None = None) -> dict[str, Any]:
+    """Quantise an STRL checkpoint, write out_dir/fixed_point.{npz,json}; with verify also run
+    fixed point against float on `split` and write out_dir/verify.json. Returns the summary."""
+    from export.output import atomic_output, check_targets
+    from export.quantize import quantize_model
+
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"{out_dir}: exists and is not a folder (--to fixed-point writes a folder)")
+    if limit is not None and limit < 1 or batch_size < 1:
+        raise ValueError("--limit and --batch-size must be >= 1")
+    check_targets([out_dir / "fixed_point.npz", out_dir / "fixed_point.json"] + ([out_dir / "verify.json"] if verify else []), force)
+    model = ckpt.build_model()
+    quantized = quantize_model(model)
+    files = quantized.save(out_dir, force=force)
+    summary: dict[str, Any] = {"folder": str(out_dir), "files": [str(f) for f in files], "layers": quantized.report_rows()}
+    if verify:
+        report = compare(model, quantized, verify_batches(ckpt, split, limit, batch_size, cache_dir))
+        summary["verify"] = {"split": split, **report.to_dict()}
+        with atomic_output(out_dir / "verify.json", force) as tmp:
+            tmp.write_text(json.dumps(summary["verify"], indent=2) + "\n")
+        summary["files"].append(str(out_dir / "verify.json"))
+    return summary
+
+
+def render_table(summary: dict[str, Any]) -> str:
+    """The per-layer quantisation and (with --verify) agreement table of `export_fixed_point`."""
+    verify = summary.get("verify", {}).get("layers", {})
+    head = f"{'layer':22} {'kind':6} {'vth':>6} {'w_exp':>5} {'w rel err':>9} {'spike agr':>9} {'rate f':>7} {'rate q':>7}"
+    lines = [head, "-" * len(head)]
+    for row in summary["layers"]:
+        v = verify.get(row["layer"], {})
+        err = f"{row['weight_rel_rms_error']:.2e}" if "weight_rel_rms_error" in row else "-"
+        cells = [f"{v[k]:.5f}" if k == "spike_agreement" else f"{v[k]:.4f}" for k in ("spike_agreement", "float_rate", "fixed_rate")] if v else ["-"] * 3
+        lines.append(f"{row['layer']:22} {row['kind']:6} {row['vth']:>6} {row['weight_exp']:>5} {err:>9} "
+                     f"{cells[0]:>9} {cells[1]:>7} {cells[2]:>7}")
+    if "verify" in summary:
+        r = summary["verify"]
+        lines += ["", f"{r['split']} split, {r['tokens']} tokens: action agreement {r['action_agreement']:.4f}; accuracy "
+                      f"float {r['float_accuracy']:.4f}, fixed point {r['fixed_accuracy']:.4f}; graded inputs clipped {r['graded_clipped']}"]
+    lines += ["", "wrote " + ", ".join(summary["files"])]
+    return "\n".join(lines)

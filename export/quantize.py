@@ -1,0 +1,278 @@
+"""Quantise the spiking layers of a trained STRL into Loihi integers (DESIGN.md section 7).
+
+Every `strl.lif.LIF` of the model becomes one Lava-style LIF population (`LayerParams`):
+    du = 4095                 no current memory: u is this step's synaptic input (our LIF has none)
+    dv = round(4096 (1 - alpha)), at most 4095 (alpha = 0.5 gives 2048, exact)
+    vth                       threshold mantissa: a spike when v > vth << 6 stands for U > theta
+so one float unit of current is `scale = vth / theta` units of the synaptic input a (and
+64 vth / theta units of v). Two kinds of layer, by what feeds them:
+  * "dense": a Linear fed by spikes (block 0's q/k/v_proj, every mlp.fc2) runs on chip as a
+    Lava Dense. Its weights become 8-bit mixed-sign mantissas (even integers in [-256, 254],
+    Lava's mixed mode at 8 bits) times 2^weight_exp: with m = max|W| we take, over
+    weight_exp in -8..7, vth = floor(254 * 2^weight_exp * theta / m) nearest 4096 (in log2)
+    within [1, 2^17 - 1]; then one mantissa unit is 2^weight_exp theta / vth, max|W| maps to at
+    most 254 and W is rounded to the nearest even mantissa. A Linear bias b becomes the LIF's
+    bias: b * 64 vth / theta = bias_mant << bias_exp with the smallest bias_exp in 0..7 whose
+    13-bit mantissa holds it (else clipped, and counted).
+  * "graded": a LIF fed by a host op (embeddings, attention output, LayerNorm output, residual
+    sums) gets the float current from the host as a graded spike through an identity Dense:
+    a = round(I * vth / theta), clipped to |a| <= 2^17; vth = 4096 (`GRADED_VTH`), i.e. a
+    current step of theta / 4096 and a range of 32 theta.
+The per-layer report gives the quantisation error of weights, biases and leak. Weights exactly
+on the grid, alpha = 0.5 and a power-of-two vth (theta = 1) quantise without error; see
+tests/test_quantize.py for the spike trains that then agree bit for bit.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from export.fixed_point import A_IN_LIMIT, DECAY_UNITY, LayerParams, SignMode
+from strl.config import ModelConfig, to_dict
+from strl.lif import LIF
+
+__all__ = [
+    "GRADED_VTH",
+    "TARGET_VTH",
+    "SpikingLayer",
+    "QuantLayer",
+    "QuantizedSTRL",
+    "spiking_layers",
+    "quantize_dense",
+    "quantize_bias",
+    "leak_to_dv",
+    "quantize_model",
+    "FORMAT_VERSION",
+]
+
+FORMAT_VERSION = 1
+GRADED_VTH = 4096  # threshold mantissa of host-fed LIFs: current step theta/4096, range +-32 theta
+TARGET_VTH = 4096  # dense layers pick the weight_exp whose vth lands nearest this (v range +-32 theta)
+_W_MAX_MANT = 254  # largest even mixed-mode 8-bit mantissa
+_VTH_MAX = (1 << 17) - 1
+_BIAS_MANT_MAX = (1 << 12) - 1
+
+
+@dataclass(frozen=True)
+class SpikingLayer:
+    """A LIF of the model and the Linear that feeds it; `spike_fed` means the Linear runs on chip."""
+
+    lif: str
+    linear: str
+    spike_fed: bool
+
+
+def spiking_layers(model: nn.Module) -> list[SpikingLayer]:
+    """Every LIF of an STRL in forward order, with its feeding Linear (dotted module paths).
+
+    Spike-fed Linears: block 0's q/k/v_proj (fed by `encode`) and every block's mlp.fc2 (fed by
+    mlp.lif1). The others read real values from the host. A LIF this table does not know (the
+    model changed) is an error, never silently left in float.
+    """
+    cfg: ModelConfig = model.cfg  # type: ignore[assignment]
+    table = [SpikingLayer("encode", "embed", False)]
+    for i in range(cfg.n_layers):
+        p = f"blocks.{i}"
+        table += [SpikingLayer(f"{p}.attn.{x}_lif", f"{p}.attn.{x}_proj", i == 0) for x in ("q", "k", "v")]
+        table += [
+            SpikingLayer(f"{p}.attn.o_lif", f"{p}.attn.o_proj", False),
+            SpikingLayer(f"{p}.mlp.lif1", f"{p}.mlp.fc1", False),
+            SpikingLayer(f"{p}.mlp.lif2", f"{p}.mlp.fc2", True),
+        ]
+    modules = dict(model.named_modules())
+    known = {layer.lif for layer in table}
+    for name, module in modules.items():
+        if isinstance(module, LIF) and name not in known:
+            raise ValueError(f"no fixed-point mapping for the LIF {name!r}; add it to export.quantize.spiking_layers")
+    for layer in table:
+        if not isinstance(modules.get(layer.lif), LIF):
+            raise ValueError(f"expected a LIF at {layer.lif!r} in the model")
+        if layer.spike_fed and not isinstance(modules.get(layer.linear), nn.Linear):
+            raise ValueError(f"expected a Linear at {layer.linear!r} in the model")
+    return table
+
+
+def leak_to_dv(alpha: float) -> int:
+    """dv = round(4096 (1 - alpha)), clipped to the 12-bit field (alpha = 0 cannot be exact)."""
+    if not 0.0 <= alpha < 1.0:
+        raise ValueError(f"alpha must lie in [0, 1), got {alpha}")
+    return min(round(DECAY_UNITY * (1.0 - alpha)), DECAY_UNITY - 1)
+
+
+def quantize_dense(weight: np.ndarray, theta: float) -> tuple[np.ndarray, int, int]:
+    """(mantissas, weight_exp, vth) for float weights W (n_out, n_in) feeding a LIF of threshold theta."""
+    if theta <= 0:
+        raise ValueError(f"theta must be > 0 to map onto a Loihi threshold, got {theta}")
+    w = np.asarray(weight, dtype=np.float64)
+    if not np.all(np.isfinite(w)):
+        raise ValueError("weights must be finite")
+    m = float(np.abs(w).max())
+    if m == 0.0:
+        return np.zeros(w.shape, dtype=np.int64), 0, TARGET_VTH
+    best: tuple[float, int, int] | None = None
+    for exp in range(-8, 8):
+        vth = math.floor(_W_MAX_MANT * 2.0**exp * theta / m)
+        if 1 <= vth <= _VTH_MAX:
+            dist = abs(math.log2(vth) - math.log2(TARGET_VTH))
+            if best is None or dist < best[0]:
+                best = (dist, exp, vth)
+    if best is None:
+        raise ValueError(f"max|W| / theta = {m / theta:.3g} cannot be held with 8-bit weights, weight_exp -8..7 and vth < 2^17")
+    _, exp, vth = best
+    unit = 2.0**exp * theta / vth  # float value of one mantissa unit
+    mant = 2 * np.rint(w / (2 * unit))  # nearest even: the mixed-mode 8-bit grid
+    return np.clip(mant, -256, _W_MAX_MANT).astype(np.int64), exp, vth
+
+
+def quantize_bias(bias: np.ndarray, v_scale: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """(bias_mant, bias_exp, n_clipped) with bias_mant << bias_exp ~ bias * v_scale, per neuron."""
+    target = np.asarray(bias, dtype=np.float64) * v_scale
+    exp = np.zeros(target.shape, dtype=np.int64)
+    for e in range(8):  # smallest exponent whose 13-bit mantissa holds the value
+        exp = np.where(np.abs(np.rint(target / 2.0**exp)) > _BIAS_MANT_MAX, e, exp)
+    mant = np.rint(target / 2.0**exp)
+    clipped = int((np.abs(mant) > _BIAS_MANT_MAX).sum())
+    return np.clip(mant, -_BIAS_MANT_MAX - 1, _BIAS_MANT_MAX).astype(np.int64), exp, clipped
+
+
+@dataclass(frozen=True, eq=False)
+class QuantLayer:
+    """One LIF population in Loihi integers, the feeding Linear's name, and its error report."""
+
+    lif: str
+    linear: str
+    kind: str  # "dense" (Linear on chip, spike input) or "graded" (host current as graded spikes)
+    params: LayerParams
+    theta: float
+    report: dict[str, Any]
+
+    @property
+    def current_scale(self) -> float:
+        """Units of the synaptic input a per float unit of current: vth / theta."""
+        return self.params.vth / self.theta
+
+
+def _dense_layer(spec: SpikingLayer, linear: nn.Linear, lif: LIF) -> QuantLayer:
+    w = linear.weight.detach().double().numpy()
+    mant, exp, vth = quantize_dense(w, lif.theta)
+    unit = 2.0**exp * lif.theta / vth
+    err = mant * unit - w
+    v_scale = 64 * vth / lif.theta
+    report: dict[str, Any] = {
+        "weight_step": 2 * unit,
+        "weight_max_abs_error": float(np.abs(err).max()),
+        "weight_rel_rms_error": float(np.sqrt((err**2).mean() / max((w**2).mean(), 1e-300))),
+        "weights_clipped": int((np.abs(np.rint(w / (2 * unit)) * 2) > 256).sum()),
+    }
+    if linear.bias is not None:
+        b = linear.bias.detach().double().numpy()
+        bm, be, clipped = quantize_bias(b, v_scale)
+        report["bias_max_abs_error"] = float(np.abs((bm * 2.0**be) / v_scale - b).max())
+        report["biases_clipped"] = clipped
+    else:
+        bm, be = np.zeros(mant.shape[0], dtype=np.int64), np.zeros(mant.shape[0], dtype=np.int64)
+    dv = leak_to_dv(lif.alpha)
+    params = LayerParams(weights=mant, vth=vth, weight_exp=exp, sign_mode=SignMode.MIXED, du=4095, dv=dv,
+                         bias_mant=bm, bias_exp=be, graded=False)
+    return QuantLayer(spec.lif, spec.linear, "dense", params, lif.theta, report)
+
+
+def _graded_layer(spec: SpikingLayer, lif: LIF, n: int) -> QuantLayer:
+    if lif.theta <= 0:
+        raise ValueError(f"{spec.lif}: theta must be > 0 to map onto a Loihi threshold, got {lif.theta}")
+    params = LayerParams(weights=np.eye(n, dtype=np.int64), vth=GRADED_VTH, sign_mode=SignMode.EXCITATORY, du=4095,
+                         dv=leak_to_dv(lif.alpha), graded=True)
+    report = {"current_step": lif.theta / GRADED_VTH, "current_range": A_IN_LIMIT * lif.theta / GRADED_VTH}
+    return QuantLayer(spec.lif, spec.linear, "graded", params, lif.theta, report)
+
+
+def _width(model: nn.Module, spec: SpikingLayer) -> int:
+    modules = dict(model.named_modules())
+    lin = modules.get(spec.linear)
+    return int(lin.out_features) if isinstance(lin, nn.Linear) else int(model.cfg.d_model)  # type: ignore[union-attr]
+
+
+@dataclass(frozen=True)
+class QuantizedSTRL:
+    """The integer parameters of every spiking layer of one STRL, in forward order."""
+
+    model_config: ModelConfig
+    layers: tuple[QuantLayer, ...]
+
+    def __post_init__(self) -> None:
+        names = [layer.lif for layer in self.layers]
+        if len(set(names)) != len(names):
+            raise ValueError("duplicate layer names")
+
+    def layer(self, lif: str) -> QuantLayer:
+        for layer in self.layers:
+            if layer.lif == lif:
+                return layer
+        raise KeyError(f"no quantised layer {lif!r}")
+
+    def report_rows(self) -> list[dict[str, Any]]:
+        rows = []
+        for q in self.layers:
+            p = q.params
+            rows.append({"layer": q.lif, "kind": q.kind, "linear": q.linear, "shape": list(p.weights.shape),
+                         "vth": p.vth, "weight_exp": p.weight_exp, "du": p.du, "dv": p.dv,
+                         "alpha_error": abs((1 - p.dv / DECAY_UNITY) - self.model_config.alpha), **q.report})
+        return rows
+
+    def save(self, out_dir: Path, force: bool = False) -> list[Path]:
+        """Write fixed_point.npz (integers) and fixed_point.json (manifest and report), atomically.
+
+        Keys of the npz: `<lif>/<field>` for field in weights (n_out, n_in), bias_mant, bias_exp
+        (n_out,), vth, weight_exp, num_weight_bits, du, dv, sign_mode; `LayerParams(**fields)`
+        rebuilds each layer (graded layers hold an identity Dense). Refuses existing files
+        unless force.
+        """
+        from export.output import atomic_output, check_targets
+
+        out_dir = Path(out_dir)
+        arrays: dict[str, np.ndarray] = {}
+        for q in self.layers:
+            p = q.params
+            for field_name in ("weights", "bias_mant", "bias_exp"):
+                arrays[f"{q.lif}/{field_name}"] = np.asarray(getattr(p, field_name), dtype=np.int32)
+            for field_name in ("vth", "weight_exp", "num_weight_bits", "du", "dv"):
+                arrays[f"{q.lif}/{field_name}"] = np.array(getattr(p, field_name), dtype=np.int32)
+            arrays[f"{q.lif}/sign_mode"] = np.array(int(p.sign_mode), dtype=np.int32)
+        manifest = {
+            "format_version": FORMAT_VERSION,
+            "target": "lava-nc 0.10.0 Loihi2SimCfg(select_tag='fixed_pt'): Dense (sign_mode numbered as lava SignMode) + LIF",
+            "model_config": to_dict(self.model_config),
+            "layers": [{"lif": q.lif, "linear": q.linear, "kind": q.kind, "theta": q.theta,
+                        "current_scale": q.current_scale} for q in self.layers],
+            "report": self.report_rows(),
+        }
+        npz, js = out_dir / "fixed_point.npz", out_dir / "fixed_point.json"
+        check_targets([npz, js], force)
+        with atomic_output(npz, force) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+        with atomic_output(js, force) as tmp:
+            tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+        return [npz, js]
+
+
+@torch.no_grad()
+def quantize_model(model: nn.Module) -> QuantizedSTRL:
+    """Quantise every spiking layer of an STRL (see the module docstring for the mapping)."""
+    modules = dict(model.named_modules())
+    layers = []
+    for spec in spiking_layers(model):
+        lif = modules[spec.lif]
+        if spec.spike_fed:
+            layers.append(_dense_layer(spec, modules[spec.linear], lif))  # type: ignore[arg-type]
+        else:
+            layers.append(_graded_layer(spec, lif, _width(model, spec)))  # type: ignore[arg-type]
+    return QuantizedSTRL(model.cfg, tuple(layers))  # type: ignore[arg-type]
