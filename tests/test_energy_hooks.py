@@ -1,0 +1,229 @@
+"""energy.hooks: hand-worked counts on toy networks, padding and batching invariance, hook hygiene."""
+
+from __future__ import annotations
+
+import gc
+from dataclasses import fields, replace
+
+import pytest
+import torch
+from torch import nn
+
+from energy.hooks import ROOT_NAME, CountingError, LayerCounts, OpCounts, count_ops
+from strl.checkpoint import build_model
+from strl.config import get_preset
+from strl.lif import LIF
+from strl.model import AttentionCore, ResidualAdd, attention_mask
+
+
+def _linear(d_in: int, d_out: int, weight: list[list[float]] | None = None, bias: bool = False) -> nn.Linear:
+    lin = nn.Linear(d_in, d_out, bias=bias)
+    with torch.no_grad():
+        lin.weight.copy_(torch.tensor(weight) if weight is not None else torch.ones(d_out, d_in))
+        if bias:
+            lin.bias.fill_(0.5)
+    return lin
+
+
+def test_linear_with_spike_input_counts_ac() -> None:
+    lin = _linear(4, 3)
+    x = torch.tensor([[1.0, 0, 1, 1], [0, 0, 0, 1]])  # nnz = 4, numel = 8
+    with count_ops(lin) as c:
+        lin(x)
+    r = c.layers[ROOT_NAME]
+    assert (r.ac, r.mac, r.mac_nnz, r.dense, r.adds) == (4 * 3, 0, 0, 8 * 3, 0)
+    assert (r.inputs, r.inputs_nnz) == (8, 4)
+
+
+def test_linear_with_real_input_counts_mac_and_nnz_mac() -> None:
+    lin = _linear(4, 3, bias=True)
+    x = torch.tensor([[0.5, 0, 2, 1], [1, 1, 1, 1]])  # not binary: numel 8, nnz 7
+    with count_ops(lin) as c:
+        lin(x)
+    r = c.layers[ROOT_NAME]
+    assert (r.ac, r.mac, r.mac_nnz, r.adds) == (0, 8 * 3, 7 * 3, 2 * 3)  # bias: one add per output
+    assert r.ann == {"mac": 24, "mac_attention": 0, "add": 6, "nonlinear": 0}
+
+
+def test_linear_then_lif_hand_worked_micro_steps() -> None:
+    # W = diag(1.5, 0.6); alpha 0.5, theta 1; inputs over 3 micro-steps: [1,1], [0,1], [1,1]
+    # currents [1.5,.6], [0,.6], [1.5,.6]; neuron 0: 1.5 spike, 0, 1.5 spike;
+    # neuron 1: .6, .3+.6 = .9, .45+.6 = 1.05 spike -> spikes per step [1, 0, 2]
+    net = nn.Sequential(_linear(2, 2, [[1.5, 0.0], [0.0, 0.6]]), LIF(alpha=0.5, theta=1.0))
+    x = torch.tensor([[[1.0, 1.0]], [[0.0, 1.0]], [[1.0, 1.0]]])  # (T=3, B=1, 2)
+    with count_ops(net, time_first=True) as c:
+        out = net(x)
+    assert out.squeeze(1).tolist() == [[1, 0], [0, 0], [1, 1]]
+    lin, lif = c.layers["0"], c.layers["1"]
+    assert lin.per_step["ac"] == [2 * 2, 1 * 2, 2 * 2] and lin.ac == 10 and lin.mac == 0
+    assert lif.per_step["spikes"] == [1, 0, 2] and lif.spikes == 3 and lif.resets == 3
+    assert (lif.neurons, lif.neuron_updates, lif.neuron_updates_active) == (2, 2 * 3, 5)
+    assert lif.firing_rate == pytest.approx(3 / 6)
+    assert c.uncounted == {} and ROOT_NAME in c.layers  # the Sequential is a known container
+
+
+Q = [[1.0, 0], [1, 1], [0, 1]]
+K = [[1.0, 1], [0, 1], [1, 0]]
+V = [[1.0, 0], [1, 1], [0, 0]]
+
+
+def _attention(mask: list[bool], q_scale: float = 1.0) -> LayerCounts:
+    core = AttentionCore(n_heads=1)
+    q, k, v = (torch.tensor(t)[None, None] for t in (Q, K, V))  # (T=1, B=1, S=3, d=2)
+    m = torch.tensor([mask])
+    with count_ops(core) as c:
+        c.set_mask(m)
+        core(q * q_scale, k, v, attention_mask(m, causal=True))
+    return c.layers[ROOT_NAME]
+
+
+def test_attention_binary_causal_hand_worked() -> None:
+    # causal pairs (i, j <= i): 6. Q K^T coincidences: q0.k0 = 1; q1.k0 = 2, q1.k1 = 1;
+    # q2.k0 = 1, q2.k1 = 1, q2.k2 = 0 -> 6. softmax(.) V: nnz(v_j) = 1, 2, 0 seen by 3, 2, 1 queries -> 7.
+    r = _attention([True, True, True])
+    assert (r.ac, r.mac, r.mac_nnz) == (6 + 7, 0, 0)
+    assert r.nonlinear == {"scale": 6, "softmax": 6}
+    assert r.dense == 2 * 6 * 2 and r.ann["mac"] == 2 * 6 * 2
+
+
+def test_attention_padding_counts_nothing() -> None:
+    # token 2 padded: pairs (0,0), (1,0), (1,1) = 3; coincidences 1 + 2 + 1 = 4; V: 1 * 2 + 2 * 1 = 4
+    r = _attention([True, True, False])
+    assert (r.ac, r.mac) == (4 + 4, 0)
+    assert r.nonlinear == {"scale": 3, "softmax": 3}
+
+
+def test_attention_real_queries_are_macs() -> None:
+    r = _attention([True, True, True], q_scale=0.5)  # Q not binary: Q K^T is 6 pairs x d = 12 MACs
+    assert (r.ac, r.mac, r.mac_nnz) == (7, 12, 6)
+
+
+def test_residual_add_counts_valid_elements_per_micro_step() -> None:
+    res = ResidualAdd()
+    x = torch.ones(2, 1, 3, 2)  # (T=2, B=1, S=3, d=2)
+    with count_ops(res) as c:
+        c.set_mask(torch.tensor([[True, True, False]]))
+        res(x, x)
+    assert c.layers[ROOT_NAME].adds == 2 * 2 * 2  # 2 valid tokens x d=2 x T=2
+
+
+def _model(kind: str, attention: str = "causal") -> nn.Module:
+    cfg = replace(get_preset("tiny").model, kind=kind, d_model=16, n_layers=2, n_heads=2, d_hidden=32, t_steps=3,
+                  attention=attention)
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    with torch.no_grad():  # larger weights so that the LIF layers fire
+        for p in model.parameters():
+            p.mul_(3.0)
+    return model
+
+
+def _batch(lengths: list[int], s: int) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(1)
+    b = len(lengths)
+    mask = torch.arange(s)[None, :] < torch.tensor(lengths)[:, None]
+    return {"states": torch.randn(b, s, 2, generator=g), "prev_actions": torch.randint(0, 5, (b, s), generator=g),
+            "rtg": torch.randn(b, s, generator=g), "timesteps": torch.arange(s).expand(b, s).clone(), "mask": mask}
+
+
+def _rows(batch: dict[str, torch.Tensor], i: int, s: int) -> dict[str, torch.Tensor]:
+    return {k: v[i : i + 1, :s] for k, v in batch.items()}
+
+
+def _count(model: nn.Module, batches: list[dict[str, torch.Tensor]]) -> OpCounts:
+    with torch.no_grad(), count_ops(model) as c:
+        for b in batches:
+            model(**b)
+    return c
+
+
+def _ints(c: OpCounts) -> dict:
+    t = c.totals()
+    return {k: v for k, v in t.items() if isinstance(v, (int, dict))} | {"tokens": c.tokens, "trajectories": c.trajectories}
+
+
+@pytest.mark.parametrize("kind", ["strl", "dt"])
+def test_batch_equals_sum_of_trajectories_and_padding_changes_nothing(kind: str) -> None:
+    model = _model(kind)
+    lengths = [5, 9, 3]
+    batch = _batch(lengths, 12)
+    together = _count(model, [batch])
+    alone = _count(model, [_rows(batch, i, n) for i, n in enumerate(lengths)])  # unpadded, one at a time
+    padded = _count(model, [_rows(batch, i, 12) for i in range(3)])  # padded to 12, one at a time
+    assert _ints(together) == _ints(alone) == _ints(padded)
+    assert together.tokens == sum(lengths) and together.trajectories == 3
+    assert _ints(_count(model, [batch])) == _ints(together)  # counted twice: the same
+    for name, rec in together.layers.items():
+        assert rec.to_dict() | {"calls": 0} == alone.layers[name].to_dict() | {"calls": 0}, name
+
+
+@pytest.mark.parametrize("attention", ["causal", "bidirectional"])
+def test_strl_structure_counts(attention: str) -> None:
+    model = _model("strl", attention)
+    cfg = model.cfg
+    lengths = [4, 7]
+    c = _count(model, [_batch(lengths, 8)])
+    tokens = sum(lengths)
+    pairs = sum(n * (n + 1) // 2 for n in lengths) if attention == "causal" else sum(n * n for n in lengths)
+    for name, rec in c.layers.items():
+        if rec.kind == "lif":
+            width = cfg.d_hidden if name.endswith("lif1") else cfg.d_model
+            assert rec.neuron_updates == tokens * width * cfg.t_steps, name
+        if rec.kind == "attention":
+            assert rec.nonlinear == {"scale": pairs * cfg.n_heads * cfg.t_steps, "softmax": pairs * cfg.n_heads * cfg.t_steps}
+            assert rec.dense == 2 * pairs * cfg.d_model * cfg.t_steps
+        if rec.kind == "layernorm":
+            assert rec.nonlinear == {"layernorm": tokens * cfg.d_model * cfg.t_steps}
+    q = c.layers["blocks.0.attn.q_proj"]  # fed by the encoding LIF: spikes, so AC = spikes x d
+    assert q.mac == 0 and q.ac == c.layers["encode"].spikes * cfg.d_model
+    assert c.layers["blocks.0.attn.o_proj"].mac == tokens * cfg.d_model**2 * cfg.t_steps  # softmax(.) V is real
+    assert c.layers["embed"].adds == 4 * tokens * cfg.d_model
+    assert c.layers[ROOT_NAME].adds == (cfg.t_steps - 1) * tokens * cfg.d_model
+    assert c.uncounted == {}
+
+
+def test_dt_counts_all_mac_and_nothing_uncounted() -> None:
+    model = _model("dt")
+    c = _count(model, [_batch([6, 2], 6)])
+    t = c.totals()
+    embedding_ac = sum(r.ac for r in c.layers.values() if r.kind == "embedding")
+    assert t["ac"] == embedding_ac and t["mac"] > 0 and t["spikes"] == 0 and c.uncounted == {}
+    assert c.layers["blocks.0.attn.qkv"].mac == 3 * 8 * 16 * 48  # 3 tokens per valid step, d 16 -> 3d
+
+
+def test_unknown_module_is_listed_as_uncounted() -> None:
+    net = nn.Sequential(_linear(2, 2), nn.Tanh())
+    with count_ops(net) as c:
+        net(torch.ones(1, 2))
+    assert c.uncounted == {"1": {"name": "1", "type": "Tanh", "calls": 1}}
+
+
+class _Boom(nn.Module):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        raise RuntimeError("boom")
+
+
+def _hook_count(model: nn.Module) -> int:
+    return sum(len(m._forward_hooks) + len(m._forward_pre_hooks) for m in model.modules())
+
+
+def test_hooks_removed_after_error_and_keep_no_tensors() -> None:
+    net = nn.Sequential(_linear(2, 2), _Boom())
+    with pytest.raises(RuntimeError, match="boom"), count_ops(net):
+        net(torch.ones(1, 2))
+    assert _hook_count(net) == 0
+    model = _model("strl")
+    c = _count(model, [_batch([3, 5], 5)])
+    assert _hook_count(model) == 0
+    for f in fields(c):
+        assert not isinstance(getattr(c, f.name), torch.Tensor)
+    gc.collect()
+    referrers = [r for r in gc.get_referrers(c) if isinstance(r, torch.Tensor)]
+    assert not referrers and c.mask is None
+
+
+def test_mask_that_does_not_fit_is_an_error() -> None:
+    lin = _linear(2, 2)
+    with pytest.raises(CountingError, match="do not match"), count_ops(lin) as c:
+        c.set_mask(torch.ones(3, 4, dtype=torch.bool))
+        lin(torch.ones(2, 5, 2))
