@@ -46,7 +46,13 @@ def _data_config(args):
 
 
 def data_main(argv: Sequence[str] | None = None) -> int:
-    p = make_parser("strl-data", "Generate (or find in the cache) the 21x21 maze dataset.")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["maze2d"]:  # `strl-data maze2d ...`: the D4RL maze2d file (strl.maze2d_cli)
+        from strl.maze2d_cli import maze2d_data_main
+
+        return maze2d_data_main(argv[1:])
+    p = make_parser("strl-data", "Generate (or find in the cache) the 21x21 maze dataset. "
+                    "`strl-data maze2d --help`: regenerate or check a D4RL maze2d file.")
     _add_data_options(p)
     args = p.parse_args(argv)
 
@@ -83,20 +89,30 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--rollout-t-max", type=int, default=None, help="closed-loop horizon")
     p.add_argument("--out", type=Path, default=Path("runs/train"), help="run folder (resumes from its last.pt)")
     p.add_argument("--no-resume", action="store_true", help="start over even if OUT/last.pt exists")
+    p.add_argument("--data", default="maze", help="maze (21x21 grids), maze2d:PATH (a D4RL maze2d HDF5 file) or maze,maze2d:PATH (both mixed)")
+    p.add_argument("--maze2d-obs", choices=["xy", "xy+goal"], default="xy", help="maze2d state: (x, y) as the paper, or plus the goal")
+    p.add_argument("--maze2d-rewards", choices=["goal", "dataset"], default="goal",
+                   help="maze2d rewards: -0.1 per step and +1 at the goal, or the file's own rewards")
     args = p.parse_args(argv)
 
     def body() -> int:
         from strl.config import get_preset
+        from strl.datasets import load_training_data, parse_data_spec
         from strl.train import train
 
         preset = get_preset(args.preset)
         data_cfg = _data_config(args)
-        model_cfg = replace(preset.model, kind=args.model, attention=args.attention, state_dim=data_cfg.state_dim,
+        dataset = load_training_data(args.data, data_cfg, args.cache_dir, args.maze2d_obs, args.maze2d_rewards, progress=True)
+        state_dim = data_cfg.state_dim if dataset is None else dataset.state_dim
+        model_cfg = replace(preset.model, kind=args.model, attention=args.attention, state_dim=state_dim,
                             dropout=0.1 if args.model == "dt" else 0.0, max_len=data_cfg.t_max)
+        grid, maze2d_path = parse_data_spec(args.data)
+        if args.epochs is None and args.preset == "paper" and maze2d_path and not grid:
+            args.epochs = 20  # the paper trains maze2d for 20 epochs (section 5, D4RL results)
         over = {"epochs": args.epochs, "max_steps": args.max_steps, "batch_size": args.batch_size, "lr": args.lr,
                 "seed": args.seed, "rollouts": args.rollouts, "rollout_t_max": args.rollout_t_max}
         train_cfg = replace(preset.train, **{k: v for k, v in over.items() if v is not None})
-        result = train(model_cfg, data_cfg, train_cfg, args.out, cache_dir=args.cache_dir, resume=not args.no_resume)
+        result = train(model_cfg, data_cfg, train_cfg, args.out, dataset=dataset, cache_dir=args.cache_dir, resume=not args.no_resume)
         print(f"strl-train: best checkpoint {result.best}", file=sys.stderr)
         if args.format == "json":
             emit(to_json({"best": str(result.best), "history": result.history, **result.test}), args.output)

@@ -1,0 +1,80 @@
+"""`strl-data maze2d`: regenerate a maze2d-umaze-v1-style HDF5 file, or check one you have.
+
+    strl-data maze2d --steps 1000000 -o maze2d-umaze.hdf5   # generate (needs mujoco), then check
+    strl-data maze2d --check maze2d-umaze-v1.hdf5           # read a file (e.g. the real D4RL one)
+
+Prints a summary (JSON or table) of the file as the reader sees it: episodes, lengths, goal
+reached, the discrete-action histogram and how many actions tie.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from strl.cliutil import UserError, emit, make_parser, run_main, to_json
+
+__all__ = ["maze2d_data_main", "summarize"]
+
+
+def summarize(path: Path) -> dict[str, Any]:
+    """What the reader makes of a maze2d file."""
+    from strl.maze import ACTION_NAMES
+    from strl.maze2d import Maze2dConfig, build_maze2d, read_d4rl
+
+    raw = read_d4rl(path)
+    ds = build_maze2d(Maze2dConfig(path=str(path)))
+    lengths = ds.trajectories.path_length
+    acts = ds.trajectories.actions[ds.trajectories.mask]
+    a = np.abs(raw["actions"])
+    return {
+        "file": str(path), "steps": int(len(raw["observations"])), "episodes": int(len(lengths)),
+        "mean_episode_length": float(lengths.mean()), "max_episode_length": int(lengths.max()),
+        "one_step_episodes": int((lengths == 1).sum()), "reached_goal_fraction": float(ds.reached.mean()),
+        "action_ties_fraction": float((a[:, 0] == a[:, 1]).mean()),
+        "actions_within_t_max": {n: int((acts == i).sum()) for i, n in enumerate(ACTION_NAMES)},
+        "train_episodes": int(len(ds.splits["train"])), "val_episodes": int(len(ds.splits["val"])),
+        "xy_min": raw["observations"][:, :2].min(0).tolist(), "xy_max": raw["observations"][:, :2].max(0).tolist(),
+    }
+
+
+def maze2d_data_main(argv: Sequence[str] | None = None) -> int:
+    p = make_parser("strl-data maze2d", "Regenerate D4RL maze2d-umaze-v1 with MuJoCo (the D4RL recipe), or check a maze2d file.")
+    p.add_argument("--steps", type=int, default=1_000_000, help="env steps to generate (D4RL: 1e6)")
+    p.add_argument("--seed", type=int, default=0, help="generator seed (same seed, same file)")
+    p.add_argument("--check", type=Path, default=None, help="only read and summarise this maze2d HDF5 file")
+    p.set_defaults(output=None)
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        if args.check is not None:
+            emit(_render(summarize(args.check), args.format), None)
+            return 0
+        if args.output is None:
+            raise UserError("give the HDF5 file to write with -o PATH (or --check PATH to read one)")
+        from strl.maze2d_gen import MAX_EPISODE_STEPS, generate, write_d4rl
+
+        try:
+            t0 = time.perf_counter()
+            data = generate(args.steps, args.seed, progress=True)
+            seconds = time.perf_counter() - t0
+        except ImportError as exc:
+            raise UserError(str(exc)) from None
+        write_d4rl(args.output, data, {"generator": "strl.maze2d_gen", "seed": args.seed, "max_episode_steps": MAX_EPISODE_STEPS})
+        out = {**summarize(args.output), "seed": args.seed, "generate_seconds": round(seconds, 2),
+               "steps_per_second": round(args.steps / seconds, 1)}
+        emit(_render(out, args.format), None)
+        return 0
+
+    return run_main("strl-data maze2d", body)
+
+
+def _render(out: dict[str, Any], fmt: str) -> str:
+    if fmt == "json":
+        return to_json(out)
+    from strl.cli import render_table
+
+    return render_table("maze2d dataset", [{"field": k, "value": v if isinstance(v, (int, float)) else str(v)} for k, v in out.items()])
