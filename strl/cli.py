@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import sys
 import time
 from dataclasses import replace
@@ -23,7 +24,7 @@ def render_table(title: str, rows: list[dict[str, Any]]) -> str:
         table.add_column(str(key), justify="right" if not isinstance(rows[0][key], str) else "left")
     for row in rows:
         table.add_row(*(f"{v:.4f}" if isinstance(v, float) else ("-" if v is None else str(v)) for v in row.values()))
-    console = Console(width=160, record=True, file=open("/dev/null", "w"), force_terminal=False)  # noqa: SIM115
+    console = Console(width=160, record=True, file=io.StringIO(), force_terminal=False)  # recorded, not printed
     console.print(table)
     return console.export_text()
 

@@ -1,0 +1,214 @@
+"""export.nir: the written graph reads back equal; every segment, imported with snnTorch and
+stepped, reproduces our float spike trains exactly; host ops at the boundaries give the logits."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+nir = pytest.importorskip("nir")
+
+from export import nir as enir  # noqa: E402
+from export.cli import main  # noqa: E402
+from strl.checkpoint import load_checkpoint  # noqa: E402
+from strl.data import to_batch  # noqa: E402
+from strl.lif import LIF  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def ckpt(trained_run: Path):
+    return load_checkpoint(trained_run / "best.pt")
+
+
+@pytest.fixture(scope="module")
+def batch(ckpt, dataset) -> dict[str, torch.Tensor]:
+    test = dataset.split("test")
+    b = to_batch(test.subset(np.arange(min(6, len(test)))), ckpt.normalization, ckpt.model_config.n_actions)
+    s = int(b["mask"].sum(1).max())
+    return {k: v[:, :s] for k, v in b.items()}
+
+
+@pytest.fixture(scope="module")
+def written(ckpt, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("nir") / "model.nir"
+    enir.write_nir(enir.build_graph(ckpt.build_model()), out, segments=True)
+    return out
+
+
+def _same(a, b) -> bool:
+    """Deep equality of NIR to_dict() trees (arrays by value, scalars by value)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b)
+    return a == b
+
+
+def test_read_back_equals_written(ckpt, written: Path) -> None:
+    graph = enir.build_graph(ckpt.build_model()).graph
+    back = nir.read(written)
+    assert sorted(back.nodes) == sorted(graph.nodes)  # HDF5 keeps groups sorted by name
+    assert [tuple(e) for e in back.edges] == [tuple(e) for e in graph.edges]
+    for name, node in graph.nodes.items():
+        assert type(back.nodes[name]) is type(node), name
+        assert _same(back.nodes[name].to_dict(), node.to_dict()), name
+    assert _same(dict(back.metadata), dict(graph.metadata))
+    side = json.loads(written.with_name("model.nir.host.json").read_text())
+    assert [op["name"] for op in side["host_ops"]] == [op["name"] for op in enir.host_ops_from_metadata(back)]
+    for seg in side["segments"]:
+        g = nir.read(written.parent / seg["file"])
+        assert sorted(g.nodes) == sorted(["input", *seg["nodes"], "output"])
+        assert [tuple(e) for e in g.edges] == list(zip(["input", *seg["nodes"]], [*seg["nodes"], "output"]))
+
+
+def test_lif_mapping_and_host_boundaries(ckpt, written: Path) -> None:
+    cfg = ckpt.model_config
+    g = nir.read(written)
+    lifs = {k: n for k, n in g.nodes.items() if isinstance(n, nir.LIF)}
+    model = ckpt.build_model()
+    assert set(lifs) == {k for k, m in model.named_modules() if isinstance(m, LIF)}
+    for name, n in lifs.items():
+        assert n.tau.dtype == np.float64 and n.tau.ndim == 1
+        np.testing.assert_array_equal(n.tau, np.full(n.tau.shape, enir.DT_S / (1 - cfg.alpha)))
+        np.testing.assert_array_equal(n.r, n.tau / enir.DT_S)
+        assert not n.v_leak.any() and not n.v_reset.any() and (n.v_threshold == cfg.theta).all()
+    assert float(g.metadata["dt"]) == enir.DT_S and g.metadata["reset"] == "zero"
+    ops = enir.host_ops_from_metadata(g)
+    kinds = [op["kind"] for op in ops]
+    assert kinds.count("spiking_attention_core") == cfg.n_layers and kinds.count("layer_norm") == cfg.n_layers
+    for op in ops:  # every named boundary exists: Output nodes feed the host, Input nodes come back
+        assert all(isinstance(g.nodes[p], nir.Output) for p in op["inputs"] if p in g.nodes)
+        assert all(isinstance(g.nodes[p], nir.Input) for p in op["outputs"])
+    # residual sums are converging edges: X_1 = Z_0 + Y_0 enters block 1's q_proj twice
+    assert {s for s, t in g.edges if t == "blocks.1.attn.q_proj"} == {"from_host.blocks.0.norm", "blocks.0.mlp.lif2"}
+
+
+def _snntorch_runner(seg_dir: Path, spikes: dict[str, torch.Tensor]):
+    from snntorch.import_nir import import_from_nir
+
+    def run(segment: enir.Segment, x: torch.Tensor) -> torch.Tensor:
+        net = import_from_nir(nir.read(seg_dir / f"{segment.name}.nir"))  # fresh: state starts at 0
+        seen: dict[str, list[torch.Tensor]] = {n: [] for n in segment.nodes}
+        for n in segment.nodes:
+            getattr(net, n.replace(".", "_")).register_forward_hook(lambda m, i, o, n=n: seen[n].append(o))
+        out = torch.stack([net(x_t)[0] for x_t in x])
+        spikes.update({n: torch.stack(v) for n, v in seen.items() if n.endswith("lif") or ".lif" in n or n == "encode"})
+        return out
+
+    return run
+
+
+def _loud(model: torch.nn.Module) -> torch.nn.Module:
+    """The same model with every Linear weight x4, so that every LIF layer spikes (the few-step
+    checkpoint leaves o_lif and lif2 almost silent, which would make their checks vacuous)."""
+    with torch.no_grad():
+        for m in model.modules():
+            if isinstance(m, torch.nn.Linear):
+                m.weight.mul_(4)
+    return model
+
+
+@pytest.mark.parametrize("variant", ["trained", "loud"])
+@torch.no_grad()
+def test_snntorch_segments_reproduce_spikes_and_host_ops_reproduce_logits(ckpt, batch, variant: str, tmp_path: Path) -> None:
+    model = ckpt.build_model() if variant == "trained" else _loud(ckpt.build_model())
+    ours: dict[str, torch.Tensor] = {}
+    for name, m in model.named_modules():
+        if isinstance(m, LIF):
+            m.register_forward_hook(lambda mod, i, o, name=name: ours.__setitem__(name, o))
+    logits = model(batch["states"], batch["prev_actions"], batch["rtg"], batch["timesteps"], batch["mask"])
+    exported = enir.build_graph(model)
+    enir.write_nir(exported, tmp_path / "model.nir", segments=True)
+    theirs: dict[str, torch.Tensor] = {}
+    runner = _snntorch_runner(tmp_path / "model.segments", theirs)
+    out, _ = enir.run_partitioned(exported, batch, enir.HostRunner(model), runner)
+    assert set(theirs) == set(ours)
+    for name in ours:
+        assert torch.equal(theirs[name], ours[name]), f"{name}: snnTorch spikes differ"
+        if variant == "loud":
+            assert ours[name].mean() > 0.05, f"{name}: too few spikes for a meaningful check"
+    assert torch.equal(out, logits)
+
+
+@torch.no_grad()
+def test_reference_runner_reproduces_logits(ckpt, batch) -> None:
+    model = ckpt.build_model()
+    logits = model(batch["states"], batch["prev_actions"], batch["rtg"], batch["timesteps"], batch["mask"])
+    out, _ = enir.run_partitioned(enir.build_graph(model), batch, enir.HostRunner(model))
+    assert torch.equal(out, logits)
+
+
+def test_segments_are_maximal_chains(ckpt) -> None:
+    segs = enir.graph_segments(enir.build_graph(ckpt.build_model()))
+    names = [s.name for s in segs]
+    assert len(names) == len(set(names))
+    assert "blocks.0.mlp" in names and segs[names.index("blocks.0.mlp")].nodes == (
+        "blocks.0.mlp.fc1", "blocks.0.mlp.lif1", "blocks.0.mlp.fc2", "blocks.0.mlp.lif2")
+    cfg = ckpt.model_config
+    assert len(segs) == 2 + 5 * cfg.n_layers  # encode, head; per block q, k, v, o, mlp
+
+
+def test_partition_summary_counts(ckpt) -> None:
+    cfg = ckpt.model_config
+    s = enir.partition_summary(enir.build_graph(ckpt.build_model()))
+    d, h, layers = cfg.d_model, cfg.d_hidden, cfg.n_layers
+    assert s["neurons_on_chip"] == d + layers * (5 * d + h)
+    assert s["synapses_on_chip"] == layers * (4 * d * d + 2 * d * h) + d * cfg.n_actions
+    assert s["synapses_spike_fed"] == 3 * d * d + layers * d * h  # block 0's q/k/v and every fc2
+    assert s["host_ops"] == 2 + 2 * layers
+
+
+# ------------------------------------------------------------------------------------------ CLI
+
+
+def test_cli_writes_and_refuses(trained_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    ck = str(trained_run / "best.pt")
+    out = tmp_path / "m.nir"
+    assert main(["--to", "nir", ck, "-o", str(out), "--segments", "--format", "json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["neurons_on_chip"] > 0 and out.is_file() and summary["segments"] > 0
+    before = out.read_bytes()
+    assert main(["--to", "nir", ck, "-o", str(out)]) == 2  # exists, no --force
+    err = capsys.readouterr().err
+    assert "exists" in err and len(err.strip().splitlines()) == 1 and out.read_bytes() == before
+    assert main(["--to", "nir", ck, "-o", str(out), "--force"]) == 0
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    assert main(["--to", "nir", str(bad), "-o", str(tmp_path / "x.nir")]) == 2
+    assert "not a strl checkpoint" in capsys.readouterr().err and not (tmp_path / "x.nir").exists()
+    blocked = tmp_path / "file.txt"
+    blocked.write_text("a file, not a folder")
+    assert main(["--to", "nir", ck, "-o", str(blocked / "m.nir")]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert main(["--to", "nir", ck]) == 2  # no -o
+    assert not [p for p in tmp_path.rglob("*.tmp")]
+
+
+def test_failed_write_leaves_nothing(ckpt, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    exported = enir.build_graph(ckpt.build_model())
+    calls = {"n": 0}
+    real_write = nir.write
+
+    def flaky(path, graph, *a, **k):  # the whole graph and sidecar succeed, the second segment fails
+        calls["n"] += 1
+        if calls["n"] == 3:
+            Path(path).write_bytes(b"partial")
+            raise OSError("disk full")
+        return real_write(path, graph, *a, **k)
+
+    monkeypatch.setattr(nir, "write", flaky)
+    with pytest.raises(OSError):
+        enir.write_nir(exported, tmp_path / "m.nir", segments=True)
+    assert not [p for p in tmp_path.rglob("*") if p.is_file()]
+
+
+def test_installed_command_lists_targets() -> None:
+    out = subprocess.run([str(Path(sys.executable).parent / "strl-export"), "--help"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and "nir" in out.stdout
