@@ -1,0 +1,146 @@
+"""`strl-energy report` on tiny STRL and DT checkpoints: every format parses, the energy equals
+counts x costs recomputed here from the JSON, plots are PNGs, bad inputs exit 2 with one line."""
+
+from __future__ import annotations
+
+import io
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from energy.cli import main
+from energy.render import render
+from energy.report import EnergyReport
+from strl.config import TrainConfig, get_preset
+from strl.data import MazeDataset
+
+OPS = ("ac", "ac_attention", "mac", "add", "nonlinear", "neuron_update_active", "neuron_update_inactive", "spike", "weight_read")
+
+
+@pytest.fixture(scope="module")
+def ckpts(tmp_path_factory: pytest.TempPathFactory, dataset: MazeDataset) -> dict[str, Path]:
+    from strl.train import train
+
+    out = {}
+    for kind in ("strl", "dt"):
+        cfg = replace(get_preset("tiny").model, kind=kind, d_model=16, n_layers=2, n_heads=2, d_hidden=32, t_steps=2)
+        run = tmp_path_factory.mktemp(f"energy-{kind}")
+        tc = TrainConfig(epochs=1, batch_size=8, max_steps=2, rollouts=2, rollout_t_max=20)
+        out[kind] = train(cfg, dataset.config, tc, run, dataset=dataset, progress=False, evaluate_at_end=False).best
+    out["cache"] = tmp_path_factory.mktemp("energy-cache")
+    return out
+
+
+def _run(ckpts: dict[str, Path], *extra: str) -> list[str]:
+    return ["report", str(ckpts["strl"]), "--max-trajectories", "5", "--cache-dir", str(ckpts["cache"]), *extra]
+
+
+@pytest.fixture(scope="module")
+def report_json(ckpts: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> dict:
+    out = tmp_path_factory.mktemp("energy-out") / "r.json"
+    assert main(_run(ckpts, "--baseline", str(ckpts["dt"]), "--format", "json", "-o", str(out))) == 0
+    return json.loads(out.read_text())
+
+
+def test_json_has_the_issue_fields_and_round_trips(report_json: dict) -> None:
+    for key in ("schema_version", "checkpoint", "split", "tokens", "trajectories", "layers", "totals", "energy", "ann_baseline", "uncounted"):
+        assert key in report_json, key
+    assert report_json["split"] == "test" and report_json["trajectories"] == 5 and report_json["uncounted"] == []
+    for layer in report_json["layers"]:
+        assert {"name", "kind", "neurons", "spikes", "firing_rate", "ac", "mac", "nonlinear", "neuron_updates"} <= set(layer)
+    for key in ("ac", "mac", "nonlinear", "neuron_updates", "spikes"):
+        assert report_json["totals"][key] == sum(la[key] for la in report_json["layers"]), key
+    for e in report_json["energy"].values():
+        assert {"joules_per_decision", "joules_total", "breakdown"} <= set(e)
+    assert report_json["ann_baseline"]["checkpoint"]["kind"] == "dt"
+    assert report_json["ann_baseline"]["checkpoint"]["tokens"] == report_json["tokens"]
+    assert EnergyReport.from_dict(report_json).to_dict() == report_json
+
+
+def _pj(profiles: dict, name: str, op: str) -> float:
+    cost = profiles[name]["ops"][op]
+    return profiles[profiles[name]["host"]]["ops"][op]["pj"] if cost["host"] else cost["pj"]
+
+
+def test_energy_is_counts_times_costs_recomputed_independently(report_json: dict) -> None:
+    t, profiles, tokens = report_json["totals"], report_json["profiles"], report_json["tokens"]
+    counts = {
+        "ac": t["ac"] - t["ac_attention"], "ac_attention": t["ac_attention"], "mac": t["mac"], "add": t["adds"],
+        "nonlinear": t["nonlinear"], "neuron_update_active": t["neuron_updates_active"],
+        "neuron_update_inactive": t["neuron_updates"] - t["neuron_updates_active"], "spike": t["spikes"],
+        "weight_read": t["ac"] - t["ac_attention"] + t["mac"] - t["mac_attention"],
+    }
+    assert set(report_json["energy"]) == {"cmos45-fp32", "cmos45-int8", "loihi", "truenorth"}
+    for name, e in report_json["energy"].items():
+        joules = sum(counts[op] * _pj(profiles, name, op) for op in OPS) / 1e12  # pJ -> J
+        assert e["joules_total"] == pytest.approx(joules, rel=1e-12)
+        assert e["joules_per_decision"] == pytest.approx(joules / tokens, rel=1e-12)
+        assert e["joules_per_trajectory"] == pytest.approx(joules / report_json["trajectories"], rel=1e-12)
+        host = sum(b["joules"] for b in e["breakdown"].values() if b["where"].startswith("host"))
+        assert e["joules_host"] == pytest.approx(host) and (host > 0) == (profiles[name]["kind"] == "neuromorphic")
+    ann = report_json["ann_baseline"]["dense_same_network"]
+    for name, e in ann["energy"].items():
+        on = e["priced_on"]
+        assert profiles[on]["kind"] == "cmos"
+        c = ann["counts"]
+        joules = (c["mac"] * _pj(profiles, on, "mac") + c["add"] * _pj(profiles, on, "add") + c["nonlinear"] * _pj(profiles, on, "nonlinear")
+                  + (c["mac"] - c["mac_attention"]) * _pj(profiles, on, "weight_read")) / 1e12
+        assert e["joules_total"] == pytest.approx(joules, rel=1e-12)
+        assert e["model_over_ann"] == pytest.approx(report_json["energy"][name]["joules_per_decision"] / e["joules_per_decision"])
+
+
+def test_every_format_parses_and_plots_are_pngs(ckpts: dict[str, Path], report_json: dict, tmp_path: Path) -> None:
+    out = tmp_path / "r.txt"
+    args = _run(ckpts, "--format", "table", "-o", str(out), "--profile", "loihi", "--profile", "cmos45-fp32", "--plots", str(tmp_path / "plots"))
+    assert main(args) == 0
+    table = out.read_text()
+    assert "total" in table and "loihi" in table and "host (cmos45-fp32)" in table and "truenorth" not in table
+    for name in ("firing_rate.png", "energy_per_decision.png", "op_breakdown.png"):
+        data = (tmp_path / "plots" / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 1000
+    saved = EnergyReport.from_dict(report_json)  # the other formats render the saved JSON
+    frame = pd.read_csv(io.StringIO(render(saved, "csv")))
+    assert frame["name"].iloc[-1] == "total" and {"J_loihi", "J_cmos45-fp32", "ac", "mac"} <= set(frame.columns)
+    assert len(frame) == len(report_json["layers"]) + 1 and frame["ac"].iloc[-1] == report_json["totals"]["ac"]
+    md = render(saved, "md")
+    assert "| name | kind |" in md and "|---|" in md and "| profile |" in md
+    page = render(saved, "html")
+    assert page.startswith("<!DOCTYPE html>") and page.count("<table") == 3
+
+
+def test_dt_checkpoint_is_all_mac_but_its_lookups(ckpts: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["report", str(ckpts["dt"]), "--max-trajectories", "3", "--cache-dir", str(ckpts["cache"]), "--format", "json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["kind"] == "dt" and r["totals"]["spikes"] == 0 and r["uncounted"] == []
+    assert r["totals"]["ac"] == sum(la["ac"] for la in r["layers"] if la["kind"] == "embedding")
+
+
+def _one_line_error(capsys: pytest.CaptureFixture[str], rc: int, match: str) -> None:
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and match in err, err
+
+
+def test_bad_inputs_exit_2_with_one_line(ckpts: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint at all")
+    _one_line_error(capsys, main(["report", str(junk)]), "not a strl checkpoint")
+    _one_line_error(capsys, main(["report", str(tmp_path / "absent.pt")]), "no such file")
+    _one_line_error(capsys, main(_run(ckpts, "--profile", "gpu")), "unknown profile 'gpu'")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("schema_version = 1\n[profiles.x]\nkind = 'cmos'\n")
+    _one_line_error(capsys, main(_run(ckpts, "--profile-file", str(bad))), "missing [ops]")
+    with pytest.raises(SystemExit) as exc:  # argparse: usage error, one line, exit 2
+        main(["report"])
+    _one_line_error(capsys, int(exc.value.code), "required: checkpoint")
+
+
+def test_installed_command_end_to_end(ckpts: dict[str, Path]) -> None:
+    exe = Path(sys.executable).with_name("strl-energy")
+    done = subprocess.run([str(exe), *_run(ckpts, "--format", "json", "--profile", "truenorth")], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["energy"]["truenorth"]["joules_per_decision"] > 0
