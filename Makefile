@@ -27,10 +27,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q "$(TORCH_SPEC)"
 	$(BIN)/python -m pip install -q -e ".[test,maze2d]"
+	# NeuroBench 2.3.0 for the energy cross-check tests; its pinned deps do not resolve on 3.11, so --no-deps
+	$(BIN)/python -m pip install -q --no-deps "neurobench==2.3.0" "snntorch==1.0.0"
 	touch $(STAMP)
 
 run: $(STAMP)
 	$(BIN)/python -m strl.demo --out $(RUN_DIR)
+	$(BIN)/strl-energy report $(RUN_DIR)/strl-causal/best.pt --baseline $(RUN_DIR)/dt/best.pt --plots $(RUN_DIR)/energy
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
@@ -58,6 +61,7 @@ lava-env:
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_fixed_point.py
+	$(BIN)/python benchmarks/bench_energy.py
 
 clean:
 	rm -rf $(VENV) $(LAVA_VENV) runs .pytest_cache
