@@ -12,7 +12,8 @@ Regenerate the committed golden vectors (tests/golden/lava_fixed_pt.npz) with:
     .venv-lava/bin/python -m export.lava_cases --seed 0 --cases 24 -o /tmp/strl_cases.npz
     .venv-lava/bin/python -m export.lava_reference /tmp/strl_cases.npz tests/golden/lava_fixed_pt.npz
 
-Case flavours cycle so every set of 4 consecutive cases holds one of each: plain random chains,
+The file holds `random_cases` followed by `edge_cases`. Random case flavours cycle so every
+set of 4 consecutive cases holds one of each: plain random chains,
 current wrap (du near 0, sustained drive of one sign), voltage saturation (dv = 0, strong drive,
 vth at its 17-bit maximum), and dense spiking with biases. Over 15 cases the first layer's
 weight_exp runs through -7..7; sign modes cycle over the layers.
@@ -26,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["LayerSpec", "Case", "random_cases", "save_cases", "load_cases", "main"]
+__all__ = ["LayerSpec", "Case", "random_cases", "edge_cases", "save_cases", "load_cases", "main"]
 
 LAYER_FIELDS = ("weights", "weight_exp", "num_weight_bits", "sign_mode", "du", "dv", "vth", "bias_mant", "bias_exp")
 RESULT_FIELDS = ("u", "v", "s")
@@ -137,6 +138,33 @@ def random_cases(seed: int = 0, n_cases: int = 24, min_steps: int = 200) -> list
     return cases
 
 
+def edge_cases() -> list[Case]:
+    """Hand-made cases at the edges of the ranges: synaptic input exactly +-2^17 (u = -2^23 wraps to
+    +2^23, u = +2^23 is kept), positive saturation into a spike at vth = 2^17 - 1, vth = 0, extreme
+    biases, weight_exp -8 and 7, and out-of-range raw weights in every sign mode."""
+    def spec(w, du=4095, dv=0, vth=(1 << 17) - 1, weight_exp=0, sign_mode=1, bits=8, bias_mant=0, bias_exp=0):
+        w = np.asarray(w, dtype=np.int64)
+        n = w.shape[0]
+        return LayerSpec(w, weight_exp, bits, sign_mode, du, dv, vth, np.broadcast_to(bias_mant, n).astype(np.int64),
+                         np.broadcast_to(bias_exp, n).astype(np.int64))
+
+    steps = 200
+    limit = np.full((steps, 1), 1 << 16)  # with weight +-2 this is a = +-2^17 every step
+    out = []
+    for du in (4095, 0, 7):
+        out.append(Case(x=limit, graded=True, flavour="edge",
+                        layers=[spec([[2], [-2]], du=du), spec([[2, 2]], dv=2048, vth=10)]))
+    out.append(Case(x=np.full((steps, 2), 1 << 15), graded=True, flavour="edge",  # v saturates at +(2^23 - 1), spikes
+                    layers=[spec([[2, 2], [2, 0]], weight_exp=0, dv=0), spec([[255, -255]], sign_mode=1, vth=0)]))
+    rng = np.random.default_rng(7)
+    out.append(Case(x=(rng.random((steps, 3)) < 0.5).astype(np.int64), graded=False, flavour="edge",
+                    layers=[spec([[300, -300, 1], [-7, 3, 255], [0, 0, 0]], vth=0, dv=4095, bias_mant=[-4096, 4095, 1],
+                                 bias_exp=[7, 7, 0], weight_exp=7, bits=3),
+                            spec([[300, -1, 9]], sign_mode=2, weight_exp=-8, vth=0, bits=5, bias_mant=3, bias_exp=2),
+                            spec([[-300]], sign_mode=3, weight_exp=-3, du=100, dv=9, vth=1, bias_mant=64)]))
+    return out
+
+
 def save_cases(cases: list[Case], path: Path | str) -> None:
     """Write cases (and results, where present) to one compressed npz, atomically."""
     arrays: dict[str, np.ndarray] = {"n_cases": np.array(len(cases))}
@@ -185,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=200, help="minimum steps per case")
     parser.add_argument("-o", "--out", type=Path, required=True)
     args = parser.parse_args(argv)
-    save_cases(random_cases(args.seed, args.cases, args.steps), args.out)
+    save_cases(random_cases(args.seed, args.cases, args.steps) + edge_cases(), args.out)
     return 0
 
 

@@ -21,7 +21,7 @@ from export.fixed_point import (
     run_chain,
     truncate_weights,
 )
-from export.lava_cases import Case, load_cases, random_cases, save_cases
+from export.lava_cases import Case, edge_cases, load_cases, random_cases, save_cases
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden" / "lava_fixed_pt.npz"
@@ -80,15 +80,20 @@ def test_golden_vectors_cover_the_contract() -> None:
 @pytest.mark.lava
 @pytest.mark.skipif(not LAVA_PY.exists(), reason="no .venv-lava (run `make lava-env`; needs Python 3.10)")
 def test_simulator_equals_live_lava(tmp_path: Path) -> None:
-    cases = random_cases(seed=1, n_cases=20)  # fresh cases, not the golden ones
-    save_cases(cases, tmp_path / "in.npz")
-    proc = subprocess.run(
-        [str(LAVA_PY), "-m", "export.lava_reference", str(tmp_path / "in.npz"), str(tmp_path / "out.npz")],
-        cwd=ROOT, capture_output=True, text=True, timeout=300,
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    for k, case in enumerate(load_cases(tmp_path / "out.npz")):
-        assert_matches(case, f"live case {k} ({case.flavour})")
+    cases = random_cases(seed=1, n_cases=20) + edge_cases()  # fresh random cases, not the golden ones
+    halves = [cases[0::2], cases[1::2]]  # two Lava processes at once: the CI machine has 2 cores
+    procs = []
+    for h, part in enumerate(halves):
+        save_cases(part, tmp_path / f"in{h}.npz")
+        procs.append(subprocess.Popen(
+            [str(LAVA_PY), "-m", "export.lava_reference", str(tmp_path / f"in{h}.npz"), str(tmp_path / f"out{h}.npz")],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+    for proc in procs:
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err[-2000:]
+    for h in range(2):
+        for k, case in enumerate(load_cases(tmp_path / f"out{h}.npz")):
+            assert_matches(case, f"live case {2 * k + h} ({case.flavour})")
 
 
 def test_lava_reference_refuses_missing_input(tmp_path: Path) -> None:
@@ -229,3 +234,16 @@ def test_chain_shape_mismatch_and_overflow_are_refused() -> None:
         run_chain([big], np.full((3, 2), 10))
     ok = LayerParams(weights=np.full((1, 1), 2), vth=1, graded=True)
     run_chain([ok], np.full((3, 1), A_IN_LIMIT // 2))  # exactly at the limit is allowed
+
+
+def test_wrap_at_the_input_limit_matches_lava_semantics() -> None:
+    """a = -2^17 gives u = -2^23, which Lava wraps to +2^23 (u <= -2^23: u += 2^24); a = +2^17
+    gives u = 2^23, kept (only u > 2^23 wraps). Both paths (du = 4095 and du < 4095) agree with
+    the scalar reference, which transcribes Lava's two np.where lines."""
+    for du in (4095, 0, 7):
+        layer = LayerParams(weights=np.array([[2], [-2]]), vth=(1 << 17) - 1, du=du, dv=0, graded=True)
+        x = np.full((6, 1), 1 << 16)
+        fast, slow = run_chain([layer], x, delay=False), reference_run([layer], x, delay=False)
+        assert fast.u[0][0, 0].tolist() == [1 << 23, 1 << 23]
+        for name in ("u", "v", "s"):
+            np.testing.assert_array_equal(getattr(fast, name)[0], getattr(slow, name)[0])
