@@ -3,13 +3,15 @@
 The targets are one registry dict, `TARGETS` (name -> `Target`); each target is a function
 `run(ckpt, args) -> dict` that writes its files and returns a summary, printed as a table or
 JSON (`--format`). Every target refuses a bad checkpoint, an existing output without `--force`
-and an unwritable path with one line on stderr and exit 2, and never leaves a half-written file.
+and an unwritable path with one line on stderr and exit 2, and never leaves a half-written file;
+exit 1 means a `--verify` found the written file not reproducing the model.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -56,12 +58,20 @@ def _fixed_point_table(summary: dict[str, Any]) -> str:
     return render_table(summary)
 
 
+def _onnx(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
+    from export.onnx import export_onnx
+
+    return export_onnx(ckpt, _need_output(args), force=args.force, verify=args.verify, cache_dir=args.cache_dir)
+
+
 TARGETS: dict[str, Target] = {
     "fixed-point": Target("Loihi integers of every spiking layer (-o is a folder: fixed_point.npz + .json); --verify: "
                           "fixed point vs float on --split (spike, action agreement, accuracy)", _fixed_point,
                           table=_fixed_point_table),
     "nir": Target("NIR graph of the whole model, host ops as named Output/Input boundaries (+ JSON sidecar; "
                   "--segments: each NIR segment too; --quantized: fixed-point integers)", _nir),
+    "onnx": Target("the whole model as ONNX, micro-steps unrolled, causal mask inside, checked with onnx.checker "
+                   "(--verify: onnxruntime vs torch on the test split)", _onnx, kinds=("strl", "dt")),
 }
 
 
@@ -100,6 +110,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     def body() -> int:
+        from export.output import VerificationError
         from strl.checkpoint import load_checkpoint
 
         target = TARGETS[args.to]
@@ -109,6 +120,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         t0 = time.perf_counter()
         try:
             summary = target.run(ckpt, args)
+        except VerificationError as exc:  # the file is written but does not reproduce the model
+            print(f"strl-export: verification failed: {str(exc).splitlines()[0]}", file=sys.stderr)
+            return 1
         except FileExistsError as exc:
             raise UserError(str(exc)) from None
         except OSError as exc:  # h5py, onnx or the file system refusing a path

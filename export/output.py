@@ -13,11 +13,15 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["OutputError", "atomic_output", "check_targets"]
+__all__ = ["OutputError", "VerificationError", "atomic_output", "check_targets"]
 
 
 class OutputError(ValueError):
     """An output path that exists (without --force) or cannot be written."""
+
+
+class VerificationError(Exception):
+    """A written file that does not reproduce the model (exit 1 in the CLI: not a user error)."""
 
 
 def check_targets(paths: Sequence[Path], force: bool) -> None:

@@ -1,0 +1,93 @@
+"""export.onnx: onnxruntime reproduces torch on the test split (logits within 1e-5, identical
+argmax), the graph passes onnx.checker, the causal mask survives export, refusals exit 2."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+onnx = pytest.importorskip("onnx")
+pytest.importorskip("onnxruntime")
+
+from export import onnx as eonnx  # noqa: E402
+from export.cli import main  # noqa: E402
+from strl.checkpoint import load_checkpoint  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def ckpt(trained_run: Path):
+    return load_checkpoint(trained_run / "best.pt")
+
+
+@pytest.fixture(scope="module")
+def data(ckpt) -> bytes:
+    return eonnx.to_onnx_bytes(ckpt.build_model())
+
+
+def test_checker_and_unrolled_micro_steps(ckpt, data: bytes) -> None:
+    proto = onnx.load_from_string(data)
+    onnx.checker.check_model(proto, full_check=True)
+    assert [i.name for i in proto.graph.input] == list(eonnx.INPUT_NAMES)
+    assert [o.name for o in proto.graph.output] == ["logits"]
+    ops = [n.op_type for n in proto.graph.node]
+    assert "Loop" not in ops and "Scan" not in ops  # micro-steps are unrolled, not a loop
+    n_lif = 1 + 6 * ckpt.model_config.n_layers  # encode; q, k, v, o, lif1, lif2 per block
+    assert ops.count("Greater") == n_lif * ckpt.model_config.t_steps  # one spike test per LIF per micro-step
+    assert "Trilu" in ops and "Softmax" in ops
+
+
+def test_onnxruntime_matches_torch_on_test_split(ckpt, data: bytes, dataset) -> None:
+    result = eonnx.verify_onnx(data, ckpt.build_model(), dataset.split("test"), ckpt.normalization)
+    assert result["verify_tokens"] > 0
+    assert result["max_abs_logit_diff"] <= 1e-5
+    assert result["argmax_agreement"] == 1.0 and result["verified"]
+
+
+def test_exported_mask_is_causal(ckpt, data: bytes) -> None:
+    sess = eonnx._session(data)
+    rng = np.random.default_rng(0)
+    b, s = 2, 9
+    feeds = {"states": rng.normal(size=(b, s, 2)).astype(np.float32), "prev_actions": rng.integers(0, 5, (b, s)),
+             "rtg": rng.normal(size=(b, s)).astype(np.float32), "timesteps": np.tile(np.arange(s), (b, 1)),
+             "mask": np.ones((b, s), dtype=bool)}
+    (before,) = sess.run(["logits"], feeds)
+    feeds["states"][:, 5:] += 3.0
+    feeds["prev_actions"][:, 5:] = 0
+    (after,) = sess.run(["logits"], feeds)
+    np.testing.assert_array_equal(before[:, :5], after[:, :5])  # positions before 5 cannot see the change
+    assert not np.array_equal(before[:, 5:], after[:, 5:])
+    with torch.no_grad():
+        ref = ckpt.build_model()(*(torch.from_numpy(feeds[k]) for k in eonnx.INPUT_NAMES))
+    np.testing.assert_allclose(after, ref.numpy(), atol=1e-5, rtol=0)
+
+
+def test_cli_verify_and_refusals(trained_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], data_cfg) -> None:
+    ck = str(trained_run / "best.pt")
+    out = tmp_path / "m.onnx"
+    cache = tmp_path / "cache"
+    assert main(["--to", "onnx", ck, "-o", str(out), "--verify", "--cache-dir", str(cache), "--format", "json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["verified"] and summary["max_abs_logit_diff"] <= 1e-5 and out.stat().st_size == summary["bytes"]
+    onnx.checker.check_model(onnx.load(str(out)))
+    before = out.read_bytes()
+    assert main(["--to", "onnx", ck, "-o", str(out)]) == 2
+    assert "exists" in capsys.readouterr().err and out.read_bytes() == before
+    (tmp_path / "junk.pt").write_bytes(b"\x00" * 64)
+    assert main(["--to", "onnx", str(tmp_path / "junk.pt"), "-o", str(tmp_path / "j.onnx")]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1 and not (tmp_path / "j.onnx").exists()
+    (tmp_path / "f").write_text("")
+    assert main(["--to", "onnx", ck, "-o", str(tmp_path / "f" / "m.onnx")]) == 2
+    assert not list(tmp_path.rglob("*.tmp"))
+
+
+def test_failed_verification_exits_1(trained_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                     capsys: pytest.CaptureFixture[str]) -> None:
+    real = eonnx.verify_onnx
+    monkeypatch.setattr(eonnx, "verify_onnx", lambda *a, **k: {**real(*a, **k), "verified": False})
+    code = main(["--to", "onnx", str(trained_run / "best.pt"), "-o", str(tmp_path / "m.onnx"), "--verify",
+                 "--cache-dir", str(tmp_path / "cache")])
+    assert code == 1 and "verification failed" in capsys.readouterr().err
