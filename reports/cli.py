@@ -1,0 +1,63 @@
+"""`strl-reproduce run|render`: the paper's experiment grid and its rendered report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+from strl.cliutil import Parser, emit, run_main, to_json
+from strl import __version__
+
+__all__ = ["main"]
+
+
+def _parser() -> Parser:
+    from reports.grid import GRID_MODELS
+
+    p = Parser(prog="strl-reproduce", description="Run the paper's experiment grid and render its report.")
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
+    r = sub.add_parser("run", help="train and evaluate every (model, seed); resumes; then renders")
+    r.add_argument("--preset", default="small", help="tiny | small | paper")
+    r.add_argument("--seeds", type=int, default=3)
+    r.add_argument("--models", nargs="+", default=list(GRID_MODELS), help=f"subset of {', '.join(GRID_MODELS)}")
+    r.add_argument("--epochs", type=int, default=None)
+    r.add_argument("--max-steps", type=int, default=None)
+    r.add_argument("--mazes", type=int, default=None)
+    r.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes per run (default: the preset's)")
+    r.add_argument("--energy-trajectories", type=int, default=200, help="test trajectories counted per energy report")
+    r.add_argument("--no-energy", action="store_true", help="skip the energy reports (a later run fills them in)")
+    r.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    r.add_argument("--cache-dir", type=Path, default=None)
+    r.add_argument("--out", type=Path, default=Path("runs/reproduce"))
+    d = sub.add_parser("render", help="render reproduction.md/.html and figures from a results folder")
+    d.add_argument("results", type=Path)
+    for q in (r, d):
+        q.add_argument("--format", choices=["table", "json"], default="table")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+
+    def body() -> int:
+        from reports.render import render
+
+        if args.command == "run":
+            from reports.grid import GridSpec, energy_report_json, run_grid
+
+            spec = GridSpec(args.preset, args.seeds, tuple(args.models), args.epochs, args.max_steps, args.mazes, args.rollouts,
+                            args.energy_trajectories)
+            if args.threads:
+                import torch
+
+                torch.set_num_threads(args.threads)
+            run_grid(spec, args.out, args.cache_dir, energy=None if args.no_energy else energy_report_json)
+            root = args.out
+        else:
+            root = args.results
+        md = render(root)
+        emit(to_json({"report": str(md), "html": str(md.with_suffix(".html"))}) if args.format == "json" else f"report: {md}", None)
+        return 0
+
+    return run_main("strl-reproduce", body)

@@ -1,0 +1,101 @@
+"""The paper's experiment grid (issue 6): STRL causal, STRL bidirectional, DT, and STRL causal
+with wall observations, each over N seeds, at a chosen preset, written as a folder of JSON.
+
+Layout of the results folder (the renderer reads only this):
+    grid.json                         what was asked: preset, seeds, models, configs
+    baselines-<obs>.json              blind baselines on the test split
+    <model>/seed<k>/metrics.json      per-epoch train/val loss and accuracy (strl.train)
+    <model>/seed<k>/test_metrics.json test split and closed-loop metrics of the best checkpoint
+    <model>/seed<k>/energy.json       strl-energy report of the best checkpoint (JSON)
+    <model>/seed<k>/best.pt, last.pt  checkpoints (large: not committed)
+A finished run (test_metrics.json present) is not trained again and a present energy.json is
+not recomputed; an interrupted run resumes from its last.pt.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable
+
+from strl.baselines import blind_baselines
+from strl.config import get_preset, to_dict
+from strl.data import load_or_build
+from strl.train import train, write_json
+
+__all__ = ["GRID_MODELS", "GridSpec", "run_grid", "energy_report_json"]
+
+GRID_MODELS: dict[str, dict[str, str]] = {
+    "strl-causal": {"kind": "strl", "attention": "causal", "obs": "xy"},
+    "strl-bidirectional": {"kind": "strl", "attention": "bidirectional", "obs": "xy"},
+    "dt": {"kind": "dt", "attention": "causal", "obs": "xy"},
+    "strl-causal-walls": {"kind": "strl", "attention": "causal", "obs": "xy+walls"},
+}
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    preset: str = "small"
+    seeds: int = 3
+    models: tuple[str, ...] = tuple(GRID_MODELS)
+    epochs: int | None = None
+    max_steps: int | None = None
+    mazes: int | None = None
+    rollouts: int | None = None
+    energy_trajectories: int = 200
+
+    def __post_init__(self) -> None:
+        unknown = [m for m in self.models if m not in GRID_MODELS]
+        if unknown:
+            raise ValueError(f"unknown grid model(s) {', '.join(unknown)}; choose from {', '.join(GRID_MODELS)}")
+        if self.seeds < 1:
+            raise ValueError(f"seeds must be >= 1, got {self.seeds}")
+        get_preset(self.preset)
+
+
+def energy_report_json(checkpoint: Path, out: Path, max_trajectories: int, cache_dir: Path | None) -> None:
+    """Run `strl-energy report` on a checkpoint and write its JSON (raises on failure)."""
+    from energy.cli import main as energy_main
+
+    argv = ["report", str(checkpoint), "--split", "test", "--max-trajectories", str(max_trajectories), "--format", "json", "-o", str(out)]
+    if cache_dir is not None:
+        argv += ["--cache-dir", str(cache_dir)]
+    if energy_main(argv) != 0:
+        raise RuntimeError(f"strl-energy report failed for {checkpoint}")
+
+
+def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progress: bool = True,
+             energy: Callable[[Path, Path, int, Path | None], None] | None = energy_report_json) -> Path:
+    """Train and evaluate every (model, seed) of the grid into out_dir; returns out_dir.
+
+    `energy=None` skips the energy reports (a later run with them fills in what is missing)."""
+    out_dir = Path(out_dir)
+    preset = get_preset(spec.preset)
+    data_over = {"n_mazes": spec.mazes} if spec.mazes else {}
+    train_over = {k: v for k, v in {"epochs": spec.epochs, "max_steps": spec.max_steps, "rollouts": spec.rollouts}.items() if v is not None}
+    write_json(out_dir / "grid.json", {
+        "preset": spec.preset, "seeds": spec.seeds, "models": {m: GRID_MODELS[m] for m in spec.models},
+        "model_config": to_dict(preset.model), "data_config": to_dict(replace(preset.data, **data_over)),
+        "train_config": to_dict(replace(preset.train, **train_over)),
+    })
+    for name in spec.models:
+        over = GRID_MODELS[name]
+        data_cfg = replace(preset.data, obs=over["obs"], **data_over)
+        dataset, _ = load_or_build(data_cfg, cache_dir, progress=progress)
+        base_path = out_dir / f"baselines-{over['obs']}.json"
+        if not base_path.exists():
+            write_json(base_path, blind_baselines(dataset.split("train"), dataset.split("test")))
+        model_cfg = replace(preset.model, kind=over["kind"], attention=over["attention"], state_dim=data_cfg.state_dim,
+                            dropout=0.1 if over["kind"] == "dt" else 0.0)
+        for seed in range(spec.seeds):
+            run_dir = out_dir / name / f"seed{seed}"
+            if not (run_dir / "test_metrics.json").exists():
+                train(model_cfg, data_cfg, replace(preset.train, seed=seed, **train_over), run_dir, dataset=dataset, progress=progress)
+            if energy is not None and not (run_dir / "energy.json").exists():
+                energy(run_dir / "best.pt", run_dir / "energy.json", spec.energy_trajectories, cache_dir)
+    return out_dir
+
+
+def load_json(path: Path) -> object:
+    return json.loads(Path(path).read_text())

@@ -1,0 +1,78 @@
+"""matplotlib figures of a results folder. Every function takes `ax=` and returns the artists'
+axes; none calls plt.show(). Shading is +- one std over seeds."""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.axes import Axes
+
+from reports.results import Results
+from strl.maze import ACTION_NAMES
+
+__all__ = ["plot_curves", "plot_confusion", "plot_closed_loop", "plot_energy"]
+
+
+def _curve(results: Results, model: str, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    runs = results.runs.get(model, [])
+    epochs = sorted({h["epoch"] for r in runs for h in r.history})
+    vals = np.array([[next((h[key] for h in r.history if h["epoch"] == e), np.nan) for e in epochs] for r in runs], float)
+    return np.array(epochs), np.nanmean(vals, 0), (np.nanstd(vals, 0) if len(runs) > 1 else np.zeros(len(epochs)))
+
+
+def plot_curves(results: Results, model: str, metric: str, ax: Axes) -> Axes:
+    """Train and validation `metric` ("loss" or "accuracy") per epoch (paper Figures 2 and 4)."""
+    for split, colour in (("train", "tab:blue"), ("val", "tab:red")):
+        x, m, s = _curve(results, model, f"{split}_{metric}")
+        ax.plot(x, m, marker="o", color=colour, label=f"{split}")
+        ax.fill_between(x, m - s, m + s, color=colour, alpha=0.2)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel(metric)
+    ax.set_title(f"{model}: {metric}")
+    ax.legend()
+    return ax
+
+
+def plot_confusion(results: Results, model: str, ax: Axes) -> Axes:
+    """Test confusion matrix summed over seeds, rows normalised (paper Figure 3)."""
+    conf = np.sum([np.array(r.test["confusion"]) for r in results.runs[model]], axis=0).astype(float)
+    norm = conf / np.maximum(conf.sum(1, keepdims=True), 1)
+    ax.imshow(norm, cmap="Blues", vmin=0, vmax=1)
+    for i in range(norm.shape[0]):
+        for j in range(norm.shape[1]):
+            ax.text(j, i, f"{norm[i, j]:.2f}", ha="center", va="center", color="white" if norm[i, j] > 0.5 else "black")
+    ax.set_xticks(range(4), ACTION_NAMES)
+    ax.set_yticks(range(4), ACTION_NAMES)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("expert")
+    ax.set_title(f"{model}: test confusion")
+    return ax
+
+
+def plot_closed_loop(results: Results, ax: Axes) -> Axes:
+    """Closed-loop success rate and SPL per model."""
+    models = list(results.runs)
+    x = np.arange(len(models))
+    for k, (key, label) in enumerate((("success_rate", "success"), ("spl", "SPL"))):
+        vals = [[r.closed_loop[key] for r in results.runs[m]] for m in models]
+        ax.bar(x + (k - 0.5) * 0.4, [np.mean(v) for v in vals], 0.4, yerr=[np.std(v) for v in vals], label=label)
+    ax.set_xticks(x, models, rotation=20)
+    ax.set_ylim(0, 1)
+    ax.set_title("closed loop on held-out mazes")
+    ax.legend()
+    return ax
+
+
+def plot_energy(results: Results, profile: str, ax: Axes) -> Axes:
+    """Energy per decision of each model against its dense-ANN twin on one profile (log scale)."""
+    models = [m for m, runs in results.runs.items() if any(r.energy for r in runs)]
+    x = np.arange(len(models))
+    ours = [np.mean([r.energy["energy"][profile]["joules_per_decision"] for r in results.runs[m] if r.energy]) for m in models]
+    ann = [np.mean([r.energy["ann_baseline"]["energy"][profile]["joules_per_decision"] for r in results.runs[m] if r.energy]) for m in models]
+    ax.bar(x - 0.2, ours, 0.4, label="model")
+    ax.bar(x + 0.2, ann, 0.4, label="same network as dense ANN")
+    ax.set_yscale("log")
+    ax.set_xticks(x, models, rotation=20)
+    ax.set_ylabel("J per decision")
+    ax.set_title(f"energy per decision ({profile})")
+    ax.legend()
+    return ax

@@ -1,0 +1,53 @@
+"""Load a results folder written by `reports.grid.run_grid` (the renderer computes nothing else)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["RunResult", "Results", "load_results"]
+
+
+@dataclass(frozen=True)
+class RunResult:
+    model: str
+    seed: int
+    history: list[dict]
+    test: dict
+    closed_loop: dict
+    energy: dict | None
+
+
+@dataclass(frozen=True)
+class Results:
+    root: Path
+    grid: dict
+    runs: dict[str, list[RunResult]]  # model -> runs over seeds (only finished ones)
+    baselines: dict[str, dict]  # obs -> blind baselines
+
+
+def _read(path: Path) -> object:
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc.msg})") from None
+
+
+def load_results(root: Path) -> Results:
+    """Read grid.json, baselines-*.json and every finished <model>/seed<k>/ folder."""
+    root = Path(root)
+    if not (root / "grid.json").is_file():
+        raise ValueError(f"{root}: not a results folder (no grid.json)")
+    grid = _read(root / "grid.json")
+    runs: dict[str, list[RunResult]] = {}
+    for model in grid["models"]:
+        for seed_dir in sorted((root / model).glob("seed*"), key=lambda p: int(p.name[4:])):
+            if not (seed_dir / "test_metrics.json").is_file():
+                continue
+            tm = _read(seed_dir / "test_metrics.json")
+            energy = _read(seed_dir / "energy.json") if (seed_dir / "energy.json").is_file() else None
+            runs.setdefault(model, []).append(RunResult(
+                model, int(seed_dir.name[4:]), _read(seed_dir / "metrics.json"), tm["test"], tm["closed_loop"], energy))
+    baselines = {p.stem.removeprefix("baselines-"): _read(p) for p in sorted(root.glob("baselines-*.json"))}
+    return Results(root, grid, runs, baselines)

@@ -1,0 +1,101 @@
+"""The grid runner and the renderer (issue 6)."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from reports.grid import GridSpec, run_grid
+from reports.render import render
+from reports.results import load_results
+from reports import tables
+
+PROFILES = ("cmos45-fp32", "loihi")
+
+
+def _fake_energy(ckpt: Path, out: Path, n: int, cache_dir: Path | None) -> None:
+    """A stand-in energy report with the fields the renderer reads (the real one is tested in test_energy_*)."""
+    assert ckpt.is_file()
+    e = {p: {"joules_per_decision": 1e-9 * (k + 1)} for k, p in enumerate(PROFILES)}
+    ann = {p: {"joules_per_decision": 4e-9 * (k + 1)} for k, p in enumerate(PROFILES)}
+    out.write_text(json.dumps({"energy": e, "ann_baseline": {"energy": ann}, "trajectories": n}))
+
+
+@pytest.fixture(scope="module")
+def grid_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("grid")
+    spec = GridSpec(preset="tiny", seeds=2, models=("strl-causal", "dt"), epochs=1, max_steps=2, mazes=40, rollouts=2, energy_trajectories=3)
+    run_grid(spec, out, cache_dir=out / "cache", progress=False, energy=_fake_energy)
+    return out
+
+
+def test_grid_writes_expected_files(grid_dir: Path) -> None:
+    assert (grid_dir / "grid.json").is_file() and (grid_dir / "baselines-xy.json").is_file()
+    for model in ("strl-causal", "dt"):
+        for seed in (0, 1):
+            run = grid_dir / model / f"seed{seed}"
+            for name in ("metrics.json", "metrics.csv", "test_metrics.json", "energy.json", "best.pt"):
+                assert (run / name).is_file(), run / name
+    a = json.loads((grid_dir / "strl-causal/seed0/metrics.json").read_text())
+    b = json.loads((grid_dir / "strl-causal/seed1/metrics.json").read_text())
+    assert a[0]["train_loss"] != b[0]["train_loss"]  # seeds differ
+
+
+def test_grid_skips_finished_runs(grid_dir: Path) -> None:
+    stamps = {p: p.stat().st_mtime_ns for p in grid_dir.glob("*/seed*/test_metrics.json")}
+    calls: list[Path] = []
+    spec = GridSpec(preset="tiny", seeds=2, models=("strl-causal", "dt"), epochs=1, max_steps=2, mazes=40, rollouts=2, energy_trajectories=3)
+    run_grid(spec, grid_dir, cache_dir=grid_dir / "cache", progress=False, energy=lambda c, o, n, d: calls.append(c))
+    assert calls == []  # energy.json present: not recomputed
+    assert {p: p.stat().st_mtime_ns for p in grid_dir.glob("*/seed*/test_metrics.json")} == stamps
+
+
+def test_unknown_model_refused() -> None:
+    with pytest.raises(ValueError, match="unknown grid model"):
+        GridSpec(models=("strl-huge",))
+
+
+def test_render_numbers_equal_fixture_json(grid_dir: Path) -> None:
+    md = render(grid_dir)
+    text = md.read_text()
+    html = md.with_suffix(".html").read_text()
+    for section in ("What the numbers mean", "Table 2", "Closed loop", "Blind baselines", "Energy per decision", "Table 1"):
+        assert section in text and section in html
+    results = load_results(grid_dir)
+    t2 = tables.test_table(results).set_index("model")
+    for model in ("strl-causal", "dt"):
+        accs = [json.loads((grid_dir / model / f"seed{s}/test_metrics.json").read_text())["test"]["accuracy"] for s in (0, 1)]
+        mean = 100 * sum(accs) / 2
+        assert t2.loc[model, "test acc"].startswith(f"{mean:.2f} ±")
+        assert f"{mean:.2f} ±" in text
+    hist = json.loads((grid_dir / "dt/seed0/metrics.json").read_text())
+    t1 = tables.epoch_table(results, "dt")
+    assert len(t1) == len(hist) and t1.loc[0, "paper val acc"] == "90.39%"
+    base = json.loads((grid_dir / "baselines-xy.json").read_text())
+    assert f"{100 * base['repeat']:.2f}%" in text
+    assert "0.250" in text  # energy model / ANN ratio of the stand-in reports
+    figures = re.findall(r"\(figures/([^)]+\.png)\)", text)
+    assert len(figures) >= 2 * 3 + 1 + len(PROFILES)
+    for name in figures:
+        png = grid_dir / "figures" / name
+        assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 1000
+
+
+def test_render_refuses_non_results_folder(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="not a results folder"):
+        render(tmp_path)
+
+
+def test_reproduce_cli_render(grid_dir: Path, tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    exe = str(Path(sys.executable).with_name("strl-reproduce"))
+    ok = subprocess.run([exe, "render", str(grid_dir), "--format", "json"], capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    assert Path(json.loads(ok.stdout)["report"]).is_file()
+    bad = subprocess.run([exe, "render", str(tmp_path)], capture_output=True, text=True)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
