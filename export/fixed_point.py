@@ -254,18 +254,20 @@ def _shift(a: np.ndarray, exp: int) -> np.ndarray:
 def _decay(x: np.ndarray, keep: int, out: np.ndarray, tmp: np.ndarray) -> np.ndarray:
     """out = sign(p) * (|p| >> 12) with p = x * keep: Lava's decay, truncated toward zero.
 
-    Computed as (p + (2^k - 1 if p < 0 else 0)) >> k, which is truncation toward zero of
-    p / 2^k; when keep = 2^m the product is skipped and k = 12 - m (alpha = 0.5 gives k = 1).
+    Computed as (p + (2^k - 1 if p < 0 else 0)) >> k, the truncation toward zero of p / 2^k.
+    When keep is a power of two, 2^m, the product is skipped and k = 12 - m (alpha = 0.5 gives
+    keep = 2048, k = 1: out = (x - (x >> 63)) >> 1).
     """
+    if keep == 0:
+        return np.multiply(x, 0, out=out)
     if keep == DECAY_UNITY:
-        return np.copyto(out, x) or out
+        np.copyto(out, x)
+        return out
     m = keep.bit_length() - 1
-    if keep and keep == 1 << m:
+    if keep == 1 << m:
         p, k = x, DECAY_SHIFT - m
     else:
         p, k = np.multiply(x, keep, out=out), DECAY_SHIFT
-    if keep == 0:
-        return np.multiply(x, 0, out=out)
     np.right_shift(p, 63, out=tmp)  # -1 where p < 0, else 0
     if k == 1:
         np.subtract(p, tmp, out=out)

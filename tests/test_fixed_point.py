@@ -121,8 +121,9 @@ def chains(draw):  # -> (layers, x, delay)
             raw, sign_mode=mode, num_weight_bits=bits,
             weight_exp=draw(st.integers(-8, 7)),
             vth=draw(st.one_of(st.integers(0, 300), st.integers(0, (1 << 17) - 1))),
-            du=draw(st.one_of(st.just(4095), st.integers(0, 4095))),
-            dv=draw(st.one_of(st.just(2048), st.integers(0, 4095))),
+            # the fast path special-cases decay factors 0, 4096 and powers of two: draw them often
+            du=draw(st.one_of(st.sampled_from([4095, 4094, 3071, 2047, 0]), st.integers(0, 4095))),
+            dv=draw(st.one_of(st.sampled_from([0, 2048, 3072, 4095]), st.integers(0, 4095))),
             bias_mant=draw(st.integers(-4096, 4095)), bias_exp=draw(st.integers(0, 7)),
             graded=graded and i == 0,
         ))
@@ -247,3 +248,10 @@ def test_wrap_at_the_input_limit_matches_lava_semantics() -> None:
         assert fast.u[0][0, 0].tolist() == [1 << 23, 1 << 23]
         for name in ("u", "v", "s"):
             np.testing.assert_array_equal(getattr(fast, name)[0], getattr(slow, name)[0])
+
+
+def test_lava_side_modules_import_without_torch() -> None:
+    """export.lava_reference runs in .venv-lava (no torch): it and export/__init__ must not need it."""
+    code = "import sys, export.lava_reference, export.lava_cases, export.fixed_point; assert 'torch' not in sys.modules"
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
