@@ -153,17 +153,23 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
         from strl.evaluate import default_target_return, evaluate_split, rollout
 
         ckpt = load_checkpoint(args.checkpoint)
-        ds, _ = load_or_build(ckpt.data_config, args.cache_dir)
-        model = ckpt.build_model()
-        split = ds.split(args.split)
-        metrics = evaluate_split(model, split, ckpt.normalization, ckpt.model_config.n_actions, ckpt.train_config.eval_batch_size)
-        n = ckpt.train_config.rollouts if args.rollouts is None else args.rollouts
-        t_max = args.rollout_t_max or ckpt.train_config.rollout_t_max
-        target = default_target_return(ds.split("train")) if args.target_return is None else args.target_return
-        mazes = [ds.maze(i) for i in split.maze_index[:n]]
-        closed = rollout(model, mazes, ckpt.normalization, ckpt.data_config, target, t_max, ckpt.model_config.max_len).to_dict()
-        result = {"checkpoint": str(args.checkpoint), "kind": ckpt.kind, "attention": ckpt.model_config.attention,
-                  "split": args.split, "test": metrics, "closed_loop": closed}
+        head = {"checkpoint": str(args.checkpoint), "kind": ckpt.kind, "attention": ckpt.model_config.attention}
+        if ckpt.dataset.get("name") in ("maze2d", "maze+maze2d"):  # maze2d data evaluate themselves (strl.datasets)
+            from strl.datasets import evaluate_checkpoint
+
+            result = {**head, **evaluate_checkpoint(ckpt, args.cache_dir, args.rollouts, args.target_return)}
+            args.split = result["test"].get("split", "test")
+        else:
+            ds, _ = load_or_build(ckpt.data_config, args.cache_dir)
+            model = ckpt.build_model()
+            split = ds.split(args.split)
+            metrics = evaluate_split(model, split, ckpt.normalization, ckpt.model_config.n_actions, ckpt.train_config.eval_batch_size)
+            n = ckpt.train_config.rollouts if args.rollouts is None else args.rollouts
+            t_max = args.rollout_t_max or ckpt.train_config.rollout_t_max
+            target = default_target_return(ds.split("train")) if args.target_return is None else args.target_return
+            mazes = [ds.maze(i) for i in split.maze_index[:n]]
+            closed = rollout(model, mazes, ckpt.normalization, ckpt.data_config, target, t_max, ckpt.model_config.max_len).to_dict()
+            result = {**head, "split": args.split, "test": metrics, "closed_loop": closed}
         if args.format == "json":
             emit(to_json(result), args.output)
         else:

@@ -23,7 +23,7 @@ from strl.config import DataConfig, to_dict
 from strl.data import MazeDataset, Normalization, Trajectories, load_or_build
 from strl.maze2d import Maze2dConfig, Maze2dDataset, build_maze2d
 
-__all__ = ["MixedDataset", "parse_data_spec", "load_training_data", "evaluate_grid"]
+__all__ = ["MixedDataset", "parse_data_spec", "load_training_data", "evaluate_grid", "dataset_from_info", "evaluate_checkpoint"]
 
 
 def parse_data_spec(spec: str) -> tuple[bool, str | None]:
@@ -98,8 +98,8 @@ class MixedDataset:
                 "grid": {"config": to_dict(self.grid.config), "cache_file": self.grid_cache},
                 "maze2d": self.maze2d.info()}
 
-    def evaluate(self, model: nn.Module, ckpt: Any) -> dict:
-        grid, m2d = evaluate_grid(model, ckpt, self.grid), self.maze2d.evaluate(model, ckpt)
+    def evaluate(self, model: nn.Module, ckpt: Any, target_return: float | None = None) -> dict:
+        grid, m2d = evaluate_grid(model, ckpt, self.grid), self.maze2d.evaluate(model, ckpt, target_return)
         return {**grid, "maze2d": m2d}
 
 
@@ -117,3 +117,29 @@ def load_training_data(spec: str, data_cfg: DataConfig, cache_dir: Path | None =
         raise ValueError(f"mixing needs the same state: grid obs {data_cfg.obs!r} has {data_cfg.state_dim} dims, maze2d obs {obs!r} has {m2d.state_dim}")
     ds, cache = load_or_build(data_cfg, cache_dir, progress=progress)
     return MixedDataset.combine(ds, m2d, str(cache))
+
+
+def _maze2d_config(d: dict[str, Any]) -> Maze2dConfig:
+    return Maze2dConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def dataset_from_info(info: dict[str, Any], cache_dir: Path | None = None) -> Maze2dDataset | MixedDataset:
+    """Rebuild a checkpoint's maze2d or mixed dataset from its `dataset` entry (the file must still exist)."""
+    from strl.config import config_from_dict
+
+    if info.get("name") == "maze2d":
+        return build_maze2d(_maze2d_config(info["config"]))
+    if info.get("name") == MixedDataset.name:
+        grid, cache = load_or_build(config_from_dict(DataConfig, info["grid"]["config"]), cache_dir)
+        return MixedDataset.combine(grid, build_maze2d(_maze2d_config(info["maze2d"]["config"])), str(cache))
+    raise ValueError(f"checkpoint dataset {info.get('name')!r} is neither maze2d nor mixed")
+
+
+def evaluate_checkpoint(ckpt: Any, cache_dir: Path | None = None, rollouts: int | None = None, target_return: float | None = None) -> dict:
+    """`strl-eval` for a checkpoint trained on maze2d or mixed data."""
+    from dataclasses import replace
+
+    ds = dataset_from_info(ckpt.dataset, cache_dir)
+    if rollouts is not None:
+        ckpt = replace(ckpt, train_config=replace(ckpt.train_config, rollouts=rollouts))
+    return ds.evaluate(ckpt.build_model(), ckpt, target_return)

@@ -184,14 +184,15 @@ class Maze2dDataset:
     def normalization(self) -> Normalization:
         return Normalization.fit(self.split("train"))
 
-    def evaluate(self, model: Any, ckpt: Any) -> dict[str, Any]:
-        """The validation split (there is no test split) and MuJoCo closed loop (needs mujoco)."""
+    def evaluate(self, model: Any, ckpt: Any, target_return: float | None = None) -> dict[str, Any]:
+        """The validation split (there is no test split) and MuJoCo closed loop (needs mujoco),
+        conditioned on target_return (default: the median G_1 of the training split)."""
         from strl.evaluate import default_target_return, evaluate_split
         from strl.maze2d_env import closed_loop
 
         tc, mc = ckpt.train_config, ckpt.model_config
         val = evaluate_split(model, self.split("val"), ckpt.normalization, mc.n_actions, tc.eval_batch_size)
-        target = default_target_return(self.split("train"))
+        target = default_target_return(self.split("train")) if target_return is None else target_return
         closed = closed_loop(model, ckpt.normalization, self.config, target, episodes=tc.rollouts, seed=tc.seed,
                              t_max=self.config.eval_t_max, max_len=mc.max_len)
         return {"test": {**val, "split": "val"}, "closed_loop": closed.to_dict()}

@@ -136,6 +136,7 @@ def test_closed_loop_drives_the_point_mass(generated: Path) -> None:
 
 def test_train_on_maze2d_and_mixed(generated: Path, dataset, model_cfg, tmp_path: Path) -> None:
     from strl.checkpoint import load_checkpoint
+    from strl.cli import eval_main
     from strl.train import train
 
     m2d = build_maze2d(Maze2dConfig(path=str(generated), eval_t_max=20))
@@ -144,6 +145,11 @@ def test_train_on_maze2d_and_mixed(generated: Path, dataset, model_cfg, tmp_path
     assert res.test["test"]["split"] == "val" and res.test["closed_loop"]["episodes"] == 2
     ckpt = load_checkpoint(res.best)
     assert ckpt.dataset["name"] == "maze2d" and ckpt.metrics["closed_loop"]["t_max"] == 20
+    out = tmp_path / "eval.json"
+    assert eval_main([str(res.best), "--rollouts", "1", "--target-return", "-3", "--format", "json", "-o", str(out)]) == 0
+    ev = json.loads(out.read_text())
+    assert ev["test"]["split"] == "val" and ev["closed_loop"]["episodes"] == 1 and ev["closed_loop"]["target_return"] == -3
+    assert ev["test"]["accuracy"] == pytest.approx(res.test["test"]["accuracy"])
     mixed = MixedDataset.combine(dataset, m2d)
     res = train(model_cfg, dataset.config, tc, tmp_path / "b", dataset=mixed, progress=False)
     assert {"test", "closed_loop", "maze2d"} <= set(res.test) and res.test["maze2d"]["closed_loop"]["episodes"] == 2
