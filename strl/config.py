@@ -78,8 +78,14 @@ class DataConfig:
     obs: Literal["xy", "xy+walls"] = "xy"
     step_reward: float = -0.1
     goal_reward: float = 1.0
+    # G_t is divided by this before W_r (the Decision Transformer's `scale`); the paper is silent.
+    # 10 brings the maze returns (-9.9 .. 1) to about unit scale, so that W_r G does not swamp
+    # the state and action terms of the token before the encoding LIF.
+    rtg_scale: float = 10.0
 
     def __post_init__(self) -> None:
+        if self.rtg_scale <= 0:
+            raise ValueError(f"rtg_scale must be > 0, got {self.rtg_scale}")
         if self.size < 5 or self.size % 2 == 0:
             raise ValueError(f"maze size must be odd and >= 5, got {self.size}")
         if self.n_mazes < 3:

@@ -93,25 +93,35 @@ class Trajectories:
 
 @dataclass(frozen=True)
 class Normalization:
-    """Per-dimension state statistics of the training split (paper eq. 18)."""
+    """Per-dimension state statistics of the training split (paper eq. 18), and the constant
+    that returns-to-go are divided by before W_r (the Decision Transformer's `scale`; the paper
+    is silent, DataConfig.rtg_scale chooses it)."""
 
     mean: tuple[float, ...]
     std: tuple[float, ...]  # already includes eps
+    rtg_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        if len(self.mean) != len(self.std) or min(self.std, default=1.0) <= 0 or self.rtg_scale <= 0:
+            raise ValueError("normalization needs equal-length mean/std, std > 0 and rtg_scale > 0")
 
     @classmethod
-    def fit(cls, traj: Trajectories) -> "Normalization":
+    def fit(cls, traj: Trajectories, rtg_scale: float = 1.0) -> "Normalization":
         valid = traj.states[traj.mask].astype(np.float64)
-        return cls(tuple(valid.mean(0).tolist()), tuple((valid.std(0) + NORM_EPS).tolist()))
+        return cls(tuple(valid.mean(0).tolist()), tuple((valid.std(0) + NORM_EPS).tolist()), float(rtg_scale))
 
     def apply(self, states: np.ndarray) -> np.ndarray:
         return ((states - np.asarray(self.mean)) / np.asarray(self.std)).astype(np.float32)
 
-    def to_dict(self) -> dict[str, list[float]]:
-        return {"state_mean": list(self.mean), "state_std": list(self.std)}
+    def apply_rtg(self, rtg: np.ndarray) -> np.ndarray:
+        return (np.asarray(rtg) / self.rtg_scale).astype(np.float32)
+
+    def to_dict(self) -> dict[str, list[float] | float]:
+        return {"state_mean": list(self.mean), "state_std": list(self.std), "rtg_scale": self.rtg_scale}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Normalization":
-        return cls(tuple(float(v) for v in d["state_mean"]), tuple(float(v) for v in d["state_std"]))
+        return cls(tuple(float(v) for v in d["state_mean"]), tuple(float(v) for v in d["state_std"]), float(d.get("rtg_scale", 1.0)))
 
 
 @dataclass(frozen=True)
@@ -129,7 +139,7 @@ class MazeDataset:
         return self.trajectories.subset(self.splits[name])
 
     def normalization(self) -> Normalization:
-        return Normalization.fit(self.split("train"))
+        return Normalization.fit(self.split("train"), self.config.rtg_scale)
 
     def maze(self, index: int) -> Maze:
         return generate_maze(self.config.size, self.config.seed, int(index))
@@ -252,7 +262,7 @@ def load_or_build(cfg: DataConfig, cache_dir: Path | None = None, progress: bool
 
 def to_batch(traj: Trajectories, norm: Normalization, n_actions: int) -> dict[str, torch.Tensor]:
     """Model inputs for a set of trajectories: normalised states, previous actions (a_0 is the
-    dummy index n_actions), returns-to-go, timesteps, mask, and the target actions."""
+    dummy index n_actions), scaled returns-to-go, timesteps, mask, and the target actions."""
     actions = torch.from_numpy(traj.actions)
     prev = torch.full_like(actions, n_actions)
     prev[:, 1:] = actions[:, :-1]
@@ -262,7 +272,7 @@ def to_batch(traj: Trajectories, norm: Normalization, n_actions: int) -> dict[st
     return {
         "states": torch.from_numpy(norm.apply(traj.states)),
         "prev_actions": prev,
-        "rtg": torch.from_numpy(traj.rtg),
+        "rtg": torch.from_numpy(norm.apply_rtg(traj.rtg)),
         "timesteps": torch.arange(t).expand(n, t).clone(),
         "mask": mask,
         "actions": actions,

@@ -101,7 +101,7 @@ def rollout(model: nn.Module, mazes: list[Maze], norm: Normalization, data_cfg: 
         logits = model(
             torch.from_numpy(norm.apply(states[active, lo : t + 1])),
             torch.from_numpy(prev[active, lo : t + 1]),
-            torch.from_numpy(rtg[active, lo : t + 1]),
+            torch.from_numpy(norm.apply_rtg(rtg[active, lo : t + 1])),
             torch.arange(lo, t + 1).expand(len(active), t + 1 - lo),
             torch.ones(len(active), t + 1 - lo, dtype=torch.bool),
         )

@@ -70,7 +70,9 @@ def test_normalization_uses_training_split_only(dataset: MazeDataset) -> None:
     assert np.allclose(norm.mean, valid.mean(0)) and np.allclose(norm.std, valid.std(0) + 1e-6)
     everything = dataset.trajectories.states[dataset.trajectories.mask].astype(np.float64)
     assert not np.allclose(norm.mean, everything.mean(0))
-    assert Normalization.from_dict(norm.to_dict()) == norm
+    assert Normalization.from_dict(norm.to_dict()) == norm and norm.rtg_scale == dataset.config.rtg_scale
+    with pytest.raises(ValueError):
+        Normalization((0.0,), (0.0,))
 
 
 def test_batch_prev_actions_and_mask(dataset: MazeDataset) -> None:
@@ -79,6 +81,7 @@ def test_batch_prev_actions_and_mask(dataset: MazeDataset) -> None:
     assert (b["prev_actions"][:, 0] == 4).all()  # dummy a_0
     assert (b["prev_actions"][:, 1:][b["mask"][:, 1:]] == b["actions"][:, :-1][b["mask"][:, 1:]]).all()
     assert b["states"].dtype == b["rtg"].dtype
+    assert np.allclose(b["rtg"].numpy(), traj.rtg / dataset.config.rtg_scale)  # G / rtg_scale before W_r
     assert b["mask"].sum() == int(traj.mask.sum())
 
 
