@@ -169,8 +169,7 @@ class Maze2dDataset:
     reached: np.ndarray  # (N,) bool, the episode ended within goal_radius of its goal
     stream_steps: int
 
-    name = "maze2d"
-    eval_split = "val"  # no test split: the paper splits maze2d 80/20
+    name = "maze2d"  # no test split: the paper splits maze2d 80/20 into train and validation
 
     @property
     def state_dim(self) -> int:
