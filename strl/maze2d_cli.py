@@ -46,7 +46,9 @@ def maze2d_data_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=1_000_000, help="env steps to generate (D4RL: 1e6)")
     p.add_argument("--seed", type=int, default=0, help="generator seed (same seed, same file)")
     p.add_argument("--check", type=Path, default=None, help="only read and summarise this maze2d HDF5 file")
-    p.set_defaults(output=None)
+    for action in p._actions:  # here -o names the HDF5 file to write; the summary goes to stdout
+        if action.dest == "output":
+            action.help = "the maze2d HDF5 file to write (the summary goes to stdout)"
     args = p.parse_args(argv)
 
     def body() -> int:
