@@ -31,8 +31,10 @@ from strl.lif import LIF
 from strl.model import STRL
 
 # Bounds for a trained checkpoint (see test_trained_checkpoint_agreement_is_bounded for why).
-MIN_SPIKE_AGREEMENT = 0.99
+MIN_FIRST_LAYER_AGREEMENT = 0.99  # encode and block 0's q/k/v: only their own quantisation error
+MIN_SPIKE_AGREEMENT = 0.95  # any layer: own error plus every upstream flip
 MIN_ACTION_AGREEMENT = 0.95
+FIRST_LAYERS = ("encode", "blocks.0.attn.q_lif", "blocks.0.attn.k_lif", "blocks.0.attn.v_lif")
 
 
 def _grid_layer(rng: np.random.Generator, n_out: int, n_in: int, k: int = 8) -> tuple[np.ndarray, np.ndarray]:
@@ -160,17 +162,21 @@ def _batch(ckpt, traj):
 
 
 def test_trained_checkpoint_agreement_is_bounded(trained_run: Path, dataset) -> None:
-    """Bound: every layer's spikes agree with float on >= 99% of (valid token, micro-step, neuron)
-    and >= 95% of actions agree. Why: dense weights are rounded by at most half a mantissa step
-    (relative RMS error ~0.5% at 8 bits) and graded currents by theta/8192; a spike differs only
-    where the float potential lies within that error of theta at some micro-step, and then the
-    difference propagates. Measured here and on the `tiny` demo checkpoints: >= 0.999 per layer
-    and >= 0.999 of actions, so the bounds leave a 10x margin for other seeds and trainings."""
+    """Bounds, over valid (token, micro-step, neuron): the first spiking layers (encode, block 0's
+    q/k/v) agree with float on >= 99%, every layer on >= 95%, and >= 95% of actions agree.
+    Why: the first layers see exact inputs and only their own rounding, dense weights by at most
+    half a mantissa step (relative RMS ~0.5-0.7% at 8 bits) and graded currents by theta/8192, so
+    a spike differs only where the float potential lies that close to theta (measured: >= 0.997).
+    Deeper layers add every upstream flip, which changes their currents by a whole weight; this
+    compounds with depth (measured on a tiny STRL at 69% test accuracy: 0.975 at the last lif2,
+    0.9895 of actions; on this barely trained fixture: >= 0.999). The bounds keep a margin of
+    about 2x the largest measured disagreement."""
     ckpt = load_checkpoint(trained_run / "best.pt")
     model = ckpt.build_model()
     report = compare(model, quantize_model(model), [_batch(ckpt, dataset.split("test"))])
     assert report.tokens > 100
     assert report.min_spike_agreement >= MIN_SPIKE_AGREEMENT, report.layers
+    assert min(report.layers[name]["spike_agreement"] for name in FIRST_LAYERS) >= MIN_FIRST_LAYER_AGREEMENT
     assert report.action_agreement >= MIN_ACTION_AGREEMENT
     # accuracy can differ at most by the fraction of tokens whose action differs
     assert abs(report.float_accuracy - report.fixed_accuracy) <= 1 - report.action_agreement + 1e-12
