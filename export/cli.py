@@ -64,6 +64,12 @@ def _onnx(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
     return export_onnx(ckpt, _need_output(args), force=args.force, verify=args.verify, cache_dir=args.cache_dir)
 
 
+def _netx(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
+    from export.netx import export_netx
+
+    return export_netx(ckpt, _need_output(args), force=args.force)
+
+
 TARGETS: dict[str, Target] = {
     "fixed-point": Target("Loihi integers of every spiking layer (-o is a folder: fixed_point.npz + .json); --verify: "
                           "fixed point vs float on --split (spike, action agreement, accuracy)", _fixed_point,
@@ -72,6 +78,8 @@ TARGETS: dict[str, Target] = {
                   "--segments: each NIR segment too; --quantized: fixed-point integers)", _nir),
     "onnx": Target("the whole model as ONNX, micro-steps unrolled, causal mask inside, checked with onnx.checker "
                    "(--verify: onnxruntime vs torch on the test split)", _onnx, kinds=("strl", "dt")),
+    "netx": Target("the spiking feed-forward segments (block 0's q/k/v, every MLP) as lava-dl netx HDF5 files in "
+                   "folder -o, Loihi integers", _netx),
 }
 
 

@@ -1,0 +1,368 @@
+"""The spiking feed-forward segments of STRL as lava-dl netx HDF5 files (h5py only).
+
+A netx file describes a chain of layers that lava-dl's `netx.hdf5.Network` turns into Lava
+processes (DESIGN.md section 7):
+    /layer/0/{type="input", shape}  the input: spikes, or graded integers (load the file with
+                                    `netx.hdf5.Network(path, input_message_bits=24)` then)
+    /layer/<i>/type                 "dense"
+    /layer/<i>/shape                (n,)
+    /layer/<i>/weight               (n_out, n_in) integers, dense only (netx finds sign mode,
+                                    weight bits and exponent itself: `optimize_weight_bits`)
+    /layer/<i>/bias                 (n,) integers: bias_mant, with bias_exp fixed at 6 by netx
+    /layer/<i>/neuron/{type="CUBA", iDecay, vDecay, vThMant, refDelay, gradedSpike}
+netx builds `LIF(vth=vThMant, du=iDecay - 1, dv=vDecay, bias_exp=6)`, so we write
+iDecay = du + 1 = 4096 (no current memory: our LIF has none) and vDecay = dv.
+
+Which segments. Spike-fed Linears run on chip as a Lava Dense (DESIGN.md section 6, as in
+`export.quantize`): block 0's q/k/v_proj (fed by `encode`) and every block's mlp.fc2 (fed by
+mlp.lif1). So the netx segments are
+    blocks.0.attn.{q,k,v}   input (`encode`'s binary spikes) -> dense q/k/v_proj -> LIF
+    blocks.<i>.mlp          input (graded: fc1(Z) from the host as integers a = round(I vth / theta))
+                            -> identity dense -> lif1 -> dense fc2 -> lif2
+(netx's own "input" layer with a neuron takes its input only through the bias, so lif1 sits
+behind an identity dense with graded input, exactly as `export.quantize` models it.)
+Parameters. netx has no weight exponent of its own and fixes bias_exp = 6, so `export.quantize`'s
+per-layer weight_exp does not carry over bit for bit. We quantise each dense layer on the grid
+netx holds, with the same rules otherwise (8-bit even mixed-sign mantissas, max|W| -> 254,
+dv = round(4096 (1 - alpha)) by `export.quantize.leak_to_dv`, du = 4095):
+    vth = floor(254 theta / max|W|)   (weight_exp = 0; one mantissa unit is theta / vth)
+    bias_mant = round(b vth / theta)  (added to v as bias_mant << 6, i.e. b in units of 64 v)
+and graded input layers take `export.quantize.GRADED_VTH`. The resulting `LayerParams` are what
+our fixed-point simulator runs; tests/test_export_netx.py checks Lava's netx on the written file
+against it bit for bit (u, v and spikes of every layer, every step).
+
+Lava side: `python -m export.netx run NET.h5 IN.npz OUT.npz` runs in the Python 3.10 Lava
+environment (`make lava-env`, lava-dl installed with --no-deps, so without torch): it imports
+`lava.lib.dl.netx.hdf5` with lava-dl's torch-only modules (slayer's RF neuron helper, netx's
+sequential modules) replaced by stubs that refuse to be used, drives `Network.inp` from a
+`RingBuffer` and records each layer's u, v and spikes after every step.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from export.fixed_point import LayerParams, SignMode, run_chain
+
+__all__ = ["NETX_BIAS_EXP", "NetxLayer", "NetxSegment", "netx_dense", "netx_segments", "write_netx", "read_netx",
+           "run_fixed", "export_netx", "run_lava", "main"]
+
+NETX_BIAS_EXP = 6  # lava-dl 0.6.0 netx/hdf5.py get_neuron_params: 'bias_exp': 6
+_W_MAX_MANT = 254  # largest even mixed-mode 8-bit mantissa
+_VTH_MAX = (1 << 17) - 1
+_BIAS_MANT_MIN, _BIAS_MANT_MAX = -(1 << 12), (1 << 12) - 1
+
+
+@dataclass(frozen=True, eq=False)
+class NetxLayer:
+    """One netx dense layer (synapse + CUBA neuron) standing for one LIF of the model."""
+
+    lif: str  # the model's LIF this layer stands for
+    params: LayerParams
+    theta: float
+    report: dict[str, Any]
+
+
+@dataclass(frozen=True, eq=False)
+class NetxSegment:
+    name: str
+    layers: tuple[NetxLayer, ...]
+    input_kind: str  # "spikes" (binary, from `source`) | "graded" (integer current from the host)
+    source: str
+
+    @property
+    def n_in(self) -> int:
+        return self.layers[0].params.n_in
+
+
+def netx_dense(weight: np.ndarray, bias: np.ndarray | None, theta: float, alpha: float) -> tuple[LayerParams, dict[str, Any]]:
+    """A dense layer on the grid netx holds (weight_exp 0, bias_exp 6); see the module docstring."""
+    from export.quantize import leak_to_dv
+
+    if theta <= 0:
+        raise ValueError(f"theta must be > 0 to map onto a Loihi threshold, got {theta}")
+    w = np.asarray(weight, dtype=np.float64)
+    if not np.all(np.isfinite(w)):
+        raise ValueError("weights must be finite")
+    m = float(np.abs(w).max())
+    vth = _VTH_MAX if m == 0 else math.floor(_W_MAX_MANT * theta / m)
+    if vth < 1:
+        raise ValueError(f"max|W| / theta = {m / theta:.3g} exceeds 254: not representable with netx's weight_exp 0")
+    vth = min(vth, _VTH_MAX)
+    unit = theta / vth
+    mant = np.clip(2 * np.rint(w / (2 * unit)), -256, _W_MAX_MANT).astype(np.int64)
+    report: dict[str, Any] = {"vth": vth, "weight_step": 2 * unit,
+                              "weight_max_abs_error": float(np.abs(mant * unit - w).max())}
+    n = w.shape[0]
+    if bias is None:
+        bm = np.zeros(n, dtype=np.int64)
+    else:
+        target = np.rint(np.asarray(bias, dtype=np.float64) * vth / theta)
+        report["biases_clipped"] = int(((target < _BIAS_MANT_MIN) | (target > _BIAS_MANT_MAX)).sum())
+        bm = np.clip(target, _BIAS_MANT_MIN, _BIAS_MANT_MAX).astype(np.int64)
+        report["bias_max_abs_error"] = float(np.abs(bm * unit - bias).max())
+    params = LayerParams(weights=mant, vth=vth, weight_exp=0, sign_mode=SignMode.MIXED, du=4095, dv=leak_to_dv(alpha),
+                         bias_mant=bm, bias_exp=np.full(n, NETX_BIAS_EXP, dtype=np.int64))
+    return params, report
+
+
+def _graded_layer(name: str, lif: Any, n: int) -> NetxLayer:
+    from export.quantize import GRADED_VTH, leak_to_dv
+
+    params = LayerParams(weights=np.eye(n, dtype=np.int64), vth=GRADED_VTH, sign_mode=SignMode.EXCITATORY, du=4095,
+                         dv=leak_to_dv(lif.alpha), bias_exp=np.full(n, NETX_BIAS_EXP, dtype=np.int64), graded=True)
+    return NetxLayer(name, params, lif.theta, {"vth": GRADED_VTH, "current_scale": GRADED_VTH / lif.theta})
+
+
+def _dense_layer(name: str, linear: Any, lif: Any) -> NetxLayer:
+    w = linear.weight.detach().double().numpy()
+    b = None if linear.bias is None else linear.bias.detach().double().numpy()
+    params, report = netx_dense(w, b, lif.theta, lif.alpha)
+    return NetxLayer(name, params, lif.theta, report)
+
+
+def netx_segments(model: Any) -> list[NetxSegment]:
+    """The spiking feed-forward segments of an STRL with their netx-grid integer parameters."""
+    segs = []
+    att = model.blocks[0].attn
+    for w in ("q", "k", "v"):
+        layer = _dense_layer(f"blocks.0.attn.{w}_lif", getattr(att, f"{w}_proj"), getattr(att, f"{w}_lif"))
+        segs.append(NetxSegment(f"blocks.0.attn.{w}", (layer,), "spikes", "encode"))
+    for i, block in enumerate(model.blocks):
+        mlp = block.mlp
+        first = _graded_layer(f"blocks.{i}.mlp.lif1", mlp.lif1, mlp.fc1.out_features)
+        second = _dense_layer(f"blocks.{i}.mlp.lif2", mlp.fc2, mlp.lif2)
+        segs.append(NetxSegment(f"blocks.{i}.mlp", (first, second), "graded", f"host: blocks.{i}.mlp.fc1(Z)"))
+    return segs
+
+
+# --------------------------------------------------------------------------------- the HDF5 file
+
+
+def _string(group: Any, key: str, value: str) -> None:
+    group.create_dataset(key, (1,), f"S{max(10, len(value))}", [value.encode("ascii")])  # as slayer writes it
+
+
+def write_netx(segment: NetxSegment, path: Path) -> None:
+    """Write one segment as a netx HDF5 file at path (the caller makes it atomic)."""
+    import h5py
+
+    with h5py.File(path, "w") as f:
+        layer = f.create_group("layer")
+        g = layer.create_group("0")  # shape-only input layer: the network's input port
+        _string(g, "type", "input")
+        g.create_dataset("shape", data=np.array([segment.n_in]))
+        for i, nl in enumerate(segment.layers, start=1):
+            p = nl.params
+            g = layer.create_group(str(i))
+            _string(g, "type", "dense")
+            g.create_dataset("shape", data=np.array([p.n_out]))
+            g.create_dataset("weight", data=p.weights.astype(np.int32))
+            if p.bias_mant.any():
+                g.create_dataset("bias", data=p.bias_mant.astype(np.int32))
+            n = g.create_group("neuron")
+            _string(n, "type", "CUBA")
+            for key, value in (("iDecay", p.du + 1), ("vDecay", p.dv), ("vThMant", p.vth), ("refDelay", 1)):
+                n.create_dataset(key, data=np.int64(value))
+            n.create_dataset("gradedSpike", data=np.bool_(False))
+        f.attrs["strl"] = json.dumps({"segment": segment.name, "input": segment.input_kind, "source": segment.source,
+                                      "layers": [nl.lif for nl in segment.layers]})
+
+
+def read_netx(path: Path) -> list[dict[str, Any]]:
+    """The layers of a netx file as plain dicts (for checks; netx itself reads with NetDict)."""
+    import h5py
+
+    out = []
+    with h5py.File(path, "r") as f:
+        for key in sorted(f["layer"], key=int):
+            g = f["layer"][key]
+            d: dict[str, Any] = {"type": g["type"][0].decode("ascii"), "shape": g["shape"][()].tolist()}
+            for k in ("weight", "bias"):
+                if k in g:
+                    d[k] = g[k][()]
+            if "neuron" in g:
+                d["neuron"] = {k: (v[0].decode("ascii") if k == "type" else v[()].item()) for k, v in g["neuron"].items()}
+            out.append(d)
+    return out
+
+
+# ------------------------------------------------------------------------ our fixed-point model
+
+
+def run_fixed(segment: NetxSegment, x: np.ndarray) -> list[dict[str, np.ndarray]]:
+    """Our fixed-point simulator on a segment: x (T, n_in) or (T, B, n_in) integers; per layer
+    {u, v, s} of shape (T, [B,] n), with Lava's one-step delay in every dense layer."""
+    trace = run_chain([nl.params for nl in segment.layers], x, delay=True)
+    squeeze = np.asarray(x).ndim == 2
+    return [{"u": u[:, 0] if squeeze else u, "v": v[:, 0] if squeeze else v, "s": (s[:, 0] if squeeze else s).astype(np.int64)}
+            for u, v, s in zip(trace.u, trace.v, trace.s)]
+
+
+# -------------------------------------------------------------------------------------- export
+
+
+def export_netx(ckpt: Any, out: Path, force: bool = False) -> dict[str, Any]:
+    """`strl-export --to netx CKPT -o DIR`: one `<segment>.net` file per segment plus netx.json."""
+    from export.output import atomic_output, check_targets
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: exists and is not a folder (netx writes one file per segment into a folder)")
+    model = ckpt.build_model()
+    segs = netx_segments(model)
+    files = [out / f"{s.name}.net" for s in segs]
+    manifest = out / "netx.json"
+    for p in [*files, manifest]:
+        if p.exists() and not force:
+            raise ValueError(f"{p}: exists (use --force to overwrite)")
+    check_targets([*files, manifest], force)
+    written: list[Path] = []
+    try:
+        for s, p in zip(segs, files):
+            with atomic_output(p, force) as tmp:
+                write_netx(s, tmp)
+            written.append(p)
+        info = {"format": "lava-dl netx hdf5", "neuron": "CUBA (iDecay = du + 1 = 4096, vDecay = dv), bias_exp 6",
+                "segments": [{"name": s.name, "file": p.name, "input": s.input_kind, "source": s.source,
+                              "layers": [{"lif": nl.lif, "shape": list(nl.params.weights.shape),
+                                          "vth": nl.params.vth, "dv": nl.params.dv, **nl.report} for nl in s.layers]}
+                             for s, p in zip(segs, files)]}
+        with atomic_output(manifest, force) as tmp:
+            tmp.write_text(json.dumps(info, indent=2) + "\n")
+        written.append(manifest)
+    except BaseException:
+        for p in written:
+            p.unlink(missing_ok=True)
+        raise
+    return {"output": str(out), "files": len(written), "bytes": sum(p.stat().st_size for p in written),
+            "segments": len(segs), "synapses": int(sum(nl.params.weights.size for s in segs for nl in s.layers)),
+            "neurons": int(sum(nl.params.n_out for s in segs for nl in s.layers))}
+
+
+# ------------------------------------------------------------------ the Lava side (Python 3.10)
+
+
+def _import_netx() -> Any:
+    """`lava.lib.dl.netx.hdf5` without torch: lava-dl's torch-only modules become stubs."""
+    import importlib
+    import importlib.util
+    import types
+
+    if "lava.lib.dl.netx.hdf5" in sys.modules:
+        return sys.modules["lava.lib.dl.netx.hdf5"]
+    spec = importlib.util.find_spec("lava.lib.dl.netx")
+    if spec is None or not spec.submodule_search_locations:
+        raise ImportError("lava-dl is not installed (make lava-env installs it with --no-deps)")
+    netx_dir = list(spec.submodule_search_locations)[0]
+
+    def refuse(*args: Any, **kwargs: Any) -> Any:
+        raise NotImplementedError("needs lava-dl's slayer (torch), which this environment does not have")
+
+    for name, path in (("lava.lib.dl.netx", netx_dir), ("lava.lib.dl.slayer", None), ("lava.lib.dl.slayer.neuron", None)):
+        if name not in sys.modules or getattr(sys.modules[name], "__strl_stub__", False):
+            mod = types.ModuleType(name)
+            mod.__path__ = [path] if path else []  # a package whose __init__ (which imports torch) is skipped
+            mod.__strl_stub__ = True  # type: ignore[attr-defined]
+            sys.modules[name] = mod
+    rf = types.ModuleType("lava.lib.dl.slayer.neuron.rf")
+    rf.neuron_params = refuse  # type: ignore[attr-defined]  # only RF neurons use it
+    sys.modules.setdefault("lava.lib.dl.slayer.neuron.rf", rf)
+    # Lava's compiler imports every module beside a process's file to find its models; netx's
+    # sequential_modules (torch) is one of them and holds no process model.
+    seq = types.ModuleType("lava.lib.dl.netx.sequential_modules")
+    seq.__file__ = str(Path(netx_dir) / "sequential_modules.py")  # the compiler asks where it lives
+    sys.modules.setdefault(seq.__name__, seq)
+    return importlib.import_module("lava.lib.dl.netx.hdf5")
+
+
+def _recording_lif() -> Any:
+    """lava-nc's PyLifModelBitAcc, unchanged, plus a copy of u, v and s after every step."""
+    from lava.magma.core.decorator import implements, requires, tag
+    from lava.magma.core.resources import CPU
+    from lava.magma.core.sync.protocols.loihi_protocol import LoihiProtocol
+    from lava.proc.lif.models import PyLifModelBitAcc
+    from lava.proc.lif.process import LIF
+
+    @implements(proc=LIF, protocol=LoihiProtocol)
+    @requires(CPU)
+    @tag("bit_accurate_loihi", "fixed_pt")
+    class Recording(PyLifModelBitAcc):
+        def run_spk(self) -> None:
+            super().run_spk()
+            hist = self.__dict__.setdefault("_hist", [])
+            hist.append((self.u.copy(), self.v.copy(), np.asarray(self.s_out_buff).copy()))
+            if self.time_step == self.proc_params["record_steps"]:
+                u, v, s = (np.stack(c) for c in zip(*hist))
+                np.savez(self.proc_params["record_path"], u=u, v=v, s=s)
+
+    return Recording
+
+
+def run_lava(net_path: Path, x: np.ndarray) -> list[dict[str, np.ndarray]]:
+    """Load a netx file with `netx.hdf5.Network`, run it on x (T, n_in) in fixed_pt; per layer {u, v, s}."""
+    import tempfile
+
+    from lava.magma.core.run_conditions import RunSteps
+    from lava.magma.core.run_configs import Loihi2SimCfg
+    from lava.proc.io.source import RingBuffer
+    from lava.proc.lif.process import LIF
+
+    import h5py
+
+    hdf5 = _import_netx()
+    steps = x.shape[0]
+    with h5py.File(net_path, "r") as f:
+        graded = json.loads(f.attrs["strl"])["input"] == "graded" if "strl" in f.attrs else False
+    net = hdf5.Network(net_config=str(net_path), input_message_bits=24 if graded else 0)
+    with tempfile.TemporaryDirectory(prefix="strl_netx_") as tmp:
+        paths = []
+        for i, block in enumerate(net.layers):
+            p = Path(tmp) / f"l{i}.npz"
+            block.neuron.proc_params.overwrite("record_path", str(p))
+            block.neuron.proc_params.overwrite("record_steps", steps)
+            paths.append(p)
+        src = RingBuffer(data=np.asarray(x, dtype=np.int32).T)  # time last
+        src.s_out.connect(net.inp)
+        cfg = Loihi2SimCfg(select_tag="fixed_pt", exception_proc_model_map={LIF: _recording_lif()})
+        net.run(condition=RunSteps(num_steps=steps), run_cfg=cfg)
+        net.stop()
+        out = []
+        for p in paths:
+            with np.load(p) as d:
+                out.append({k: d[k].astype(np.int64) for k in ("u", "v", "s")})
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """python -m export.netx run NET IN.npz OUT.npz [NET IN.npz OUT.npz ...]
+
+    IN holds x (T, n_in) integers; OUT gets l<i>_u, l<i>_v, l<i>_s (T, n_i) of every layer."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) < 4 or args[0] != "run" or (len(args) - 1) % 3:
+        print("error: usage: python -m export.netx run NET IN.npz OUT.npz [NET IN.npz OUT.npz ...]", file=sys.stderr)
+        return 2
+    jobs = [tuple(Path(a) for a in args[i:i + 3]) for i in range(1, len(args), 3)]
+    for net, src, _ in jobs:
+        for p in (net, src):
+            if not p.is_file():
+                print(f"error: {p}: no such file", file=sys.stderr)
+                return 2
+    for net, src, dst in jobs:
+        with np.load(src) as d:
+            x = d["x"]
+        layers = run_lava(net, x)
+        np.savez(dst, **{f"l{i}_{k}": v for i, layer in enumerate(layers) for k, v in layer.items()})
+        print(f"ran {net.name} for {x.shape[0]} steps in lava-nc fixed_pt via lava-dl netx; wrote {dst}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,151 @@
+"""export.netx: the files have lava-dl's netx layout and Loihi-range integers; in the Python 3.10
+Lava environment, lava-dl's `netx.hdf5.Network` loads them and, run with fixed_pt, matches our
+fixed-point simulator bit for bit (u, v and spikes of every layer at every step)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("h5py")
+
+from export import netx  # noqa: E402
+from export.cli import main  # noqa: E402
+from export.fixed_point import LayerParams  # noqa: E402
+from strl.checkpoint import load_checkpoint  # noqa: E402
+from strl.data import to_batch  # noqa: E402
+from strl.model import attention_mask  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+LAVA_PY = ROOT / ".venv-lava" / "bin" / "python"
+
+
+def _lava_dl_reason() -> str | None:
+    if not LAVA_PY.exists():
+        return "no .venv-lava (run `make lava-env`; needs Python 3.10)"
+    site = list((ROOT / ".venv-lava" / "lib").glob("python3.10/site-packages/lava/lib/dl/netx/hdf5.py"))
+    if not site:
+        return "lava-dl is not installed in .venv-lava (run `make lava-env`)"
+    return None
+
+
+@pytest.fixture(scope="module")
+def ckpt(trained_run: Path):
+    return load_checkpoint(trained_run / "best.pt")
+
+
+def test_file_layout_and_integers(ckpt, tmp_path: Path) -> None:
+    model = ckpt.build_model()
+    segs = netx.netx_segments(model)
+    assert [s.name for s in segs] == ["blocks.0.attn.q", "blocks.0.attn.k", "blocks.0.attn.v"] + [
+        f"blocks.{i}.mlp" for i in range(ckpt.model_config.n_layers)]
+    for s in segs:
+        path = tmp_path / f"{s.name}.net"
+        netx.write_netx(s, path)
+        layers = netx.read_netx(path)
+        assert layers[0] == {"type": "input", "shape": [s.n_in]}
+        assert [x["type"] for x in layers[1:]] == ["dense"] * len(s.layers)
+        for spec, nl in zip(layers[1:], s.layers):
+            p = nl.params
+            assert spec["shape"] == [p.n_out] and spec["weight"].shape == (p.n_out, p.n_in)
+            np.testing.assert_array_equal(spec["weight"], p.weights)
+            assert spec["neuron"] == {"type": "CUBA", "iDecay": 4096, "vDecay": p.dv, "vThMant": p.vth, "refDelay": 1,
+                                      "gradedSpike": False}
+            assert (p.bias_exp == netx.NETX_BIAS_EXP).all() and p.weight_exp == 0
+            if "bias" in spec:
+                np.testing.assert_array_equal(spec["bias"], p.bias_mant)
+            LayerParams(weights=spec["weight"], vth=int(spec["neuron"]["vThMant"]), dv=int(spec["neuron"]["vDecay"]),
+                        sign_mode=p.sign_mode)  # what the file holds is what Loihi can hold
+
+
+def test_dense_quantisation_error_is_half_a_step() -> None:
+    rng = np.random.default_rng(1)
+    w, b = rng.normal(size=(8, 5)), rng.normal(size=8) * 0.1
+    p, report = netx.netx_dense(w, b, theta=1.0, alpha=0.5)
+    unit = 1.0 / p.vth
+    assert np.abs(p.weights).max() <= 254 and (p.weights % 2 == 0).all() and p.dv == 2048
+    assert report["weight_max_abs_error"] <= unit + 1e-12  # nearest even mantissa: at most one unit off
+    assert report["bias_max_abs_error"] <= unit / 2 + 1e-12
+    with pytest.raises(ValueError):
+        netx.netx_dense(np.full((2, 2), 300.0), None, theta=1.0, alpha=0.5)
+
+
+def test_cli_writes_folder_and_refuses(trained_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    ck = str(trained_run / "best.pt")
+    out = tmp_path / "netx"
+    assert main(["--to", "netx", ck, "-o", str(out), "--format", "json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["segments"] == 5 and len(list(out.glob("*.net"))) == 5 and (out / "netx.json").is_file()
+    assert main(["--to", "netx", ck, "-o", str(out)]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert main(["--to", "netx", ck, "-o", str(out), "--force"]) == 0
+    (tmp_path / "f").write_text("")
+    assert main(["--to", "netx", ck, "-o", str(tmp_path / "f")]) == 2
+    assert main(["--to", "netx", str(tmp_path / "f"), "-o", str(tmp_path / "n2")]) == 2
+    assert not (tmp_path / "n2").exists() and not list(tmp_path.rglob("*.tmp"))
+
+
+@torch.no_grad()
+def _segment_inputs(model, batch, segs) -> dict[str, np.ndarray]:
+    """Real activity on test inputs: encode's spikes for q/k/v, the host's fc1 current (as the
+    graded integers netx receives) for each MLP; valid tokens' micro-steps in a row, <= 240 steps."""
+    from export.quantize import GRADED_VTH
+
+    captured: dict[str, torch.Tensor] = {}
+    model.encode.register_forward_hook(lambda m, i, o: captured.__setitem__("encode", o))
+    for i, block in enumerate(model.blocks):
+        block.mlp.fc1.register_forward_hook(lambda m, inp, o, i=i: captured.__setitem__(f"blocks.{i}.mlp", o))
+    model(batch["states"], batch["prev_actions"], batch["rtg"], batch["timesteps"], batch["mask"])
+    valid = batch["mask"]
+
+    def series(t: torch.Tensor) -> np.ndarray:  # (T_s, B, S, n) -> (T_s * tokens, n), token-major
+        return t.permute(1, 2, 0, 3)[valid].reshape(-1, t.shape[-1])[:240].double().numpy()
+
+    out = {}
+    for s in segs:
+        if s.input_kind == "spikes":
+            out[s.name] = series(captured["encode"]).astype(np.int64)
+        else:
+            theta = s.layers[0].theta
+            out[s.name] = np.clip(np.rint(series(captured[s.name]) * GRADED_VTH / theta), -(1 << 17), 1 << 17).astype(np.int64)
+    return out
+
+
+@pytest.mark.lava
+@pytest.mark.skipif(_lava_dl_reason() is not None, reason=_lava_dl_reason() or "")
+def test_lava_netx_matches_fixed_point_simulator(ckpt, dataset, tmp_path: Path) -> None:
+    test = dataset.split("test")
+    b = to_batch(test.subset(np.arange(min(4, len(test)))), ckpt.normalization, ckpt.model_config.n_actions)
+    jobs, expected = [], {}
+    for variant, wanted in (("trained", ("blocks.0.attn.q", "blocks.0.mlp")), ("loud", ("blocks.0.attn.k", "blocks.1.mlp"))):
+        model = ckpt.build_model()
+        if variant == "loud":  # every weight x4 so the (barely trained) layers spike a lot
+            for m in model.modules():
+                if isinstance(m, torch.nn.Linear):
+                    m.weight.data.mul_(4)
+        segs = [s for s in netx.netx_segments(model) if s.name in wanted]
+        inputs = _segment_inputs(model, b, segs)
+        for s in segs:
+            key = f"{variant}-{s.name}"
+            net, src, dst = tmp_path / f"{key}.net", tmp_path / f"{key}.in.npz", tmp_path / f"{key}.out.npz"
+            netx.write_netx(s, net)
+            np.savez(src, x=inputs[s.name])
+            jobs += [str(net), str(src), str(dst)]
+            expected[key] = (netx.run_fixed(s, inputs[s.name]), dst)
+    proc = subprocess.run([str(LAVA_PY), "-m", "export.netx", "run", *jobs], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    spiked = 0
+    for key, (ours, dst) in expected.items():
+        with np.load(dst) as lava:
+            for i, layer in enumerate(ours):
+                for k in ("u", "v", "s"):
+                    np.testing.assert_array_equal(lava[f"l{i}_{k}"], layer[k], err_msg=f"{key} layer {i} {k}")
+                spiked += int(layer["s"].sum())
+                assert layer["s"].shape[0] >= 100, key
+    assert spiked > 100  # the comparison covers many spikes, not only silent membranes
