@@ -15,7 +15,10 @@ RUN_DIR ?= runs/demo
 # python3.10 on PATH, or pyenv's default location, whichever runs.
 LAVA_VENV := .venv-lava
 LAVA_STAMP := $(LAVA_VENV)/.installed
-LAVA_SPEC := lava-nc==0.10.0 numpy<2
+LAVA_SPEC := lava-nc==0.10.0 numpy<2 h5py
+# lava-dl's netx loads the files of `strl-export --to netx`; --no-deps because it requires torch,
+# which netx's fixed-point path does not use (export/netx.py stubs lava-dl's torch-only modules).
+LAVA_DL_SPEC := lava-dl==0.6.0
 PY310 ?=
 
 .PHONY: run test test-slow venv clean lava-env bench
@@ -42,7 +45,7 @@ test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow
 
 lava-env:
-	@if [ -f $(LAVA_STAMP) ] && $(LAVA_VENV)/bin/python -c "import lava.proc.lif.models" 2>/dev/null; then \
+	@if [ -f $(LAVA_STAMP) ] && $(LAVA_VENV)/bin/python -c "import lava.proc.lif.models, h5py, importlib.util as u; assert u.find_spec('lava.lib.dl.netx')" 2>/dev/null; then \
 		echo "lava-env: $(LAVA_VENV) is up to date"; exit 0; fi; \
 	py="$(PY310)"; \
 	for cand in "$$(pyenv prefix 3.10 2>/dev/null | head -n1)/bin/python" python3.10 \
@@ -56,6 +59,7 @@ lava-env:
 	rm -rf $(LAVA_VENV) && "$$py" -m venv $(LAVA_VENV) && \
 	$(LAVA_VENV)/bin/python -m pip install -q --upgrade pip && \
 	$(LAVA_VENV)/bin/python -m pip install -q $(foreach s,$(LAVA_SPEC),"$(s)") && \
+	$(LAVA_VENV)/bin/python -m pip install -q --no-deps "$(LAVA_DL_SPEC)" && \
 	$(LAVA_VENV)/bin/python -c "import lava.proc.lif.models, lava.proc.dense.models" && \
 	touch $(LAVA_STAMP)
 
