@@ -98,6 +98,13 @@ class AgreementReport:
                 "float_accuracy": self.float_accuracy, "fixed_accuracy": self.fixed_accuracy,
                 "graded_clipped": self.graded_clipped, "layers": self.layers}
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "AgreementReport":
+        if d.get("schema_version") != 1:
+            raise ValueError(f"unsupported agreement report schema {d.get('schema_version')!r}")
+        return cls(layers=d["layers"], tokens=d["tokens"], action_agreement=d["action_agreement"],
+                   float_accuracy=d["float_accuracy"], fixed_accuracy=d["fixed_accuracy"], graded_clipped=d["graded_clipped"])
+
     @property
     def min_spike_agreement(self) -> float:
         return min(row["spike_agreement"] for row in self.layers.values())

@@ -154,6 +154,14 @@ class QuantLayer:
     theta: float
     report: dict[str, Any]
 
+    def __post_init__(self) -> None:
+        if self.kind not in ("dense", "graded"):
+            raise ValueError(f"{self.lif}: kind must be 'dense' or 'graded', got {self.kind!r}")
+        if not self.theta > 0:
+            raise ValueError(f"{self.lif}: theta must be > 0, got {self.theta}")
+        if self.kind == "graded" and not self.params.graded:
+            raise ValueError(f"{self.lif}: a graded layer needs graded=True parameters")
+
     @property
     def current_scale(self) -> float:
         """Units of the synaptic input a per float unit of current: vth / theta."""

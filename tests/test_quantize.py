@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from export.cli import main
-from export.fixed_model import FixedPointSTRL, compare
+from export.fixed_model import AgreementReport, FixedPointSTRL, compare
 from export.fixed_point import LayerParams, SignMode, run_chain
 from export.quantize import (
     GRADED_VTH,
@@ -181,6 +181,7 @@ def test_trained_checkpoint_agreement_is_bounded(trained_run: Path, dataset) -> 
     # accuracy can differ at most by the fraction of tokens whose action differs
     assert abs(report.float_accuracy - report.fixed_accuracy) <= 1 - report.action_agreement + 1e-12
     assert set(report.layers) == {n for n, m in model.named_modules() if isinstance(m, LIF)}
+    assert AgreementReport.from_dict(json.loads(json.dumps(report.to_dict()))) == report
 
 
 def test_fixed_model_is_causal(trained_run: Path, dataset) -> None:
