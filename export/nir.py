@@ -27,10 +27,12 @@ input (the sum of its first node's in-edges, supplied by the host) and one outpu
 any NIR reader runs (snnTorch's importer takes one Input and one Output). A block's spiking
 MLP (fc1, lif1, fc2, lif2) is one; the residual stream's fan-out and sums are where chains end.
 
-`--quantized` writes the fixed-point integer parameters of `export.quantize` instead: weights
-are the 8-bit mantissas as integers, each layer's weight exponent, threshold mantissa, du and
-dv go into the node metadata, and the LIF parameters describe the integer neuron in units of
-one weight mantissa step (theta = vth_mant << 6 >> ... see `quantized_graph`).
+`--quantized` writes the Loihi integers of `export.quantize` instead (`quantized_graph`): each LIF
+in units of its synaptic input a (threshold vth_mant, leak from dv; du, dv, vth_mant in its
+metadata); a spike-fed Linear as mantissa * 2^weight_exp (the mantissas, weight_exp, sign mode
+and bias mantissa/exponent in its metadata); a host-fed Linear scaled by vth / theta, its output
+rounded by the host to the graded integer a. NIR's float LIF has no integer truncation, so the
+file describes the integer model; `export.fixed_point` runs it bit-exactly.
 """
 
 from __future__ import annotations
@@ -396,7 +398,56 @@ def export_nir(ckpt: Any, out: Path, force: bool = False, segments: bool = False
 
 
 def quantized_graph(model: STRL) -> ExportedGraph:
-    raise ValueError("--quantized is not available yet")
+    """The graph with `export.quantize`'s Loihi integers (see the module docstring).
+
+    Units: every LIF's v is Lava's v / 64, i.e. in units of its synaptic input a. A spike-fed
+    ("dense") Linear holds mantissa * 2^weight_exp (exact) and the bias (bias_mant << bias_exp) / 64;
+    a host-fed ("graded") Linear holds W * vth / theta, whose output the host rounds to the graded
+    integer a; the head stays float (host)."""
+    from export.quantize import quantize_model
+
+    q = quantize_model(model)
+    by_lif = {layer.lif: layer for layer in q.layers}
+    by_linear = {layer.linear: layer for layer in q.layers}
+
+    def lif_node(name: str, lif: LIF, n: int) -> Any:
+        import nir
+
+        ql = by_lif[name]
+        p = ql.params
+        alpha = 1.0 - p.dv / 4096
+        tau = DT_S / (1.0 - alpha) if alpha < 1 else np.inf
+        meta = {"alpha": alpha, "dt": DT_S, "reset": RESET_MODE, "kind": ql.kind, "vth_mant": p.vth, "du": p.du,
+                "dv": p.dv, "current_scale": ql.current_scale,
+                "lava": "PyLifModelBitAcc: v = trunc(v (4096 - dv) / 4096) + (a << 6) + (bias_mant << bias_exp); "
+                        "spike if v > vth << 6; this node's v is that v / 64"}
+        return nir.LIF(tau=np.full(n, tau), r=np.full(n, tau / DT_S), v_leak=np.zeros(n), v_threshold=np.full(n, float(p.vth)),
+                       v_reset=np.zeros(n), metadata=meta)
+
+    def weights(name: str, linear: nn.Linear) -> Any:
+        import nir
+
+        ql = by_linear.get(name)
+        if ql is None:  # the head: float, on the host
+            return _linear_node(linear, {"quantized": "no (host)"})
+        p = ql.params
+        if ql.kind == "dense":
+            w = (p.weights * 2.0**p.weight_exp).astype(np.float32)
+            meta = {"kind": "dense", "weight_mant": p.weights.astype(np.int32), "weight_exp": p.weight_exp,
+                    "sign_mode": p.sign_mode.name, "num_weight_bits": p.num_weight_bits}
+            if linear.bias is None:
+                return nir.Linear(weight=w, metadata=meta)
+            meta.update(bias_mant=p.bias_mant.astype(np.int32), bias_exp=p.bias_exp.astype(np.int32))
+            return nir.Affine(weight=w, bias=(p.effective_bias / 64.0).astype(np.float32), metadata=meta)
+        scale = ql.current_scale
+        meta = {"kind": "graded", "current_scale": scale,
+                "host_rounding": "the host computes W x + b and sends a = clip(round(.), +-2^17) as a graded spike"}
+        w = (linear.weight.detach().double().numpy() * scale).astype(np.float32)
+        if linear.bias is None:
+            return nir.Linear(weight=w, metadata=meta)
+        return nir.Affine(weight=w, bias=(linear.bias.detach().double().numpy() * scale).astype(np.float32), metadata=meta)
+
+    return build_graph(model, weights=weights, lif_node=lif_node, quantized=True)
 
 
 # ------------------------------------------------------------- running: host ops + NIR segments

@@ -212,3 +212,29 @@ def test_failed_write_leaves_nothing(ckpt, tmp_path: Path, monkeypatch: pytest.M
 def test_installed_command_lists_targets() -> None:
     out = subprocess.run([str(Path(sys.executable).parent / "strl-export"), "--help"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and "nir" in out.stdout
+
+
+def test_quantized_graph_holds_the_fixed_point_integers(ckpt, tmp_path: Path) -> None:
+    from export.quantize import quantize_model
+
+    model = ckpt.build_model()
+    exported = enir.quantized_graph(model)
+    enir.write_nir(exported, tmp_path / "q.nir")
+    back = nir.read(tmp_path / "q.nir")
+    assert back.metadata["quantized"] == "yes"
+    for name, node in exported.graph.nodes.items():
+        assert _same(back.nodes[name].to_dict(), node.to_dict()), name
+    q = quantize_model(model)
+    for layer in q.layers:
+        p, lif = layer.params, back.nodes[layer.lif]
+        assert (lif.v_threshold == p.vth).all() and int(lif.metadata["dv"]) == p.dv and int(lif.metadata["du"]) == 4095
+        if layer.kind == "dense":  # on chip: the exact integer weights
+            lin = back.nodes[layer.linear]
+            np.testing.assert_array_equal(lin.metadata["weight_mant"], p.weights)
+            np.testing.assert_array_equal(lin.weight, p.weights * 2.0**p.weight_exp)
+        elif layer.linear in back.nodes:  # host-fed: scaled to units of the graded integer a
+            lin = back.nodes[layer.linear]
+            w = model.get_submodule(layer.linear).weight.detach().double().numpy()
+            np.testing.assert_allclose(lin.weight, w * layer.current_scale, rtol=1e-6)
+    assert {k for k, n in back.nodes.items() if isinstance(n, (nir.Linear, nir.Affine))} == {
+        k for k, n in exported.graph.nodes.items() if isinstance(n, (nir.Linear, nir.Affine))}
