@@ -12,9 +12,8 @@ Regenerate the committed golden vectors (tests/golden/lava_fixed_pt.npz) with:
     .venv-lava/bin/python -m export.lava_cases --seed 0 --cases 24 -o /tmp/strl_cases.npz
     .venv-lava/bin/python -m export.lava_reference /tmp/strl_cases.npz tests/golden/lava_fixed_pt.npz
 
-The file holds `random_cases` followed by `edge_cases`. Random case flavours cycle so every
-set of 4 consecutive cases holds one of each: plain random chains,
-current wrap (du near 0, sustained drive of one sign), voltage saturation (dv = 0, strong drive,
+The file holds 24 `random_cases` followed by the 5 `edge_cases`. Random case flavours cycle so
+every set of 4 consecutive cases holds one of each: plain random chains, current wrap (du near 0, sustained drive of one sign), voltage saturation (dv = 0, strong drive,
 vth at its 17-bit maximum), and dense spiking with biases. Over 15 cases the first layer's
 weight_exp runs through -7..7; sign modes cycle over the layers.
 """
