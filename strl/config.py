@@ -138,8 +138,8 @@ PRESETS: dict[str, Preset] = {
     # tiny: trains in a few minutes on 2 CPU cores; used by tests and `make run`.
     "tiny": Preset(
         model=ModelConfig(d_model=32, n_layers=2, n_heads=2, d_hidden=64, t_steps=4),
-        data=DataConfig(n_mazes=1000),
-        train=TrainConfig(epochs=3, rollouts=50),
+        data=DataConfig(n_mazes=2000),
+        train=TrainConfig(epochs=10, rollouts=50),
     ),
     # small: a CPU-sized run (tens of minutes on 2 cores).
     "small": Preset(
