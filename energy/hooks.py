@@ -26,6 +26,7 @@ are removed in `finally`, also after an error.
 from __future__ import annotations
 
 import inspect
+import weakref
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -121,6 +122,7 @@ class OpCounts:
     time_first: bool = False  # without a mask: is dim 0 of every tensor the micro-step?
     _mask: Tensor | None = None
     _mask_cache: dict[int, tuple[Tensor, int]] = field(default_factory=dict)
+    _stats: dict[int, tuple[weakref.ref, "TensorStats"]] = field(default_factory=dict)
 
     @property
     def mask(self) -> Tensor | None:
@@ -130,6 +132,34 @@ class OpCounts:
     def set_mask(self, mask: Tensor | None) -> None:
         self._mask = None if mask is None else mask.detach().to(torch.bool)
         self._mask_cache = {}
+        self._stats = {}
+
+    def stats(self, x: Tensor) -> "TensorStats":
+        """Valid-token statistics of an activation (..., d), computed once per tensor and call.
+
+        The entry is dropped when the tensor is freed (a weak reference) and at the next mask, so
+        nothing outlives the forward call. Binary means every valid entry is 0 or 1: with
+        0 <= x <= 1 per token and sum(x) = nnz(x), every non-zero entry is exactly 1.
+        """
+        key = id(x)
+        hit = self._stats.get(key)
+        if hit is not None and hit[0]() is x:
+            return hit[1]
+        m, time, n_tok = self.valid(x.shape[:-1])
+        lo, hi = torch.aminmax(x) if x.numel() else (torch.tensor(0), torch.tensor(0))
+        if x.dtype == torch.bool or (lo >= 0 and hi <= 1 and torch.equal(x, x.round())):
+            binary = True  # every entry, valid or not, is 0 or 1: nnz is the (exact, integer) sum
+            nnz_tok = x.sum(-1)  # float32 holds these integers exactly (d < 2^24)
+        else:
+            nnz_tok = torch.count_nonzero(x, dim=-1)
+            tok_lo, tok_hi = torch.aminmax(x, dim=-1)
+            binary = not self.any_valid((tok_lo < 0) | (tok_hi > 1), m)
+            if binary:  # within [0, 1] on every valid token: binary iff sum = nnz there
+                binary = not self.any_valid(x.sum(-1, dtype=torch.float64) != nnz_tok, m)
+        st = TensorStats(m, time, n_tok, x.shape[0] if time else 1, x.shape[-1], nnz_tok, self.per_step(nnz_tok, m, time), binary)
+        stats = self._stats
+        self._stats[key] = (weakref.ref(x, lambda _, k=key, d=stats: d.pop(k, None)), st)
+        return st
 
     def layer(self, name: str, kind: str) -> LayerCounts:
         rec = self.layers.get(name)
@@ -159,10 +189,12 @@ class OpCounts:
 
     def per_step(self, per_token: Tensor, mask: Tensor | None, time: bool) -> list[int]:
         """Sum a per-token quantity over valid tokens, one value per micro-step."""
+        if per_token.is_floating_point():
+            per_token = per_token.to(torch.float64)  # exact integer sums
         if mask is not None:
             per_token = per_token * mask
         if time:
-            return per_token.reshape(per_token.shape[0], -1).sum(1).tolist()
+            return [int(v) for v in per_token.reshape(per_token.shape[0], -1).sum(1).tolist()]
         return [int(per_token.sum())]
 
     def any_valid(self, per_token: Tensor, mask: Tensor | None) -> bool:
@@ -191,32 +223,42 @@ class OpCounts:
         return out
 
 
+@dataclass(frozen=True)
+class TensorStats:
+    """What the counters need of one activation tensor: validity, micro-steps, nnz, binary or not."""
+
+    mask: Tensor | None  # broadcastable to the token dims, None: all valid
+    time: bool  # dim 0 is the micro-step
+    n_tok: int  # valid tokens per micro-step
+    steps: int
+    width: int  # the last dimension
+    nnz_tok: Tensor  # non-zeros per token (token dims), for products with other per-token counts
+    nnz: list[int]  # non-zeros over valid tokens, per micro-step
+    binary: bool
+
+
 Counter = Callable[[OpCounts, LayerCounts, nn.Module, tuple, dict, Any], None]
 
 
 # --- counters ---------------------------------------------------------------------------------
 def _linear(c: OpCounts, rec: LayerCounts, module: nn.Linear, args: tuple, kwargs: dict, out: Any) -> None:
-    x = args[0]
-    d_in, d_out = x.shape[-1], module.out_features
-    m, time, n_tok = c.valid(x.shape[:-1])
-    nz = x != 0
-    nnz = c.per_step(nz.sum(-1), m, time)
-    binary = not c.any_valid((nz & (x != 1)).any(-1), m)
-    dense = [n_tok * d_in * d_out] * len(nnz)
-    rec.inputs += n_tok * d_in * len(nnz)
-    rec.inputs_nnz += sum(nnz)
+    st = c.stats(args[0])
+    d_in, d_out = st.width, module.out_features
+    dense = [st.n_tok * d_in * d_out] * st.steps
+    rec.inputs += st.n_tok * d_in * st.steps
+    rec.inputs_nnz += sum(st.nnz)
     rec.dense += sum(dense)
-    if binary:
-        rec.step("ac", [n * d_out for n in nnz])
-        rec.step("mac", [0] * len(nnz))
+    if st.binary:
+        rec.step("ac", [n * d_out for n in st.nnz])
+        rec.step("mac", [0] * st.steps)
     else:
-        rec.step("ac", [0] * len(nnz))
+        rec.step("ac", [0] * st.steps)
         rec.step("mac", dense)
-        rec.mac_nnz += sum(n * d_out for n in nnz)
-    rec.ann["mac"] += n_tok * d_in * d_out
+        rec.mac_nnz += sum(st.nnz) * d_out
+    rec.ann["mac"] += st.n_tok * d_in * d_out
     if module.bias is not None:
-        rec.adds += n_tok * d_out * len(nnz)
-        rec.ann["add"] += n_tok * d_out
+        rec.adds += st.n_tok * d_out * st.steps
+        rec.ann["add"] += st.n_tok * d_out
 
 
 def _embedding(c: OpCounts, rec: LayerCounts, module: nn.Embedding, args: tuple, kwargs: dict, out: Any) -> None:
@@ -237,12 +279,12 @@ def _lif(c: OpCounts, rec: LayerCounts, module: LIF, args: tuple, kwargs: dict, 
     m, time, n_tok = c.valid(current.shape[:-1])
     if not time:
         raise CountingError(f"{rec.name}: a LIF input needs a leading micro-step dimension, got {tuple(current.shape)}")
-    d, steps = current.shape[-1], current.shape[0]
-    neurons = n_tok * d
+    steps = current.shape[0]
+    neurons = n_tok * current.shape[-1]
     rec.neurons += neurons
     rec.step("neuron_updates", [neurons] * steps)
-    rec.neuron_updates_active += sum(c.per_step((current != 0).sum(-1), m, time))
-    spikes = c.per_step((out != 0).sum(-1), m, time)
+    rec.neuron_updates_active += sum(c.per_step(torch.count_nonzero(current, dim=-1), m, time))
+    spikes = c.stats(out).nnz  # cached for the layers that read these spikes
     rec.step("spikes", spikes)
     rec.resets += sum(spikes)  # hard reset after every spike
     rec.ann["nonlinear"] += neurons  # the ANN has one activation per neuron
@@ -270,24 +312,24 @@ def _dropout(c: OpCounts, rec: LayerCounts, module: nn.Dropout, args: tuple, kwa
 
 
 def attention_counts(c: OpCounts, rec: LayerCounts, q: Tensor, k: Tensor, v: Tensor, allowed: Tensor, n_heads: int) -> None:
-    """Q K^T, scale, softmax and softmax(.) V over the allowed pairs of valid queries; q, k, v (..., B, S, d)."""
-    m, time, _ = c.valid(q.shape[:-1])
-    see = allowed[:, 0] if m is None else allowed[:, 0] & m[:, :, None]  # (B, S_q, S_k)
-    steps = q.shape[0] if time else 1
-    d = q.shape[-1]
+    """Q K^T, scale, softmax and softmax(.) V over the allowed pairs of valid queries; q, k, v (..., B, S, d).
+
+    Heads split the channels and share the mask, so the coincidences of all heads are
+    sum_{i, c} nz(q)[i, c] * (see @ nz(k))[i, c], with see[i, j] = query i is valid and may see key j.
+    """
+    sq, sk, sv = c.stats(q), c.stats(k), c.stats(v)
+    see = allowed[:, 0] if sq.mask is None else allowed[:, 0] & sq.mask[:, :, None]  # (B, S_q, S_k)
+    steps, d = sq.steps, sq.width
     pairs = int(see.sum())  # per head and micro-step
-    heads = [t.ne(0).to(torch.float32).reshape(*t.shape[:-1], n_heads, d // n_heads).transpose(-3, -2) for t in (q, k)]
-    coincide = (heads[0] @ heads[1].transpose(-1, -2)) * see[:, None]  # (..., B, h, S_q, S_k)
-    co = coincide.reshape(steps, -1).sum(1, dtype=torch.float64).round().to(torch.int64).tolist()  # exact: integer terms
+    qn, kn = (t if s.binary else t.ne(0).to(torch.float32) for t, s in ((q, sq), (k, sk)))
+    hits = qn * _see_times(see, allowed, sq.mask, kn)  # (..., B, S_q, d); integer-valued
+    co = hits.reshape(steps, -1).sum(1, dtype=torch.float64).round().to(torch.int64).tolist()
     seen_by = see.sum(1)  # (B, S_k): valid queries that see key j
-    av = c.per_step(v.ne(0).sum(-1) * seen_by, None, time)
-    qk_binary = not any(c.any_valid(((t != 0) & (t != 1)).any(-1), m) for t in (q, k))
-    v_binary = not c.any_valid(((v != 0) & (v != 1)).any(-1), m)
+    av = c.per_step(sv.nnz_tok * seen_by, None, sv.time)
     dense = [pairs * d] * steps
     rec.dense += 2 * sum(dense)
-    ac = [0] * steps
-    mac = [0] * steps
-    for binary, nnz in ((qk_binary, co), (v_binary, av)):
+    ac, mac = [0] * steps, [0] * steps
+    for binary, nnz in ((sq.binary and sk.binary, co), (sv.binary, av)):
         if binary:
             ac = [a + n for a, n in zip(ac, nnz)]
         else:
@@ -300,6 +342,19 @@ def attention_counts(c: OpCounts, rec: LayerCounts, q: Tensor, k: Tensor, v: Ten
     rec.ann["mac"] += 2 * pairs * d
     rec.ann["mac_attention"] += 2 * pairs * d
     rec.ann["nonlinear"] += 2 * pairs * n_heads
+
+
+def _see_times(see: Tensor, allowed: Tensor, m: Tensor | None, kn: Tensor) -> Tensor:
+    """see @ kn; for the causal and full patterns of the mask itself as a prefix or total sum (exact, O(S d))."""
+    if m is not None:
+        keys = m[:, None, :]  # (B, 1, S_k)
+        full = torch.equal(allowed[:, 0], keys.expand_as(allowed[:, 0]))
+        causal = not full and torch.equal(allowed[:, 0], keys & torch.ones_like(see).tril())
+        if full or causal:
+            km = kn * m[..., None]  # (..., B, S, d) keys that are valid
+            summed = km.cumsum(-2) if causal else km.sum(-2, keepdim=True)
+            return summed * m[..., None]  # only valid queries
+    return see.to(kn.dtype) @ kn
 
 
 def _attention_core(c: OpCounts, rec: LayerCounts, module: AttentionCore, args: tuple, kwargs: dict, out: Any) -> None:
@@ -435,4 +490,4 @@ def count_ops(model: nn.Module, time_first: bool = False) -> Iterator[OpCounts]:
     finally:
         for h in handles:
             h.remove()
-        counts.set_mask(None)
+        counts.set_mask(None)  # drops the per-call caches too

@@ -227,3 +227,33 @@ def test_mask_that_does_not_fit_is_an_error() -> None:
     with pytest.raises(CountingError, match="do not match"), count_ops(lin) as c:
         c.set_mask(torch.ones(3, 4, dtype=torch.bool))
         lin(torch.ones(2, 5, 2))
+
+
+def _attention_reference(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, allowed: torch.Tensor, mask: torch.Tensor) -> int:
+    """Slow loops: coincidences sum_c q_ic k_jc plus nnz(v_j), over valid i and allowed (i, j)."""
+    t_s, b, s, _ = q.shape
+    allowed = allowed.expand(b, 1, s, s)  # the bidirectional mask broadcasts over queries
+    total = 0
+    for t in range(t_s):
+        for bi in range(b):
+            for i in range(s):
+                for j in range(s):
+                    if mask[bi, i] and allowed[bi, 0, i, j]:
+                        total += int((q[t, bi, i] * k[t, bi, j]).sum()) + int(v[t, bi, j].sum())
+    return total
+
+
+@pytest.mark.parametrize("pattern", ["causal", "full", "random"])
+def test_attention_counts_equal_slow_loops(pattern: str) -> None:
+    g = torch.Generator().manual_seed(4)
+    q, k, v = ((torch.rand(2, 3, 5, 4, generator=g) < 0.5).float() for _ in range(3))  # (T, B, S, d = 4), 2 heads
+    mask = torch.tensor([[1, 1, 1, 1, 1], [1, 1, 1, 0, 0], [1, 0, 0, 0, 0]], dtype=torch.bool)
+    if pattern == "random":  # any pattern: the counter falls back to the explicit product
+        allowed = (torch.rand(3, 1, 5, 5, generator=g) < 0.6) & mask[:, None, None, :]
+    else:
+        allowed = attention_mask(mask, causal=pattern == "causal")
+    core = AttentionCore(n_heads=2)
+    with count_ops(core) as c:
+        c.set_mask(mask)
+        core(q, k, v, allowed)
+    assert c.layers[ROOT_NAME].ac == _attention_reference(q, k, v, allowed, mask)
