@@ -240,8 +240,16 @@ def test_installed_command_runs(trained_run: Path, tmp_path: Path) -> None:
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "o" / "fixed_point.npz").is_file()
-    version = subprocess.run([str(exe), "--version"], capture_output=True, text=True, timeout=60)
-    assert version.returncode == 0 and "strl-export" in version.stdout
+    assert "blocks.0.mlp.lif2" in proc.stdout
+
+
+def test_cli_version_and_help(capsys: pytest.CaptureFixture[str]) -> None:
+    for flag in ("--version", "--help"):
+        with pytest.raises(SystemExit) as exc:
+            main([flag])
+        assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "strl-export" in out and "fixed-point" in out
 
 
 def test_dt_checkpoint_is_refused(tmp_path: Path, model_cfg, dataset, capsys) -> None:
