@@ -126,6 +126,10 @@ def train_main(argv: Sequence[str] | None = None) -> int:
 
 def _summary_row(name: str, metrics: dict) -> dict[str, Any]:
     t, c = metrics.get("test", {}), metrics.get("closed_loop", {})
+    if "normalized_score" in c:  # maze2d (strl.maze2d_env): validation split, D4RL return and score
+        return {"model": name, "split": t.get("split"), "loss": t.get("loss"), "accuracy": t.get("accuracy"),
+                "path_fidelity": t.get("path_fidelity"), "success_rate": c.get("success_rate"), "d4rl_return": c.get("mean_return"),
+                "d4rl_score": c.get("normalized_score"), "rollout_t_max": c.get("t_max"), "target_return": c.get("target_return")}
     return {
         "model": name, "test_loss": t.get("loss"), "test_accuracy": t.get("accuracy"), "path_fidelity": t.get("path_fidelity"),
         "success_rate": c.get("success_rate"), "spl": c.get("spl"), "length_ratio": c.get("path_length_ratio"),
@@ -134,7 +138,11 @@ def _summary_row(name: str, metrics: dict) -> dict[str, Any]:
 
 
 def _summary_table(name: str, metrics: dict) -> str:
-    return render_table("test and closed loop", [_summary_row(name, metrics)]) if metrics else ""
+    if not metrics:
+        return ""
+    extra = _summary_table(f"{name} on maze2d", metrics["maze2d"]) if "maze2d" in metrics else ""  # mixed data
+    title = "maze2d validation and closed loop" if "normalized_score" in metrics.get("closed_loop", {}) else "test and closed loop"
+    return render_table(title, [_summary_row(name, metrics)]) + extra
 
 
 def eval_main(argv: Sequence[str] | None = None) -> int:
@@ -174,7 +182,8 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
             emit(to_json(result), args.output)
         else:
             name = f"{ckpt.kind} ({ckpt.model_config.attention})"
-            emit(render_table(f"{args.split} split and closed loop", [_summary_row(name, result)]), args.output)
+            extra = _summary_table(f"{name} on maze2d", result["maze2d"]) if "maze2d" in result else ""  # mixed data
+            emit(render_table(f"{args.split} split and closed loop", [_summary_row(name, result)]) + extra, args.output)
         return 0
 
     return run_main("strl-eval", body)
