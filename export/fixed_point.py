@@ -332,6 +332,10 @@ def lif_steps(layer: LayerParams, a: np.ndarray, record: bool = True) -> tuple[n
     u_prev = np.zeros(shape, dtype=np.int64)
     v_prev = np.zeros(shape, dtype=np.int64)
     bias = layer.effective_bias
+    # The lower saturation can be skipped when it provably never binds: v_prev >= -(2^23 - 1),
+    # so its decayed value is >= -floor((2^23 - 1) keep / 4096), and the drive is known up front.
+    lowest_decayed = -((_V_MAX * v_keep) >> DECAY_SHIFT)
+    clip_low = drive is None or (drive.size and int(drive.min()) + lowest_decayed < -_V_MAX)
     for t in range(steps):
         r = t if record else t % 2
         if u_rows is not None:  # u = wrap(trunc(u * u_keep / 4096) + (a << 6))
@@ -349,7 +353,8 @@ def lif_steps(layer: LayerParams, a: np.ndarray, record: bool = True) -> tuple[n
             np.add(v, bias, out=v)
         # Upper saturation is not computed: vth << 6 <= (2^17 - 1) * 64 < 2^23 - 1, so a v above
         # 2^23 - 1 spikes and resets to 0 whether clipped or not. The lower bound is real.
-        np.maximum(v, -_V_MAX, out=v)
+        if clip_low:
+            np.maximum(v, -_V_MAX, out=v)
         s = np.greater(v, vth, out=s_all[t])
         np.copyto(v, 0, where=s)
         v_prev = v
