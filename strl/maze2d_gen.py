@@ -199,7 +199,9 @@ class WaypointController:
         self._q: dict[tuple[int, int], np.ndarray] = {}
 
     def _new_target(self, pos: tuple[float, float], target: tuple[int, int]) -> None:
-        q = self._q.setdefault(target, q_iteration(self.spec, target))
+        if target not in self._q:  # Q-values depend on the target cell only; the waypoint noise is drawn per call
+            self._q[target] = q_iteration(self.spec, target)
+        q = self._q[target]
         start = cell = (int(round(pos[0])), int(round(pos[1])))
         waypoints = []
         for _ in range(100):  # D4RL's max_ts for the grid rollout
