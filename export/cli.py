@@ -122,6 +122,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         from strl.checkpoint import load_checkpoint
 
         target = TARGETS[args.to]
+        for flag, targets in (("segments", ("nir",)), ("quantized", ("nir",))):
+            if getattr(args, flag) and args.to not in targets:
+                raise UserError(f"--{flag} applies to --to {'/'.join(targets)}, not --to {args.to}")
+        if args.verify and args.to in ("nir", "netx"):
+            raise UserError(f"--to {args.to} has no --verify (its checks are the tests: tests/test_export_{args.to}.py)")
         ckpt = load_checkpoint(args.checkpoint)
         if ckpt.kind not in target.kinds:
             raise UserError(f"{args.checkpoint}: --to {args.to} exports {'/'.join(target.kinds)} checkpoints, not {ckpt.kind}")

@@ -164,9 +164,9 @@ def write_netx(segment: NetxSegment, path: Path) -> None:
             g = layer.create_group(str(i))
             _string(g, "type", "dense")
             g.create_dataset("shape", data=np.array([p.n_out]))
-            g.create_dataset("weight", data=p.weights.astype(np.int32))
+            g.create_dataset("weight", data=p.weights.astype(np.int16), compression="gzip")  # |w| <= 256
             if p.bias_mant.any():
-                g.create_dataset("bias", data=p.bias_mant.astype(np.int32))
+                g.create_dataset("bias", data=p.bias_mant.astype(np.int16))  # 13-bit
             n = g.create_group("neuron")
             _string(n, "type", "CUBA")
             for key, value in (("iDecay", p.du + 1), ("vDecay", p.dv), ("vThMant", p.vth), ("refDelay", 1)):

@@ -65,8 +65,9 @@ def to_onnx_bytes(model: nn.Module) -> bytes:
         torch.onnx.export(_Wrapped(model), _example(model), buf, input_names=list(INPUT_NAMES), output_names=["logits"],
                           dynamic_axes=dyn, opset_version=OPSET, dynamo=False, do_constant_folding=True)
     proto = onnx.load_from_string(buf.getvalue())
-    proto.doc_string = (f"strl {model.cfg.kind}: d_model={model.cfg.d_model} layers={model.cfg.n_layers} "
-                        f"T_s={model.cfg.t_steps} attention={model.cfg.attention}; micro-steps unrolled")
+    cfg = model.cfg
+    proto.doc_string = (f"strl {cfg.kind}: d_model={cfg.d_model} layers={cfg.n_layers} attention={cfg.attention}"
+                        + (f" T_s={cfg.t_steps}, micro-steps unrolled" if cfg.kind == "strl" else ""))
     onnx.checker.check_model(proto, full_check=True)
     return proto.SerializeToString()
 
@@ -117,7 +118,7 @@ def export_onnx(ckpt: Any, out: Path, force: bool = False, verify: bool = False,
     with atomic_output(out, force) as tmp:
         tmp.write_bytes(data)
     summary: dict[str, Any] = {"output": str(out), "bytes": out.stat().st_size, "opset": OPSET,
-                               "t_steps_unrolled": model.cfg.t_steps}
+                               "t_steps_unrolled": model.cfg.t_steps if model.cfg.kind == "strl" else None}
     if verify:
         if dataset is None:
             from strl.data import load_or_build

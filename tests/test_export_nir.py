@@ -238,3 +238,10 @@ def test_quantized_graph_holds_the_fixed_point_integers(ckpt, tmp_path: Path) ->
             np.testing.assert_allclose(lin.weight, w * layer.current_scale, rtol=1e-6)
     assert {k for k, n in back.nodes.items() if isinstance(n, (nir.Linear, nir.Affine))} == {
         k for k, n in exported.graph.nodes.items() if isinstance(n, (nir.Linear, nir.Affine))}
+
+
+def test_cli_refuses_flags_of_other_targets(trained_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    ck = str(trained_run / "best.pt")
+    assert main(["--to", "onnx", ck, "-o", str(tmp_path / "m.onnx"), "--segments"]) == 2
+    assert main(["--to", "nir", ck, "-o", str(tmp_path / "m.nir"), "--verify"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 2 and not list(tmp_path.iterdir())

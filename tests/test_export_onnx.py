@@ -91,3 +91,22 @@ def test_failed_verification_exits_1(trained_run: Path, tmp_path: Path, monkeypa
     code = main(["--to", "onnx", str(trained_run / "best.pt"), "-o", str(tmp_path / "m.onnx"), "--verify",
                  "--cache-dir", str(tmp_path / "cache")])
     assert code == 1 and "verification failed" in capsys.readouterr().err
+
+
+def test_decision_transformer_exports_too(model_cfg) -> None:
+    from dataclasses import replace
+
+    from strl.dt import DecisionTransformer
+
+    torch.manual_seed(0)
+    dt = DecisionTransformer(replace(model_cfg, kind="dt")).eval()
+    sess = eonnx._session(eonnx.to_onnx_bytes(dt))
+    b, s = 2, 7
+    feeds = {"states": torch.randn(b, s, 2), "prev_actions": torch.randint(0, 5, (b, s)), "rtg": torch.randn(b, s),
+             "timesteps": torch.arange(s).expand(b, s).clone(), "mask": torch.ones(b, s, dtype=torch.bool)}
+    feeds["mask"][1, 4:] = False
+    (got,) = sess.run(["logits"], {k: v.numpy() for k, v in feeds.items()})
+    with torch.no_grad():
+        ref = dt(*(feeds[k] for k in eonnx.INPUT_NAMES))
+    m = feeds["mask"]
+    np.testing.assert_allclose(got[m.numpy()], ref[m].numpy(), atol=1e-5, rtol=0)
