@@ -1,7 +1,7 @@
 """Cost of counting: energy.hooks.count_ops against plain inference, and against NeuroBench 2.3.0's
 hooks doing its (smaller) share of the same work, on the same model and batches.
 
-    .venv/bin/python benchmarks/bench_energy.py [--preset tiny] [--kind strl] [--batches 4] [--batch 64] [--repeats 5]
+    .venv/bin/python benchmarks/bench_energy.py [--preset tiny] [--kind strl] [--batches 4] [--batch 64] [--repeats 5] [--threads N]
     (or `make bench`)
 
 The model is the preset's STRL (or DT) with random weights scaled so that the LIF layers fire;
@@ -90,8 +90,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batches", type=int, default=4)
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument("--json", type=Path, default=None, help="also write the rows here")
     args = p.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     cfg = replace(get_preset(args.preset).model, kind=args.kind)
     torch.manual_seed(0)
     model = build_model(cfg).eval()

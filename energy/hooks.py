@@ -122,7 +122,7 @@ class OpCounts:
     time_first: bool = False  # without a mask: is dim 0 of every tensor the micro-step?
     _mask: Tensor | None = None
     _mask_cache: dict[int, tuple[Tensor, int]] = field(default_factory=dict)
-    _stats: dict[int, tuple[weakref.ref, "TensorStats"]] = field(default_factory=dict)
+    _stats: dict[int, tuple[weakref.ref, "TensorStats", int]] = field(default_factory=dict)
 
     @property
     def mask(self) -> Tensor | None:
@@ -138,27 +138,24 @@ class OpCounts:
         """Valid-token statistics of an activation (..., d), computed once per tensor and call.
 
         The entry is dropped when the tensor is freed (a weak reference) and at the next mask, so
-        nothing outlives the forward call. Binary means every valid entry is 0 or 1: with
-        0 <= x <= 1 per token and sum(x) = nnz(x), every non-zero entry is exactly 1.
+        nothing outlives the forward call. Binary means every valid entry is 0 or 1, tested
+        exactly as x * x == x (in floating point too: x^2 rounds to x only for 0 and 1).
         """
         key = id(x)
         hit = self._stats.get(key)
-        if hit is not None and hit[0]() is x:
+        if hit is not None and hit[0]() is x and hit[2] == x._version:  # same tensor, not modified in place
             return hit[1]
         m, time, n_tok = self.valid(x.shape[:-1])
-        lo, hi = torch.aminmax(x) if x.numel() else (torch.tensor(0), torch.tensor(0))
-        if x.dtype == torch.bool or (lo >= 0 and hi <= 1 and torch.equal(x, x.round())):
-            binary = True  # every entry, valid or not, is 0 or 1: nnz is the (exact, integer) sum
-            nnz_tok = x.sum(-1)  # float32 holds these integers exactly (d < 2^24)
+        if x.dtype == torch.bool:
+            x = x.to(torch.float32)
+        if torch.equal(x * x, x):  # x^2 = x exactly iff x is 0 or 1 (NaN never equals itself)
+            binary, nnz_tok = True, x.sum(-1)  # nnz of a 0/1 token is its sum (exact below 2^24)
         else:
-            nnz_tok = torch.count_nonzero(x, dim=-1)
-            tok_lo, tok_hi = torch.aminmax(x, dim=-1)
-            binary = not self.any_valid((tok_lo < 0) | (tok_hi > 1), m)
-            if binary:  # within [0, 1] on every valid token: binary iff sum = nnz there
-                binary = not self.any_valid(x.sum(-1, dtype=torch.float64) != nnz_tok, m)
+            nnz_tok = x.sign().abs_().sum(-1)  # |sign(x)| is 1 on every non-zero entry
+            binary = not self.any_valid((x * x - x).abs_().sum(-1) != 0, m)  # binary on the valid tokens only?
         st = TensorStats(m, time, n_tok, x.shape[0] if time else 1, x.shape[-1], nnz_tok, self.per_step(nnz_tok, m, time), binary)
         stats = self._stats
-        self._stats[key] = (weakref.ref(x, lambda _, k=key, d=stats: d.pop(k, None)), st)
+        self._stats[key] = (weakref.ref(x, lambda _, k=key, d=stats: d.pop(k, None)), st, x._version)
         return st
 
     def layer(self, name: str, kind: str) -> LayerCounts:
@@ -193,9 +190,10 @@ class OpCounts:
             per_token = per_token.to(torch.float64)  # exact integer sums
         if mask is not None:
             per_token = per_token * mask
-        if time:
-            return [int(v) for v in per_token.reshape(per_token.shape[0], -1).sum(1).tolist()]
-        return [int(per_token.sum())]
+        sums = per_token.reshape(per_token.shape[0], -1).sum(1).tolist() if time else [float(per_token.sum())]
+        if any(v != v for v in sums):
+            raise CountingError("non-finite (NaN) activations: counts would be meaningless")
+        return [int(v) for v in sums]
 
     def any_valid(self, per_token: Tensor, mask: Tensor | None) -> bool:
         if mask is not None:
@@ -283,7 +281,7 @@ def _lif(c: OpCounts, rec: LayerCounts, module: LIF, args: tuple, kwargs: dict, 
     neurons = n_tok * current.shape[-1]
     rec.neurons += neurons
     rec.step("neuron_updates", [neurons] * steps)
-    rec.neuron_updates_active += sum(c.per_step(torch.count_nonzero(current, dim=-1), m, time))
+    rec.neuron_updates_active += sum(c.per_step(current.sign().abs_().sum(-1), m, time))  # non-zero input current
     spikes = c.stats(out).nnz  # cached for the layers that read these spikes
     rec.step("spikes", spikes)
     rec.resets += sum(spikes)  # hard reset after every spike

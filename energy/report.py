@@ -132,7 +132,7 @@ def _model_summary(cfg) -> dict[str, Any]:
     return {k: getattr(cfg, k) for k in keys}
 
 
-def _counted(path: Path, ckpt, traj, batch_size: int, progress: bool) -> tuple[OpCounts, dict[str, Any]]:
+def _counted(ckpt, traj, batch_size: int, progress: bool) -> tuple[OpCounts, dict[str, Any]]:
     counts = measure(ckpt.build_model(), traj, ckpt.normalization, ckpt.model_config.n_actions, batch_size, progress)
     return counts, counts.totals()
 
@@ -151,7 +151,7 @@ def build_report(checkpoint: Path, split: str, profiles: dict[str, CostProfile],
     ckpt = load_checkpoint(checkpoint)
     base = load_checkpoint(baseline) if baseline is not None else None
     traj = _split(ckpt, split, max_trajectories, cache_dir)
-    counts, totals = _counted(checkpoint, ckpt, traj, batch_size, progress)
+    counts, totals = _counted(ckpt, traj, batch_size, progress)
     tokens, n_traj = counts.tokens, counts.trajectories
     layers = [r.to_dict() for r in counts.layers.values() if r.kind not in HIDDEN_KINDS]
     for layer in layers:
@@ -168,7 +168,7 @@ def build_report(checkpoint: Path, split: str, profiles: dict[str, CostProfile],
         f"{ckpt.model_config.t_steps if ckpt.kind == 'strl' else 1}, each LIF an activation")
     if base is not None:
         btraj = _split(base, split, max_trajectories, cache_dir)
-        bcounts, btotals = _counted(baseline, base, btraj, batch_size, progress)
+        bcounts, btotals = _counted(base, btraj, batch_size, progress)
         side = _ann_side(btotals["ann"], chosen, profiles, bcounts.tokens, bcounts.trajectories, energy)
         side.update(checkpoint=str(baseline), kind=base.kind, tokens=bcounts.tokens, trajectories=bcounts.trajectories,
                     totals={k: v for k, v in btotals.items() if k != "ann"},

@@ -257,3 +257,34 @@ def test_attention_counts_equal_slow_loops(pattern: str) -> None:
         c.set_mask(mask)
         core(q, k, v, allowed)
     assert c.layers[ROOT_NAME].ac == _attention_reference(q, k, v, allowed, mask)
+
+
+def test_memory_stays_flat_as_batches_grow() -> None:
+    model = _model("strl")
+    batches = [_batch([6, 3, 8], 8) for _ in range(6)]
+
+    def live_tensors() -> int:
+        gc.collect()
+        return sum(type(o) is torch.Tensor for o in gc.get_objects())  # type(): isinstance would poke lazy modules
+
+    with torch.no_grad(), count_ops(model) as c:
+        model(**batches[0])
+        after_one = live_tensors()
+        for b in batches[1:]:
+            model(**b)
+        assert live_tensors() <= after_one  # the per-call caches do not pile up
+    assert c.forward_calls == 6 and not c._stats
+
+
+@pytest.mark.parametrize("odd", [1.0 - 2.0**-24, 1.0 + 2.0**-23, 1e-45, -1.0, 0.5])
+def test_binary_test_is_exact_and_only_looks_at_valid_tokens(odd: float) -> None:
+    lin = _linear(3, 2)
+    x = torch.tensor([[[1.0, 0.0, 1.0], [1.0, 1.0, 0.0], [odd, 7.0, -3.0]]])  # (B=1, S=3, d=3)
+    with count_ops(lin) as c:
+        c.set_mask(torch.tensor([[True, True, False]]))  # the odd token is padding
+        lin(x)
+        c.set_mask(torch.tensor([[True, True, True]]))
+        lin(x)
+    r = c.layers[ROOT_NAME]
+    assert r.ac == (2 + 2) * 2  # first call: binary on its valid tokens -> AC = nnz x d_out
+    assert (r.mac, r.mac_nnz) == (3 * 3 * 2, (2 + 2 + 3) * 2)  # second call: one entry is not 0/1 -> MAC
