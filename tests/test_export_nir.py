@@ -245,3 +245,34 @@ def test_cli_refuses_flags_of_other_targets(trained_run: Path, tmp_path: Path, c
     assert main(["--to", "onnx", ck, "-o", str(tmp_path / "m.onnx"), "--segments"]) == 2
     assert main(["--to", "nir", ck, "-o", str(tmp_path / "m.nir"), "--verify"]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 2 and not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(("alpha", "theta"), [(0.73, 0.61), (0.2, 1.7)])
+@torch.no_grad()
+def test_snntorch_mapping_holds_for_other_alpha_and_theta(model_cfg, alpha: float, theta: float, tmp_path: Path) -> None:
+    """beta = 1 - dt/tau rounds back to float32(alpha) and threshold theta is read as is, so the
+    commute holds beyond alpha = 0.5, theta = 1 (a random model, every weight x4 for activity)."""
+    from dataclasses import replace
+
+    from strl.model import STRL
+
+    torch.manual_seed(1)
+    model = _loud(STRL(replace(model_cfg, alpha=alpha, theta=theta)).eval())
+    g = torch.Generator().manual_seed(2)
+    b, s = 3, 8
+    batch = {"states": torch.randn(b, s, 2, generator=g), "prev_actions": torch.randint(0, 5, (b, s), generator=g),
+             "rtg": torch.randn(b, s, generator=g), "timesteps": torch.arange(s).expand(b, s).clone(),
+             "mask": torch.ones(b, s, dtype=torch.bool)}
+    ours: dict[str, torch.Tensor] = {}
+    for name, m in model.named_modules():
+        if isinstance(m, LIF):
+            m.register_forward_hook(lambda mod, i, o, name=name: ours.__setitem__(name, o))
+    logits = model(*(batch[k] for k in ("states", "prev_actions", "rtg", "timesteps", "mask")))
+    exported = enir.build_graph(model)
+    enir.write_nir(exported, tmp_path / "m.nir", segments=True)
+    theirs: dict[str, torch.Tensor] = {}
+    out, _ = enir.run_partitioned(exported, batch, enir.HostRunner(model), _snntorch_runner(tmp_path / "m.segments", theirs))
+    for name in ours:
+        assert torch.equal(theirs[name], ours[name]), name
+    assert sum(float(v.sum()) for v in ours.values()) > 100
+    assert torch.equal(out, logits)
