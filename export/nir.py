@@ -7,7 +7,7 @@ and writes named `Input` nodes (`from_host.<op>`); the graph metadata and a JSON
 each host op, its inputs and outputs.
 
     NIR node            from                         per micro-step (dt = DT_S)
-    Linear / Affine     every nn.Linear on chip      y = W x (+ b)
+    Linear / Affine     every nn.Linear but embed's  y = W x (+ b)  (bias -> Affine)
     LIF                 every strl.lif.LIF           tau = dt / (1 - alpha), r = tau / dt, v_leak = 0,
                                                      v_threshold = theta, v_reset = 0 (hard reset),
                                                      per-neuron float64 arrays of shape (N,)
@@ -63,6 +63,7 @@ __all__ = [
     "graph_segments",
     "partition_summary",
     "host_ops_from_metadata",
+    "quantized_graph",
     "write_nir",
     "export_nir",
     "HostRunner",
