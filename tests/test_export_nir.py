@@ -276,3 +276,23 @@ def test_snntorch_mapping_holds_for_other_alpha_and_theta(model_cfg, alpha: floa
         assert torch.equal(theirs[name], ours[name]), name
     assert sum(float(v.sum()) for v in ours.values()) > 100
     assert torch.equal(out, logits)
+
+
+def test_atomic_output_contract(tmp_path: Path) -> None:
+    from export.output import OutputError, atomic_output
+
+    target = tmp_path / "sub" / "f.bin"
+    with pytest.raises(KeyboardInterrupt):  # interrupted mid-write: no target, no temp file
+        with atomic_output(target, force=False) as tmp:
+            tmp.write_bytes(b"half")
+            raise KeyboardInterrupt
+    assert not target.exists() and not list(tmp_path.rglob("*.tmp"))
+    with atomic_output(target, force=False) as tmp:
+        tmp.write_bytes(b"whole")
+    assert target.read_bytes() == b"whole" and target.stat().st_mode & 0o044  # not mkstemp's 0600
+    with pytest.raises(OutputError, match="exists"):
+        with atomic_output(target, force=False) as tmp:
+            pass
+    with pytest.raises(OutputError, match="directory"):
+        with atomic_output(tmp_path, force=True) as tmp:
+            pass
