@@ -4,6 +4,7 @@ stepped, reproduces our float spike trains exactly; host ops at the boundaries g
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -289,7 +290,9 @@ def test_atomic_output_contract(tmp_path: Path) -> None:
     assert not target.exists() and not list(tmp_path.rglob("*.tmp"))
     with atomic_output(target, force=False) as tmp:
         tmp.write_bytes(b"whole")
-    assert target.read_bytes() == b"whole" and target.stat().st_mode & 0o044  # not mkstemp's 0600
+    mask = os.umask(0)
+    os.umask(mask)
+    assert target.read_bytes() == b"whole" and target.stat().st_mode & 0o777 == 0o666 & ~mask  # not mkstemp's 0600
     with pytest.raises(OutputError, match="exists"):
         with atomic_output(target, force=False) as tmp:
             pass
