@@ -215,6 +215,8 @@ def _split(ckpt, split: str, max_trajectories: int | None, cache_dir: Path | Non
 
 def _notes(ckpt, layers: list[dict[str, Any]], energy: dict[str, Any], ann: dict[str, Any]) -> list[str]:
     notes = []
+    if ann["checkpoint"] and not ann["checkpoint"]["same_trajectories"]:
+        notes.append("the baseline was counted on other trajectories (its checkpoint names another dataset): compare per decision only")
     mac_layers = [la["name"] for la in layers if la["kind"] == "linear" and la["mac"] > 0]
     if ckpt.kind == "strl" and mac_layers:
         notes.append(f"{len(mac_layers)} Linear layers of the spiking model see real-valued inputs and run as MACs "
