@@ -399,14 +399,11 @@ def run_chain(
     LIF recursion loops over time. Raises `FixedPointOverflowError` if |a| > 2^17 anywhere.
     """
     inp = _check_input(layers, x)
+    if len(layers) > 1 and len({(layer.du, layer.dv) for layer in layers}) == 1:
+        return _run_skewed(layers, inp, delay=delay, record=record)
     trace = ChainTrace(u=[], v=[], s=[])
     for i, layer in enumerate(layers):
-        a = dense_current(layer, inp)
-        if a.size and np.abs(a).max() > A_IN_LIMIT:
-            raise FixedPointOverflowError(
-                f"layer {i}: synaptic input |a| = {int(np.abs(a).max())} exceeds 2^17; u would move by more than "
-                "its 24-bit range in one step (lower weight_exp or the weights)"
-            )
+        a = _checked(i, dense_current(layer, inp))
         if delay:  # Dense sends last step's accumulation; step 0 sends the zero-initialised buffer
             a = np.concatenate([np.zeros_like(a[:1]), a[:-1]])
         u, v, s = lif_steps(layer, a, record=record)
@@ -415,6 +412,100 @@ def run_chain(
         trace.s.append(s)
         inp = s.astype(np.int64)
     return trace
+
+
+def _checked(i: int, a: np.ndarray) -> np.ndarray:
+    if a.size and np.abs(a).max() > A_IN_LIMIT:
+        raise FixedPointOverflowError(
+            f"layer {i}: synaptic input |a| = {int(np.abs(a).max())} exceeds 2^17; u would move by more than "
+            "its 24-bit range in one step (lower weight_exp or the weights)"
+        )
+    return a
+
+
+SKEW_CHUNK = 128  # steps per chunk of the skewed schedule (one matrix product per layer and chunk)
+
+
+def _run_skewed(layers: Sequence[LayerParams], inp: np.ndarray, *, delay: bool, record: bool) -> ChainTrace:
+    """`run_chain` for layers that share du and dv, with fewer ufunc calls per step.
+
+    Time is cut into chunks of K steps and layer l runs chunk c - l while layer 0 runs chunk c,
+    so one set of ufuncs on the concatenated neurons of all active layers advances every layer
+    by a step. Layer l's input for its chunk is a matrix product over the spikes layer l - 1
+    finished in earlier chunks (the chain is feed-forward, so they are known). The arithmetic
+    per neuron is the one of `lif_steps`; only the schedule differs.
+    """
+    first, n_layers, K = layers[0], len(layers), SKEW_CHUNK
+    steps, batch = inp.shape[0], inp.shape[1]
+    n_chunks = -(-steps // K)
+    inp = np.concatenate([inp, np.zeros((n_chunks * K - steps,) + inp.shape[1:], dtype=np.int64)])  # causal padding
+    total = n_chunks * K
+    offs = np.cumsum([0] + [layer.n_out for layer in layers])
+    vth = np.concatenate([np.full(layer.n_out, layer.vth << VTH_SHIFT, dtype=np.int64) for layer in layers])
+    bias = np.concatenate([layer.effective_bias for layer in layers])
+    u_keep, v_keep = DECAY_UNITY - (first.du + DS_OFFSET), DECAY_UNITY - (first.dv + DM_OFFSET)
+    out = {name: [np.empty((total, batch, layer.n_out), dtype=dt) for layer in layers]
+           for name, dt in (("u", np.int64), ("v", np.int64), ("s", bool))}
+    a0 = _checked(0, dense_current(first, inp))
+    if delay:
+        a0 = np.concatenate([np.zeros_like(a0[:1]), a0[:-1]])
+    width = int(offs[-1])
+    a6 = np.empty((K, batch, width), dtype=np.int64)
+    u_buf, v_buf = np.empty((K, batch, width), dtype=np.int64), np.empty((K, batch, width), dtype=np.int64)
+    s_buf = np.empty((K, batch, width), dtype=bool)
+    u_prev, v_prev = np.zeros((batch, width), dtype=np.int64), np.zeros((batch, width), dtype=np.int64)
+    tmp = np.empty((batch, width), dtype=np.int64)
+    for g in range(n_chunks + n_layers - 1):
+        lo, hi = max(0, g - n_chunks + 1), min(n_layers - 1, g)  # layers active in this chunk
+        cols = slice(int(offs[lo]), int(offs[hi + 1]))
+        for i in range(lo, hi + 1):
+            rows, dst = slice((g - i) * K, (g - i + 1) * K), slice(int(offs[i]), int(offs[i + 1]))
+            if i == 0:
+                a = a0[rows]
+            else:
+                src = out["s"][i - 1]
+                start = rows.start - 1 if delay else rows.start
+                x = src[max(start, 0):start + K].astype(np.int64)
+                if start < 0:  # the Dense buffer starts at zero
+                    x = np.concatenate([np.zeros((1,) + src.shape[1:], dtype=np.int64), x])
+                a = _checked(i, dense_current(layers[i], x))
+            np.left_shift(a, ACT_SHIFT, out=a6[:, :, dst])
+        a6c, uc, vc, sc = a6[:, :, cols], u_buf[:, :, cols], v_buf[:, :, cols], s_buf[:, :, cols]
+        up, vp, tp, vth_c, bias_c = u_prev[:, cols], v_prev[:, cols], tmp[:, cols], vth[cols], bias[cols]
+        if u_keep == 0:
+            _wrap24(a6c, out=uc)
+            drive = uc + bias_c
+            clip_low = int(drive.min()) - ((_V_MAX * v_keep) >> DECAY_SHIFT) < -_V_MAX
+        else:
+            drive, clip_low = None, True
+        for k in range(K):
+            if drive is None:
+                u = uc[k]
+                _decay(up, u_keep, out=u, tmp=tp)
+                np.add(u, a6c[k], out=u)
+                _wrap24(u, out=u)
+                up = u
+            v = vc[k]
+            _decay(vp, v_keep, out=v, tmp=tp)
+            if drive is not None:
+                np.add(v, drive[k], out=v)
+            else:
+                np.add(v, up, out=v)
+                np.add(v, bias_c, out=v)
+            if clip_low:
+                np.maximum(v, -_V_MAX, out=v)
+            sk = np.greater(v, vth_c, out=sc[k])
+            np.copyto(v, 0, where=sk)
+            vp = v
+        u_prev[:, cols], v_prev[:, cols] = uc[-1], vc[-1]
+        for i in range(lo, hi + 1):
+            rows, src = slice((g - i) * K, (g - i + 1) * K), slice(int(offs[i] - offs[lo]), int(offs[i + 1] - offs[lo]))
+            for name, buf in (("u", uc), ("v", vc), ("s", sc)):
+                out[name][i][rows] = buf[:, :, src]
+    if not record:
+        return ChainTrace(u=[u[steps - 1] for u in out["u"]], v=[v[steps - 1] for v in out["v"]],
+                          s=[s[:steps] for s in out["s"]])
+    return ChainTrace(u=[u[:steps] for u in out["u"]], v=[v[:steps] for v in out["v"]], s=[s[:steps] for s in out["s"]])
 
 
 # --------------------------------------------------------------------------------------------

@@ -14,7 +14,8 @@ Regenerate the committed golden vectors (tests/golden/lava_fixed_pt.npz) with:
 
 The file holds 24 `random_cases` followed by the 5 `edge_cases`. Random case flavours cycle so
 every set of 4 consecutive cases holds one of each: plain random chains, current wrap (du near 0, sustained drive of one sign), voltage saturation (dv = 0, strong drive,
-vth at its 17-bit maximum), and dense spiking with biases. Over 15 cases the first layer's
+vth at its 17-bit maximum), and dense spiking with biases (one du and dv for all layers, so
+`run_chain` takes its skewed schedule). Over 15 cases the first layer's
 weight_exp runs through -7..7; sign modes cycle over the layers.
 """
 
@@ -132,6 +133,9 @@ def random_cases(seed: int = 0, n_cases: int = 24, min_steps: int = 200) -> list
             weight_exp = -7 + (k % 15) if i == 0 else int(rng.integers(-7, 8))
             sign_mode = 1 + (k + i) % 3
             layers.append(_layer(rng, widths[i], widths[i + 1], sign_mode, weight_exp, flavour))
+        if flavour == "spiky":  # one du, dv for the whole chain: run_chain's skewed schedule
+            for spec in layers[1:]:
+                spec.du, spec.dv = layers[0].du, layers[0].dv
         x, layers[0] = _input(rng, steps, layers[0], graded, flavour)
         cases.append(Case(x=x, graded=graded, layers=layers, flavour=flavour))
     return cases

@@ -255,3 +255,35 @@ def test_lava_side_modules_import_without_torch() -> None:
     code = "import sys, export.lava_reference, export.lava_cases, export.fixed_point; assert 'torch' not in sys.modules"
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@given(chains(), st.sampled_from([1, 3, 4, 64]), st.integers(1, 3))
+def test_skewed_schedule_equals_scalar_reference(chain, chunk: int, batch: int) -> None:
+    """Chains whose layers share du and dv take the skewed schedule (several layers per ufunc);
+    small chunks make every case cross chunk boundaries and the causal padding."""
+    import export.fixed_point as fp
+
+    layers, x, delay = chain
+    assume(len(layers) > 1)
+    layers = [replace_decay(layer, layers[0].du, layers[0].dv) for layer in layers]
+    rng = np.random.default_rng(len(x))
+    xb = np.stack([x] + [rng.permutation(x) for _ in range(batch - 1)], axis=1)
+    old, fp.SKEW_CHUNK = fp.SKEW_CHUNK, chunk
+    try:
+        fast = run_chain(layers, xb, delay=delay)
+    except FixedPointOverflowError:
+        assume(False)
+    finally:
+        fp.SKEW_CHUNK = old
+    for b in range(batch):
+        slow = reference_run(layers, xb[:, b], delay=delay)
+        for i in range(len(layers)):
+            for name in ("u", "v", "s"):
+                np.testing.assert_array_equal(getattr(fast, name)[i][:, b], getattr(slow, name)[i][:, 0], err_msg=f"layer {i} {name}")
+
+
+def replace_decay(layer: LayerParams, du: int, dv: int) -> LayerParams:
+    return LayerParams(weights=layer.weights, vth=layer.vth, weight_exp=layer.weight_exp, num_weight_bits=layer.num_weight_bits,
+                       sign_mode=layer.sign_mode, du=du, dv=dv, bias_mant=layer.bias_mant, bias_exp=layer.bias_exp,
+                       graded=layer.graded)
