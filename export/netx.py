@@ -31,6 +31,13 @@ and graded input layers take `export.quantize.GRADED_VTH`. The resulting `LayerP
 our fixed-point simulator runs; tests/test_export_netx.py checks Lava's netx on the written file
 against it bit for bit (u, v and spikes of every layer, every step).
 
+Time. In STRL a neuron's state lives for the T_s micro-steps of one token and is reset before
+the next. A netx network run over many steps keeps its state (that is how the tests drive it:
+one long integer sequence, compared step by step). To run tokens back to back as STRL does,
+load with `Network(path, reset_interval=T_s)` (lava-dl's LIFReset, offset per layer to follow
+the one-step Dense delays) or run one token per `run`; T_s is in the file's `strl` attribute.
+That reset schedule is not checked against our simulator here.
+
 Lava side: `python -m export.netx run NET.h5 IN.npz OUT.npz` runs in the Python 3.10 Lava
 environment (`make lava-env`, lava-dl installed with --no-deps, so without torch): it imports
 `lava.lib.dl.netx.hdf5` with lava-dl's torch-only modules (slayer's RF neuron helper, netx's
@@ -76,6 +83,7 @@ class NetxSegment:
     layers: tuple[NetxLayer, ...]
     input_kind: str  # "spikes" (binary, from `source`) | "graded" (integer current from the host)
     source: str
+    t_steps: int  # micro-steps per token: the neuron state's lifetime in STRL
 
     @property
     def n_in(self) -> int:
@@ -134,12 +142,12 @@ def netx_segments(model: Any) -> list[NetxSegment]:
     att = model.blocks[0].attn
     for w in ("q", "k", "v"):
         layer = _dense_layer(f"blocks.0.attn.{w}_lif", getattr(att, f"{w}_proj"), getattr(att, f"{w}_lif"))
-        segs.append(NetxSegment(f"blocks.0.attn.{w}", (layer,), "spikes", "encode"))
+        segs.append(NetxSegment(f"blocks.0.attn.{w}", (layer,), "spikes", "encode", model.cfg.t_steps))
     for i, block in enumerate(model.blocks):
         mlp = block.mlp
         first = _graded_layer(f"blocks.{i}.mlp.lif1", mlp.lif1, mlp.fc1.out_features)
         second = _dense_layer(f"blocks.{i}.mlp.lif2", mlp.fc2, mlp.lif2)
-        segs.append(NetxSegment(f"blocks.{i}.mlp", (first, second), "graded", f"host: blocks.{i}.mlp.fc1(Z)"))
+        segs.append(NetxSegment(f"blocks.{i}.mlp", (first, second), "graded", f"host: blocks.{i}.mlp.fc1(Z)", model.cfg.t_steps))
     return segs
 
 
@@ -173,7 +181,7 @@ def write_netx(segment: NetxSegment, path: Path) -> None:
                 n.create_dataset(key, data=np.int64(value))
             n.create_dataset("gradedSpike", data=np.bool_(False))
         f.attrs["strl"] = json.dumps({"segment": segment.name, "input": segment.input_kind, "source": segment.source,
-                                      "layers": [nl.lif for nl in segment.layers]})
+                                      "layers": [nl.lif for nl in segment.layers], "t_steps": segment.t_steps})
 
 
 def read_netx(path: Path) -> list[dict[str, Any]]:
