@@ -399,7 +399,8 @@ def run_chain(
     LIF recursion loops over time. Raises `FixedPointOverflowError` if |a| > 2^17 anywhere.
     """
     inp = _check_input(layers, x)
-    if len(layers) > 1 and len({(layer.du, layer.dv) for layer in layers}) == 1:
+    small = inp.shape[1] * max(layer.n_out for layer in layers) <= SKEW_MAX_ELEMENTS
+    if small and len(layers) > 1 and len({(layer.du, layer.dv) for layer in layers}) == 1:
         return _run_skewed(layers, inp, delay=delay, record=record)
     trace = ChainTrace(u=[], v=[], s=[])
     for i, layer in enumerate(layers):
@@ -424,6 +425,9 @@ def _checked(i: int, a: np.ndarray) -> np.ndarray:
 
 
 SKEW_CHUNK = 128  # steps per chunk of the skewed schedule (one matrix product per layer and chunk)
+# Below this many neurons x samples per layer a ufunc costs its call overhead, and merging layers
+# pays (measured 1.2-1.4x at batch 1, 3 x 200 neurons); above it the merged arrays are slower.
+SKEW_MAX_ELEMENTS = 1024
 
 
 def _run_skewed(layers: Sequence[LayerParams], inp: np.ndarray, *, delay: bool, record: bool) -> ChainTrace:
