@@ -36,7 +36,7 @@ $(STAMP): pyproject.toml
 
 run: $(STAMP)
 	$(BIN)/python -m strl.demo --out $(RUN_DIR)
-	$(BIN)/strl-energy report $(RUN_DIR)/strl-causal/best.pt --baseline $(RUN_DIR)/dt/best.pt --plots $(RUN_DIR)/energy
+	$(BIN)/strl-energy report $(RUN_DIR)/strl-causal/best.pt --baseline $(RUN_DIR)/dt/best.pt --cache-dir $(RUN_DIR)/cache --plots $(RUN_DIR)/energy
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
