@@ -14,6 +14,14 @@ Row 3, `--batch` sequences through the "strl" chain: Lava has no batch axis, so 
 after another (the sum of its run times); ours runs them as one (T, B, n) call. This is the
 simulator's use (the quantised STRL runs batch x sequence positions at once).
 One run, one machine: each ratio is what this run measured, not a distribution.
+
+Recorded (2026-12-13, 2 CPU cores shared with other jobs, load average 7-9, so both sides were
+slowed and the ratios moved by 2x from run to run; defaults: 1000 steps, 3 x 200 neurons):
+    strl     1 sequence     lava-nc 4.49 s   ours 0.088 s    51x   (other runs: 20x-59x)
+    general  1 sequence     lava-nc 2.19 s   ours 0.133 s    16x   (11x-37x)
+    strl     16 sequences   lava-nc 48.3 s   ours 0.680 s    71x   (50x-73x; 104x with 8 sequences)
+The 100x target is not met for one sequence: our cost is numpy's per-call overhead, about ten
+ufunc calls per layer and step (~1 us each), against lava-nc's ~0.5 ms per layer and step.
 """
 
 from __future__ import annotations
