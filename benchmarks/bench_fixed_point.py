@@ -20,8 +20,8 @@ slowed and the ratios moved by 2x from run to run; defaults: 1000 steps, 3 x 200
     strl     1 sequence     lava-nc 4.49 s   ours 0.088 s    51x   (other runs: 20x-59x)
     general  1 sequence     lava-nc 2.19 s   ours 0.133 s    16x   (11x-37x)
     strl     16 sequences   lava-nc 48.3 s   ours 0.680 s    71x   (50x-73x; 104x with 8 sequences)
-The 100x target is not met for one sequence: our cost is numpy's per-call overhead, about ten
-ufunc calls per layer and step (~1 us each), against lava-nc's ~0.5 ms per layer and step.
+The 100x target is not met for one sequence: we spend 10-40 us per layer and step, almost all
+of it numpy's per-call overhead (about ten ufunc calls), against lava-nc's 0.7-1.5 ms.
 """
 
 from __future__ import annotations
