@@ -9,19 +9,24 @@ bias) and "general" a leaky current and biases (du = 1000, dv = 500). Lava runs 
 .venv-lava (`python -m export.lava_reference --timing`: wall time of `run()`, which includes its
 compile and process start, with u, v and spikes copied out per step); ours is the best of
 `--repeats` runs of `run_chain(record=True)` (u, v and spikes of every layer and step). The
-results are asserted equal bit for bit before any ratio is printed.
+results are asserted equal bit for bit before any ratio is printed. Besides wall time, the CPU
+seconds of each side (Lava: all of its processes, run and stop; ours: process time) give a
+ratio that moves less when other jobs share the machine.
 Row 3, `--batch` sequences through the "strl" chain: Lava has no batch axis, so it runs them one
 after another (the sum of its run times); ours runs them as one (T, B, n) call. This is the
 simulator's use (the quantised STRL runs batch x sequence positions at once).
 One run, one machine: each ratio is what this run measured, not a distribution.
 
-Recorded (2026-12-13, 2 CPU cores shared with other jobs, load average 7-9, so both sides were
-slowed and the ratios moved by 2x from run to run; defaults: 1000 steps, 3 x 200 neurons):
-    strl     1 sequence     lava-nc 4.49 s   ours 0.088 s    51x   (other runs: 20x-59x)
-    general  1 sequence     lava-nc 2.19 s   ours 0.133 s    16x   (11x-37x)
-    strl     16 sequences   lava-nc 48.3 s   ours 0.680 s    71x   (50x-73x; 104x with 8 sequences)
-The 100x target is not met for one sequence: we spend 10-40 us per layer and step, almost all
-of it numpy's per-call overhead (about ten ufunc calls), against lava-nc's 0.7-1.5 ms.
+Recorded (2026-12-13, 2 CPU cores shared with other jobs at load average 7-10, so wall times
+moved by up to 2x between runs; defaults: 1000 steps, 3 x 200 neurons, bit-exact every run):
+    network   seqs   lava-nc wall   ours wall   ratio    lava-nc CPU   ours CPU   CPU ratio
+    strl        1       5.07 s       0.101 s     50x       2.62 s      0.045 s      58x
+    general     1       1.72 s       0.173 s     10x       2.49 s      0.077 s      32x
+    strl       16      55.3 s        0.836 s     66x      46.9 s       0.398 s     118x
+  (wall ratios in other runs: strl 20x-59x, general 11x-37x, strl x16 50x-73x, strl x8 104x)
+The 100x target is met only for batches: for one sequence we spend about 15 us of CPU per layer
+and step (strl mapping), almost all of it numpy's per-call overhead (about ten ufunc calls),
+against lava-nc's 0.8-0.9 ms.
 """
 
 from __future__ import annotations
@@ -62,12 +67,12 @@ def ours(case: Case, repeats: int, x: np.ndarray | None = None):
     layers = [LayerParams.from_lava(s.weights, vth=s.vth, weight_exp=s.weight_exp, num_weight_bits=s.num_weight_bits,
                                     sign_mode=SignMode(s.sign_mode), du=s.du, dv=s.dv, bias_mant=s.bias_mant,
                                     bias_exp=s.bias_exp) for s in case.layers]
-    best, trace = float("inf"), None
+    best, best_cpu, trace = float("inf"), float("inf"), None
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         trace = run_chain(layers, case.x if x is None else x, delay=True, record=True)
-        best = min(best, time.perf_counter() - start)
-    return trace, best
+        best, best_cpu = min(best, time.perf_counter() - start), min(best_cpu, time.process_time() - cpu)
+    return trace, best, best_cpu
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -95,21 +100,25 @@ def main(argv: list[str] | None = None) -> int:
         groups.append((f"strl x{args.batch}", lava_cases[2:]))
     for label, group in groups:
         x = np.stack([c.x for c in group], axis=1)  # (T, B, n)
-        trace, seconds = ours(group[0], args.repeats, x)
+        trace, seconds, cpu = ours(group[0], args.repeats, x)
         for b, case in enumerate(group):
             for i, res in enumerate(case.results):  # bit-exact, or no ratio
                 assert np.array_equal(trace.u[i][:, b], res["u"]), f"{label}: u differs in layer {i}"
                 assert np.array_equal(trace.v[i][:, b], res["v"]), f"{label}: v differs in layer {i}"
                 assert np.array_equal(trace.s[i][:, b], res["s"].astype(bool)), f"{label}: s differs in layer {i}"
         lava_s = float(sum(c.lava_run_s for c in group))
+        lava_cpu = float(sum(c.lava_cpu_s for c in group))
         spikes = int(sum(int(r["s"].sum()) for c in group for r in c.results))
         rows.append({"network": label, "sequences": len(group), "steps": args.steps, "layers": args.layers,
                      "width": args.width, "spikes": spikes, "lava_s": lava_s, "ours_s": seconds,
-                     "speedup": lava_s / seconds, "bit_exact": True})
-    print(f"{'network':10} {'seqs':>4} {'steps':>6} {'layers x width':>15} {'spikes':>8} {'lava-nc s':>10} {'ours s':>9} {'speedup':>8}")
+                     "speedup": lava_s / seconds, "lava_cpu_s": lava_cpu, "ours_cpu_s": cpu,
+                     "cpu_ratio": lava_cpu / cpu, "bit_exact": True})
+    print(f"{'network':10} {'seqs':>4} {'steps':>6} {'layers x width':>15} {'spikes':>8} {'lava-nc s':>10} {'ours s':>9} "
+          f"{'speedup':>8} {'lava cpu s':>10} {'ours cpu s':>10} {'cpu ratio':>9}")
     for r in rows:
         print(f"{r['network']:10} {r['sequences']:>4} {r['steps']:>6} {str(r['layers']) + ' x ' + str(r['width']):>15} "
-              f"{r['spikes']:>8} {r['lava_s']:>10.3f} {r['ours_s']:>9.4f} {r['speedup']:>7.0f}x")
+              f"{r['spikes']:>8} {r['lava_s']:>10.3f} {r['ours_s']:>9.4f} {r['speedup']:>7.0f}x "
+              f"{r['lava_cpu_s']:>10.3f} {r['ours_cpu_s']:>10.4f} {r['cpu_ratio']:>8.0f}x")
     print("u, v and spikes equal bit for bit in every layer, step and sequence")
     if args.json:
         args.json.write_text(json.dumps({"schema_version": 1, "rows": rows}, indent=2))

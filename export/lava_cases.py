@@ -60,6 +60,7 @@ class Case:
     flavour: str = "plain"
     results: list[dict[str, np.ndarray]] = field(default_factory=list)
     lava_run_s: float = float("nan")  # wall seconds of Lava's run() (compile, start, steps), once run
+    lava_cpu_s: float = float("nan")  # CPU seconds of run() + stop(), over all of Lava's processes
 
 
 def _held_magnitude(w: np.ndarray, sign_mode: int, num_weight_bits: int) -> np.ndarray:
@@ -179,8 +180,9 @@ def save_cases(cases: list[Case], path: Path | str) -> None:
         for i, layer in enumerate(case.layers):
             for name in LAYER_FIELDS:
                 arrays[f"c{k}/l{i}/{name}"] = np.asarray(getattr(layer, name), dtype=np.int32)
-        if np.isfinite(case.lava_run_s):
-            arrays[f"c{k}/lava_run_s"] = np.array(case.lava_run_s)
+        for name in ("lava_run_s", "lava_cpu_s"):
+            if np.isfinite(getattr(case, name)):
+                arrays[f"c{k}/{name}"] = np.array(getattr(case, name))
         for i, res in enumerate(case.results):
             arrays[f"c{k}/l{i}/u"] = res["u"].astype(np.int32)
             arrays[f"c{k}/l{i}/v"] = res["v"].astype(np.int32)
@@ -205,7 +207,8 @@ def load_cases(path: Path | str) -> list[Case]:
                     results.append({r: data[f"c{k}/l{i}/{r}"].astype(np.int64) for r in RESULT_FIELDS})
             cases.append(Case(x=data[f"c{k}/x"].astype(np.int64), graded=bool(data[f"c{k}/graded"]), layers=layers,
                               flavour=str(data[f"c{k}/flavour"]), results=results,
-                              lava_run_s=float(data[f"c{k}/lava_run_s"]) if f"c{k}/lava_run_s" in data else float("nan")))
+                              **{name: float(data[f"c{k}/{name}"]) for name in ("lava_run_s", "lava_cpu_s")
+                                 if f"c{k}/{name}" in data}))
     return cases
 
 

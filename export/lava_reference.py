@@ -13,7 +13,8 @@ graded, else 0), each LIF `du`, `dv`, `vth`, `bias_mant`, `bias_exp`; it runs T 
 `Loihi2SimCfg(select_tag="fixed_pt")`. Each LIF runs lava's own `PyLifModelBitAcc` through a
 subclass that only copies u, v and the spikes after each step (fast); with `--monitor` they are
 read through Lava `Monitor` processes instead (slow; both give identical files). `--timing`
-stores each case's wall seconds of `run()` as `c<k>/lava_run_s` (for benchmarks/).
+stores each case's wall seconds of `run()` as `c<k>/lava_run_s` and the CPU seconds of all of
+Lava's processes as `c<k>/lava_cpu_s` (for benchmarks/).
 The golden-vector regeneration command is in `export.lava_cases`.
 """
 
@@ -97,8 +98,17 @@ def _build(case: Case, record_dir: Path | None):
     return probes
 
 
-def run_case(case: Case, monitor: bool = False) -> tuple[list[dict[str, np.ndarray]], float]:
-    """Run one case in lava-nc fixed_pt; return per-layer {u, v, s} (T, n) and run seconds."""
+def _cpu_seconds() -> float:
+    """User + system CPU of this process and its reaped children (Lava's runtime processes)."""
+    import resource
+
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def run_case(case: Case, monitor: bool = False) -> tuple[list[dict[str, np.ndarray]], float, float]:
+    """Run one case in lava-nc fixed_pt; return per-layer {u, v, s} (T, n), the wall seconds of
+    `run()` and the CPU seconds of `run()` + `stop()` summed over Lava's processes."""
     import tempfile
 
     from lava.magma.core.run_conditions import RunSteps
@@ -110,6 +120,7 @@ def run_case(case: Case, monitor: bool = False) -> tuple[list[dict[str, np.ndarr
         cfg = (Loihi2SimCfg(select_tag="fixed_pt") if monitor else
                Loihi2SimCfg(select_tag="fixed_pt", exception_proc_model_map={LIF: _recording_model()}))
         first = probes[0][0]
+        cpu_start = _cpu_seconds()
         start = time.perf_counter()
         first.run(condition=RunSteps(num_steps=case.x.shape[0]), run_cfg=cfg)
         seconds = time.perf_counter() - start
@@ -126,8 +137,9 @@ def run_case(case: Case, monitor: bool = False) -> tuple[list[dict[str, np.ndarr
                         layer = {name: data[name].astype(np.int64) for name in ("u", "v", "s")}
                 results.append(layer)
         finally:
-            first.stop()
-    return results, seconds
+            first.stop()  # joins Lava's processes, so their CPU time is counted below
+        cpu = _cpu_seconds() - cpu_start
+    return results, seconds, cpu
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -148,10 +160,10 @@ def main(argv: list[str] | None = None) -> int:
     cases = load_cases(src)
     total = 0.0
     for case in cases:
-        case.results, seconds = run_case(case, monitor=monitor)
+        case.results, seconds, cpu = run_case(case, monitor=monitor)
         total += seconds
         if timing:  # off by default: regenerated golden files hold only deterministic data
-            case.lava_run_s = seconds
+            case.lava_run_s, case.lava_cpu_s = seconds, cpu
     save_cases(cases, out)
     print(f"ran {len(cases)} cases in lava-nc fixed_pt ({total:.2f} s of run time); wrote {out}")
     return 0
