@@ -3,8 +3,8 @@
     .venv/bin/python benchmarks/bench_fixed_point.py [--steps 1000] [--width 200] [--layers 3] [--batch 16]
     (or `make bench`; needs `make lava-env`)
 
-Rows 1-2, one input sequence: two Dense + LIF chains of `--layers` layers, `--width` neurons each, driven by 0/1 spikes at
-rate 0.2 for `--steps` steps: "strl" uses our LIF's Loihi mapping (du = 4095, dv = 2048, no
+Rows 1-2, one input sequence: two Dense + LIF chains of `--layers` layers, `--width` neurons
+each, driven by 0/1 spikes at rate 0.2 for `--steps` steps: "strl" uses our LIF's Loihi mapping (du = 4095, dv = 2048, no
 bias) and "general" a leaky current and biases (du = 1000, dv = 500). Lava runs once in
 .venv-lava (`python -m export.lava_reference --timing`: wall time of `run()`, which includes its
 compile and process start, with u, v and spikes copied out per step); ours is the best of
@@ -24,9 +24,9 @@ moved by up to 2x between runs; defaults: 1000 steps, 3 x 200 neurons, bit-exact
     general     1       1.72 s       0.173 s     10x       2.49 s      0.077 s      32x
     strl       16      55.3 s        0.836 s     66x      46.9 s       0.398 s     118x
   (wall ratios in other runs: strl 20x-59x, general 11x-37x, strl x16 50x-73x, strl x8 104x)
-The 100x target is met only for batches: for one sequence we spend about 15 us of CPU per layer
-and step (strl mapping), almost all of it numpy's per-call overhead (about ten ufunc calls),
-against lava-nc's 0.8-0.9 ms.
+The 100x target is met only for a batch of sequences (CPU 118x with 16; wall 104x once, with 8).
+For one sequence we spend about 15 us of CPU per layer and step (strl mapping), almost all of
+it numpy's per-call overhead (six to ten ufunc calls), against lava-nc's 0.8-0.9 ms.
 """
 
 from __future__ import annotations
