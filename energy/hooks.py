@@ -152,7 +152,10 @@ class OpCounts:
             binary, nnz_tok = True, x.sum(-1)  # nnz of a 0/1 token is its sum (exact below 2^24)
         else:
             nnz_tok = x.sign().abs_().sum(-1)  # |sign(x)| is 1 on every non-zero entry
-            binary = not self.any_valid((x * x - x).abs_().sum(-1) != 0, m)  # binary on the valid tokens only?
+            lo, hi = torch.aminmax(x, dim=-1)
+            binary = not self.any_valid((lo < 0) | (hi > 1), m)  # a valid entry outside [0, 1]: not binary
+            if binary:  # else look closer: binary on the valid tokens only?
+                binary = not self.any_valid((x * x - x).abs_().sum(-1) != 0, m)
         st = TensorStats(m, time, n_tok, x.shape[0] if time else 1, x.shape[-1], nnz_tok, self.per_step(nnz_tok, m, time), binary)
         stats = self._stats
         self._stats[key] = (weakref.ref(x, lambda _, k=key, d=stats: d.pop(k, None)), st, x._version)
