@@ -46,8 +46,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "run":
             from reports.grid import GridSpec, energy_report_json, run_grid
 
-            spec = GridSpec(args.preset, args.seeds, tuple(args.models), args.epochs, args.max_steps, args.mazes, args.rollouts,
-                            args.energy_trajectories)
+            spec = GridSpec(args.preset, args.seeds, tuple(args.models), args.epochs, args.max_steps, args.mazes,
+                            rollouts=args.rollouts, energy_trajectories=args.energy_trajectories)
             if args.threads:
                 import torch
 

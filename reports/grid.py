@@ -42,7 +42,9 @@ class GridSpec:
     epochs: int | None = None
     max_steps: int | None = None
     mazes: int | None = None
+    t_max: int | None = None
     rollouts: int | None = None
+    rollout_t_max: int | None = None
     energy_trajectories: int = 200
 
     def __post_init__(self) -> None:
@@ -72,8 +74,9 @@ def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progr
     `energy=None` skips the energy reports (a later run with them fills in what is missing)."""
     out_dir = Path(out_dir)
     preset = get_preset(spec.preset)
-    data_over = {"n_mazes": spec.mazes} if spec.mazes else {}
-    train_over = {k: v for k, v in {"epochs": spec.epochs, "max_steps": spec.max_steps, "rollouts": spec.rollouts}.items() if v is not None}
+    data_over = {k: v for k, v in {"n_mazes": spec.mazes, "t_max": spec.t_max}.items() if v is not None}
+    train_over = {k: v for k, v in {"epochs": spec.epochs, "max_steps": spec.max_steps, "rollouts": spec.rollouts,
+                                    "rollout_t_max": spec.rollout_t_max}.items() if v is not None}
     write_json(out_dir / "grid.json", {
         "preset": spec.preset, "seeds": spec.seeds, "models": {m: GRID_MODELS[m] for m in spec.models},
         "model_config": to_dict(preset.model), "data_config": to_dict(replace(preset.data, **data_over)),
@@ -87,7 +90,7 @@ def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progr
         if not base_path.exists():
             write_json(base_path, blind_baselines(dataset.split("train"), dataset.split("test")))
         model_cfg = replace(preset.model, kind=over["kind"], attention=over["attention"], state_dim=data_cfg.state_dim,
-                            dropout=0.1 if over["kind"] == "dt" else 0.0)
+                            dropout=0.1 if over["kind"] == "dt" else 0.0, max_len=data_cfg.t_max)
         for seed in range(spec.seeds):
             run_dir = out_dir / name / f"seed{seed}"
             if not (run_dir / "test_metrics.json").exists():

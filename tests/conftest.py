@@ -21,6 +21,12 @@ def dataset(data_cfg: DataConfig) -> MazeDataset:
     return build_dataset(data_cfg, workers=1)
 
 
+@pytest.fixture(scope="session")
+def short_dataset() -> MazeDataset:
+    """60 mazes truncated at 30 steps: for tests that train several models."""
+    return build_dataset(DataConfig(n_mazes=60, seed=3, t_max=30), workers=1)
+
+
 @pytest.fixture()
 def model_cfg() -> ModelConfig:
     return replace(get_preset("tiny").model, d_model=16, n_layers=2, n_heads=2, d_hidden=32, t_steps=2)

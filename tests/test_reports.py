@@ -27,7 +27,8 @@ def _fake_energy(ckpt: Path, out: Path, n: int, cache_dir: Path | None) -> None:
 @pytest.fixture(scope="module")
 def grid_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("grid")
-    spec = GridSpec(preset="tiny", seeds=2, models=("strl-causal", "dt"), epochs=1, max_steps=2, mazes=40, rollouts=2, energy_trajectories=3)
+    spec = GridSpec(preset="tiny", seeds=2, models=("strl-causal", "dt"), epochs=1, max_steps=2, mazes=40, t_max=30, rollouts=2,
+                    rollout_t_max=20, energy_trajectories=3)
     run_grid(spec, out, cache_dir=out / "cache", progress=False, energy=_fake_energy)
     return out
 
@@ -47,7 +48,8 @@ def test_grid_writes_expected_files(grid_dir: Path) -> None:
 def test_grid_skips_finished_runs(grid_dir: Path) -> None:
     stamps = {p: p.stat().st_mtime_ns for p in grid_dir.glob("*/seed*/test_metrics.json")}
     calls: list[Path] = []
-    spec = GridSpec(preset="tiny", seeds=2, models=("strl-causal", "dt"), epochs=1, max_steps=2, mazes=40, rollouts=2, energy_trajectories=3)
+    spec = GridSpec(preset="tiny", seeds=2, models=("strl-causal", "dt"), epochs=1, max_steps=2, mazes=40, t_max=30, rollouts=2,
+                    rollout_t_max=20, energy_trajectories=3)
     run_grid(spec, grid_dir, cache_dir=grid_dir / "cache", progress=False, energy=lambda c, o, n, d: calls.append(c))
     assert calls == []  # energy.json present: not recomputed
     assert {p: p.stat().st_mtime_ns for p in grid_dir.glob("*/seed*/test_metrics.json")} == stamps

@@ -27,12 +27,13 @@ def test_run_writes_metrics_and_checkpoints(trained_run: Path) -> None:
     assert test["closed_loop"]["t_max"] == 20 and "target_return" in test["closed_loop"]
 
 
-def test_resume_continues_from_saved_step(tmp_path: Path, dataset: MazeDataset, model_cfg: ModelConfig, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_resume_continues_from_saved_step(tmp_path: Path, short_dataset: MazeDataset, model_cfg: ModelConfig, monkeypatch: pytest.MonkeyPatch) -> None:
     import strl.train as train_module
 
+    dataset = short_dataset
     cfg = TrainConfig(epochs=3, batch_size=8, save_every=4, rollouts=2, rollout_t_max=10)  # 6 steps per epoch
     for kind in ("strl", "dt"):
-        mcfg = replace(model_cfg, kind=kind, dropout=0.1 if kind == "dt" else 0.0)
+        mcfg = replace(model_cfg, kind=kind, dropout=0.1 if kind == "dt" else 0.0, max_len=30)
         full = train(mcfg, dataset.config, cfg, tmp_path / f"full-{kind}", dataset=dataset, progress=False, evaluate_at_end=False)
         real, calls = train_module.masked_loss_and_correct, {"n": 0}
 
@@ -55,8 +56,9 @@ def test_resume_continues_from_saved_step(tmp_path: Path, dataset: MazeDataset, 
         assert all(torch.equal(a[k], b[k]) for k in a), kind
 
 
-def test_best_checkpoint_is_best_val_epoch(tmp_path: Path, dataset: MazeDataset, model_cfg: ModelConfig) -> None:
-    run = train(model_cfg, dataset.config, TrainConfig(epochs=3, batch_size=8, rollouts=2, rollout_t_max=10), tmp_path, dataset=dataset, progress=False)
+def test_best_checkpoint_is_best_val_epoch(tmp_path: Path, short_dataset: MazeDataset, model_cfg: ModelConfig) -> None:
+    dataset = short_dataset
+    run = train(replace(model_cfg, max_len=30), dataset.config, TrainConfig(epochs=3, batch_size=8, rollouts=2, rollout_t_max=10), tmp_path, dataset=dataset, progress=False)
     best_epoch = max(run.history, key=lambda h: h["val_accuracy"])["epoch"]
     ckpt = load_checkpoint(run.best)
     assert ckpt.metrics["best_epoch"] == best_epoch
