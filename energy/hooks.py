@@ -37,7 +37,7 @@ from torch import Tensor, nn
 
 from strl.dt import CausalSelfAttention, DecisionTransformer, GPT2Block
 from strl.lif import LIF
-from strl.model import STRL, AttentionCore, ResidualAdd, SpikingMLP, SpikingSelfAttention, STRLBlock, TokenEmbedding
+from strl.model import STRL, AttentionCore, ResidualAdd, SpikingMLP, SpikingSelfAttention, STRLBlock, TokenEmbedding, attention_mask
 
 __all__ = ["LayerCounts", "OpCounts", "CountingError", "count_ops", "COUNTERS", "ROOT_NAME", "NONLINEAR_OPS", "ANN_FIELDS"]
 
@@ -123,6 +123,7 @@ class OpCounts:
     _mask: Tensor | None = None
     _mask_cache: dict[int, tuple[Tensor, int]] = field(default_factory=dict)
     _stats: dict[int, tuple[weakref.ref, "TensorStats", int]] = field(default_factory=dict)
+    _patterns: dict[tuple[int, int], tuple[weakref.ref, str | None]] = field(default_factory=dict)
 
     @property
     def mask(self) -> Tensor | None:
@@ -133,6 +134,24 @@ class OpCounts:
         self._mask = None if mask is None else mask.detach().to(torch.bool)
         self._mask_cache = {}
         self._stats = {}
+        self._patterns = {}
+
+    def mask_pattern(self, allowed: Tensor, mask: Tensor) -> str | None:
+        """"causal" or "full" when `allowed` is that attention mask of the token mask `mask`, else None."""
+        key = (id(allowed), id(mask))
+        hit = self._patterns.get(key)
+        if hit is not None and hit[0]() is allowed:
+            return hit[1]
+        pattern = None
+        if allowed.dim() == 4:
+            for name, causal in (("full", False), ("causal", True)):
+                ref = attention_mask(mask, causal)
+                if allowed.shape == ref.shape and torch.equal(allowed, ref):
+                    pattern = name
+                    break
+        patterns = self._patterns
+        self._patterns[key] = (weakref.ref(allowed, lambda _, k=key, d=patterns: d.pop(k, None)), pattern)
+        return pattern
 
     def stats(self, x: Tensor) -> "TensorStats":
         """Valid-token statistics of an activation (..., d), computed once per tensor and call.
@@ -319,13 +338,11 @@ def attention_counts(c: OpCounts, rec: LayerCounts, q: Tensor, k: Tensor, v: Ten
     sum_{i, c} nz(q)[i, c] * (see @ nz(k))[i, c], with see[i, j] = query i is valid and may see key j.
     """
     sq, sk, sv = c.stats(q), c.stats(k), c.stats(v)
-    see = allowed[:, 0] if sq.mask is None else allowed[:, 0] & sq.mask[:, :, None]  # (B, S_q, S_k)
     steps, d = sq.steps, sq.width
-    pairs = int(see.sum())  # per head and micro-step
     qn, kn = (t if s.binary else t.ne(0).to(torch.float32) for t, s in ((q, sq), (k, sk)))
-    hits = qn * _see_times(see, allowed, sq.mask, kn)  # (..., B, S_q, d); integer-valued
+    pairs, seen_by, see_k = _allowed_pairs(c, allowed, sq.mask, kn)
+    hits = qn * see_k  # (..., B, S_q, d); integer-valued
     co = hits.reshape(steps, -1).sum(1, dtype=torch.float64).round().to(torch.int64).tolist()
-    seen_by = see.sum(1)  # (B, S_k): valid queries that see key j
     av = c.per_step(sv.nnz_tok * seen_by, None, sv.time)
     dense = [pairs * d] * steps
     rec.dense += 2 * sum(dense)
@@ -345,17 +362,24 @@ def attention_counts(c: OpCounts, rec: LayerCounts, q: Tensor, k: Tensor, v: Ten
     rec.ann["nonlinear"] += 2 * pairs * n_heads
 
 
-def _see_times(see: Tensor, allowed: Tensor, m: Tensor | None, kn: Tensor) -> Tensor:
-    """see @ kn; for the causal and full patterns of the mask itself as a prefix or total sum (exact, O(S d))."""
-    if m is not None:
-        keys = m[:, None, :]  # (B, 1, S_k)
-        full = torch.equal(allowed[:, 0], keys.expand_as(allowed[:, 0]))
-        causal = not full and torch.equal(allowed[:, 0], keys & torch.ones_like(see).tril())
-        if full or causal:
-            km = kn * m[..., None]  # (..., B, S, d) keys that are valid
-            summed = km.cumsum(-2) if causal else km.sum(-2, keepdim=True)
-            return summed * m[..., None]  # only valid queries
-    return see.to(kn.dtype) @ kn
+def _allowed_pairs(c: OpCounts, allowed: Tensor, m: Tensor | None, kn: Tensor) -> tuple[int, Tensor, Tensor]:
+    """(allowed pairs of valid queries, valid queries that see each key (B, S_k), see @ kn).
+
+    When `allowed` is exactly the causal or full mask of the valid tokens (strl.model.attention_mask,
+    checked once per mask tensor), all three follow from prefix counts and prefix sums, exactly
+    and in O(S d); any other mask takes the explicit (B, S, S) product.
+    """
+    pattern = c.mask_pattern(allowed, m) if m is not None else None
+    if pattern is None:
+        see = allowed[:, 0] if m is None else allowed[:, 0] & m[:, :, None]  # (B, S_q, S_k)
+        return int(see.sum()), see.sum(1), see.to(kn.dtype) @ kn
+    ml = m.to(torch.int64)
+    n = ml.sum(1, keepdim=True)  # (B, 1) valid tokens
+    km = kn * m[..., None]  # valid keys
+    if pattern == "causal":  # query i sees the valid keys j <= i
+        before = ml.cumsum(1)  # valid tokens up to and including position i
+        return int((ml * before).sum()), ml * (n - before + 1), km.cumsum(-2) * m[..., None]
+    return int((n * n).sum()), ml * n, km.sum(-2, keepdim=True) * m[..., None]
 
 
 def _attention_core(c: OpCounts, rec: LayerCounts, module: AttentionCore, args: tuple, kwargs: dict, out: Any) -> None:

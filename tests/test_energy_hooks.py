@@ -288,3 +288,14 @@ def test_binary_test_is_exact_and_only_looks_at_valid_tokens(odd: float) -> None
     r = c.layers[ROOT_NAME]
     assert r.ac == (2 + 2) * 2  # first call: binary on its valid tokens -> AC = nnz x d_out
     assert (r.mac, r.mac_nnz) == (3 * 3 * 2, (2 + 2 + 3) * 2)  # second call: one entry is not 0/1 -> MAC
+
+
+@pytest.mark.parametrize(("kind", "attention"), [("strl", "causal"), ("strl", "bidirectional"), ("dt", "causal")])
+def test_prefix_sum_shortcut_equals_explicit_product(kind: str, attention: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    model = _model(kind, attention)
+    batch = _batch([5, 9, 3], 12)
+    fast = _count(model, [batch])
+    assert fast._patterns == {}  # dropped on exit
+    monkeypatch.setattr(OpCounts, "mask_pattern", lambda self, allowed, mask: None)
+    slow = _count(model, [batch])
+    assert _ints(fast) == _ints(slow)
