@@ -2,7 +2,7 @@
 
 Every count comes from the tensors of the call (DESIGN.md section 6), never from a rate times a
 dense size. Per call and per micro-step:
-    Linear        binary input (all valid entries 0 or 1): AC  = nnz(x) * d_out
+    Linear        binary input (valid entries 0 or 1, x*x == x): AC = nnz(x) * d_out
                   anything else:                           MAC = numel(x) * d_out, and MAC_nnz = nnz(x) * d_out
                   bias (if any): one add per output element
     attention     Q K^T: the coincident (1, 1) pairs over allowed (causal, unpadded) query-key pairs
@@ -39,7 +39,7 @@ from strl.dt import CausalSelfAttention, DecisionTransformer, GPT2Block
 from strl.lif import LIF
 from strl.model import STRL, AttentionCore, ResidualAdd, SpikingMLP, SpikingSelfAttention, STRLBlock, TokenEmbedding, attention_mask
 
-__all__ = ["LayerCounts", "OpCounts", "CountingError", "count_ops", "COUNTERS", "ROOT_NAME", "NONLINEAR_OPS", "ANN_FIELDS"]
+__all__ = ["LayerCounts", "OpCounts", "TensorStats", "CountingError", "count_ops", "COUNTERS", "ROOT_NAME", "NONLINEAR_OPS", "ANN_FIELDS"]
 
 ROOT_NAME = "model"  # the dotted path reported for the root module's own ops
 NONLINEAR_OPS = ("softmax", "scale", "layernorm", "gelu", "mean", "dropout")
@@ -48,7 +48,7 @@ ANN_FIELDS = ("mac", "mac_attention", "add", "nonlinear")  # the op as a dense A
 
 
 class CountingError(RuntimeError):
-    """A tensor whose token dimensions do not match the current mask."""
+    """A tensor whose token dimensions do not match the current mask, or NaN activations."""
 
 
 @dataclass
