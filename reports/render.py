@@ -94,6 +94,18 @@ def render(root: Path) -> Path:
         "## Blind baselines (test split)", _md(tables.baselines_table(results)),
         "## Energy per decision", _md(tables.energy_table(results)),
     ]
+    if results.maze2d:
+        m = results.maze2d
+        ref = m.get("d4rl_reference", {})
+        base = m.get("blind_baselines_val", {})
+        parts += [
+            "## D4RL maze2d-umaze-v1 (paper Table 3)",
+            f"Data: {m.get('task', '')}. Blind baselines on validation tokens: "
+            + ", ".join(f"{k} {100 * v:.2f}%" for k, v in base.items())
+            + ". Reference D4RL scores in this environment: "
+            + ", ".join(f"{k} {v['normalized_score']:.1f}" for k, v in ref.items() if isinstance(v, dict)) + ".",
+            _md(tables.maze2d_table(results)),
+        ]
     for model in results.runs:
         parts += [f"## Table 1: per-epoch metrics, {model}", _md(tables.epoch_table(results, model))]
         for metric in ("loss", "accuracy"):

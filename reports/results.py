@@ -25,6 +25,7 @@ class Results:
     grid: dict
     runs: dict[str, list[RunResult]]  # model -> runs over seeds (only finished ones)
     baselines: dict[str, dict]  # obs -> blind baselines
+    maze2d: dict | None = None  # maze2d.json: D4RL maze2d runs (issue 7), when present
 
 
 def _read(path: Path) -> object:
@@ -50,4 +51,5 @@ def load_results(root: Path) -> Results:
             runs.setdefault(model, []).append(RunResult(
                 model, int(seed_dir.name[4:]), _read(seed_dir / "metrics.json"), tm["test"], tm["closed_loop"], energy))
     baselines = {p.stem.removeprefix("baselines-"): _read(p) for p in sorted(root.glob("baselines-*.json"))}
-    return Results(root, grid, runs, baselines)
+    maze2d = _read(root / "maze2d.json") if (root / "maze2d.json").is_file() else None
+    return Results(root, grid, runs, baselines, maze2d)

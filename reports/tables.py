@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from reports.paper import TABLE1_STRL_EPOCHS, TABLE2_TEST
+from reports.paper import TABLE1_STRL_EPOCHS, TABLE2_TEST, TABLE3_MAZE2D_EPOCHS
 from reports.results import Results
 
-__all__ = ["epoch_table", "test_table", "closed_loop_table", "baselines_table", "energy_table", "mean_std"]
+__all__ = ["epoch_table", "test_table", "closed_loop_table", "baselines_table", "energy_table", "maze2d_table", "mean_std"]
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:
@@ -99,4 +99,21 @@ def energy_table(results: Results) -> pd.DataFrame:
             rows.append({"model": model, "profile": profile, "J / decision": f"{m:.3e} ± {s:.1e}",
                          "dense ANN J / decision": f"{a:.3e}" if ann else "-",
                          "model / ANN": f"{m / a:.3f}" if ann and a else "-"})
+    return pd.DataFrame(rows)
+
+
+def maze2d_table(results: Results) -> pd.DataFrame:
+    """maze2d runs per epoch beside the paper's Table 3, with their closed-loop D4RL score."""
+    rows = []
+    for name, run in (results.maze2d or {}).get("runs", {}).items():
+        c = run.get("closed_loop", {})
+        for h in run["history"]:
+            paper = TABLE3_MAZE2D_EPOCHS.get(h["epoch"])
+            rows.append({
+                "run": name, "epoch": h["epoch"], "train loss": f"{h['train_loss']:.4f}", "train acc": f"{100 * h['train_accuracy']:.2f}%",
+                "val loss": f"{h['val_loss']:.4f}", "val acc": f"{100 * h['val_accuracy']:.2f}%",
+                "paper val acc": f"{100 * paper[3]:.2f}%" if paper else "-",
+                "success (300 steps)": f"{100 * c['success_rate']:.0f}%" if h["epoch"] == run.get("best_epoch") and c else "",
+                "D4RL score": f"{c['normalized_score']:.1f}" if h["epoch"] == run.get("best_epoch") and c else "",
+            })
     return pd.DataFrame(rows)

@@ -86,6 +86,21 @@ def test_render_numbers_equal_fixture_json(grid_dir: Path) -> None:
         assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 1000
 
 
+def test_render_maze2d_section(grid_dir: Path, tmp_path: Path) -> None:
+    import shutil
+
+    root = tmp_path / "with-maze2d"
+    shutil.copytree(grid_dir, root, ignore=shutil.ignore_patterns("*.pt", "cache"))
+    hist = [{"epoch": 1, "train_loss": 0.5, "train_accuracy": 0.861, "val_loss": 0.3, "val_accuracy": 0.9241}]
+    (root / "maze2d.json").write_text(json.dumps({
+        "task": "maze2d fixture", "blind_baselines_val": {"repeat": 0.92},
+        "d4rl_reference": {"expert": {"normalized_score": 142.7}},
+        "runs": {"tiny-xy": {"history": hist, "best_epoch": 1, "closed_loop": {"success_rate": 0.48, "normalized_score": -7.0}}},
+    }))
+    text = render(root).read_text()
+    assert "paper Table 3" in text and "92.41%" in text and "97.16%" in text and "-7.0" in text and "142.7" in text
+
+
 def test_render_refuses_non_results_folder(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="not a results folder"):
         render(tmp_path)
