@@ -7,6 +7,7 @@ import numpy as np
 from matplotlib.axes import Axes
 
 from reports.results import Results
+from reports.tables import dense_ann_energy
 from strl.maze import ACTION_NAMES
 
 __all__ = ["plot_curves", "plot_confusion", "plot_closed_loop", "plot_energy"]
@@ -64,10 +65,11 @@ def plot_closed_loop(results: Results, ax: Axes) -> Axes:
 
 def plot_energy(results: Results, profile: str, ax: Axes) -> Axes:
     """Energy per decision of each model against its dense-ANN twin on one profile (log scale)."""
-    models = [m for m, runs in results.runs.items() if any(r.energy for r in runs)]
+    models = [m for m, runs in results.runs.items() if any(r.energy and profile in r.energy["energy"] for r in runs)]
     x = np.arange(len(models))
-    ours = [np.mean([r.energy["energy"][profile]["joules_per_decision"] for r in results.runs[m] if r.energy]) for m in models]
-    ann = [np.mean([r.energy["ann_baseline"]["energy"][profile]["joules_per_decision"] for r in results.runs[m] if r.energy]) for m in models]
+    has = lambda r: r.energy and profile in r.energy["energy"]  # noqa: E731
+    ours = [np.mean([r.energy["energy"][profile]["joules_per_decision"] for r in results.runs[m] if has(r)]) for m in models]
+    ann = [np.mean([dense_ann_energy(r.energy)[profile]["joules_per_decision"] for r in results.runs[m] if has(r)]) for m in models]
     ax.bar(x - 0.2, ours, 0.4, label="model")
     ax.bar(x + 0.2, ann, 0.4, label="same network as dense ANN")
     ax.set_yscale("log")

@@ -116,7 +116,7 @@ def render(root: Path) -> Path:
     if results.runs:
         parts.append("## Figures: closed loop and energy")
         parts.append(f"![closed loop](figures/{_figure(figs / 'closed-loop.png', lambda ax: plots.plot_closed_loop(results, ax))})")
-        profiles = next((list(r.energy["energy"]) for runs in results.runs.values() for r in runs if r.energy), [])
+        profiles = list(dict.fromkeys(p for runs in results.runs.values() for r in runs if r.energy for p in r.energy["energy"]))
         for profile in profiles:
             name = _figure(figs / f"energy-{profile}.png", lambda ax, p=profile: plots.plot_energy(results, p, ax))
             parts.append(f"![energy {profile}](figures/{name})")

@@ -9,7 +9,7 @@ import pandas as pd
 from reports.paper import TABLE1_STRL_EPOCHS, TABLE2_TEST, TABLE3_MAZE2D_EPOCHS
 from reports.results import Results
 
-__all__ = ["epoch_table", "test_table", "closed_loop_table", "baselines_table", "energy_table", "maze2d_table", "mean_std"]
+__all__ = ["epoch_table", "test_table", "closed_loop_table", "baselines_table", "energy_table", "dense_ann_energy", "maze2d_table", "mean_std"]
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:
@@ -83,6 +83,11 @@ def baselines_table(results: Results) -> pd.DataFrame:
     ])
 
 
+def dense_ann_energy(report: dict) -> dict:
+    """Per-profile energy of the same network priced as a dense ANN, from a strl-energy report."""
+    return report.get("ann_baseline", {}).get("dense_same_network", {}).get("energy", {})
+
+
 def energy_table(results: Results) -> pd.DataFrame:
     """Joules per decision per profile for each model and its dense-ANN twin (from energy.json)."""
     rows = []
@@ -90,10 +95,9 @@ def energy_table(results: Results) -> pd.DataFrame:
         reports = [r.energy for r in runs if r.energy]
         if not reports:
             continue
-        for profile in reports[0]["energy"]:
-            ours = [rep["energy"][profile]["joules_per_decision"] for rep in reports]
-            ann = [rep["ann_baseline"]["energy"][profile]["joules_per_decision"] for rep in reports
-                   if rep.get("ann_baseline") and profile in rep["ann_baseline"].get("energy", {})]
+        for profile in dict.fromkeys(p for rep in reports for p in rep["energy"]):
+            ours = [rep["energy"][profile]["joules_per_decision"] for rep in reports if profile in rep["energy"]]
+            ann = [dense_ann_energy(rep)[profile]["joules_per_decision"] for rep in reports if profile in dense_ann_energy(rep)]
             m, s = mean_std(ours)
             a, _ = mean_std(ann)
             rows.append({"model": model, "profile": profile, "J / decision": f"{m:.3e} ± {s:.1e}",

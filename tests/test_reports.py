@@ -17,11 +17,12 @@ PROFILES = ("cmos45-fp32", "loihi")
 
 
 def _fake_energy(ckpt: Path, out: Path, n: int, cache_dir: Path | None) -> None:
-    """A stand-in energy report with the fields the renderer reads (the real one is tested in test_energy_*)."""
+    """A stand-in energy report with the fields the renderer reads, in strl-energy's JSON layout
+    (the real command is tested in test_energy_*; test_render_with_a_real_energy_report runs it)."""
     assert ckpt.is_file()
     e = {p: {"joules_per_decision": 1e-9 * (k + 1)} for k, p in enumerate(PROFILES)}
     ann = {p: {"joules_per_decision": 4e-9 * (k + 1)} for k, p in enumerate(PROFILES)}
-    out.write_text(json.dumps({"energy": e, "ann_baseline": {"energy": ann}, "trajectories": n}))
+    out.write_text(json.dumps({"energy": e, "ann_baseline": {"dense_same_network": {"energy": ann}}, "trajectories": n}))
 
 
 @pytest.fixture(scope="module")
@@ -116,3 +117,20 @@ def test_reproduce_cli_render(grid_dir: Path, tmp_path: Path) -> None:
     assert Path(json.loads(ok.stdout)["report"]).is_file()
     bad = subprocess.run([exe, "render", str(tmp_path)], capture_output=True, text=True)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_render_with_a_real_energy_report(grid_dir: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from reports.grid import energy_report_json
+
+    root = tmp_path / "real-energy"
+    shutil.copytree(grid_dir, root)
+    shutil.rmtree(root / "strl-causal" / "seed1")  # one seed, so the table shows its number as is
+    run = root / "strl-causal" / "seed0"
+    (run / "energy.json").unlink()
+    energy_report_json(run / "best.pt", run / "energy.json", 2, root / "cache")
+    report = json.loads((run / "energy.json").read_text())
+    text = render(root).read_text()
+    per_decision = report["energy"]["loihi"]["joules_per_decision"]
+    assert report["trajectories"] == 2 and f"{per_decision:.3e}" in text
