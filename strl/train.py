@@ -97,8 +97,9 @@ def train(
     if resume and last.exists():
         previous = load_checkpoint(last)
         resumed = previous.resume
-        if resumed is None:
-            raise ValueError(f"{last}: has no resume state")
+        missing = {"optimizer", "scheduler", "step", "history", "best_val_accuracy", "torch_rng"} - set(resumed or {})
+        if missing:
+            raise ValueError(f"{last}: no usable resume state (missing {', '.join(sorted(missing))}); rerun with --no-resume")
         model.load_state_dict(previous.state_dict)
         opt.load_state_dict(resumed["optimizer"])
         sched.load_state_dict(resumed["scheduler"])

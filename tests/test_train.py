@@ -115,3 +115,14 @@ def test_rollout_failure_counts_zero(dataset: MazeDataset) -> None:
     mazes = [dataset.maze(i) for i in dataset.split("test").maze_index[:3]]
     res = rollout(Left(), mazes, dataset.normalization(), dataset.config, target_return=0.0, t_max=30)
     assert res.success_rate == 0.0 and res.spl == 0.0 and res.path_length_ratio is None and res.episodes == 3
+
+
+def test_resume_refuses_an_unusable_last_checkpoint(tmp_path: Path, short_dataset: MazeDataset, model_cfg: ModelConfig) -> None:
+    cfg = TrainConfig(epochs=1, batch_size=8, max_steps=2, rollouts=1, rollout_t_max=5)
+    mcfg = replace(model_cfg, max_len=30)
+    train(mcfg, short_dataset.config, cfg, tmp_path, dataset=short_dataset, progress=False, evaluate_at_end=False)
+    blob = torch.load(tmp_path / "last.pt", weights_only=True)
+    del blob["resume"]["torch_rng"]  # a last.pt from an older layout
+    torch.save(blob, tmp_path / "last.pt")
+    with pytest.raises(ValueError, match="no usable resume state.*torch_rng"):
+        train(mcfg, short_dataset.config, cfg, tmp_path, dataset=short_dataset, progress=False, evaluate_at_end=False)
