@@ -41,6 +41,11 @@ def _acc(results: Results, model: str) -> float | None:
     return mean_std([r.test["accuracy"] for r in runs])[0] if runs else None
 
 
+def _acc_std(results: Results, model: str) -> float:
+    runs = results.runs.get(model)
+    return mean_std([r.test["accuracy"] for r in runs])[1] if runs else 0.0
+
+
 def _success(results: Results, model: str) -> float | None:
     runs = results.runs.get(model)
     return mean_std([r.closed_loop["success_rate"] for r in runs])[0] if runs else None
@@ -56,17 +61,29 @@ def interpretation(results: Results) -> str:
         f"blind baselines on the same test tokens: repeat the previous action {pct(base.get('repeat'))}, "
         f"a table of P(a | x, y, previous action) {pct(base.get('table'))}, majority class {pct(base.get('majority'))}.",
         "- With bidirectional attention, token t+1 carries a_t as its previous action (and s_{t+1} - s_t = a_t), so the "
-        "label is visible in the input: a near-perfect score, like the paper's 99.64%, measures copying from the future, "
-        "not a policy. The paper's policy pi(a_t | s_1:t, a_1:t-1, G_1:t, t_1:t) is causal.",
-        "- Under the causal protocol, a model sees only the past: the paper's DT figure of 79.82% is close to what a causal "
-        "model can reach from (x, y) alone, a few points above the blind table baseline.",
+        "label is visible in the input: under that protocol a near-perfect score, like the paper's 99.64%, can come from "
+        "copying the future rather than from a policy. The paper's policy pi(a_t | s_1:t, a_1:t-1, G_1:t, t_1:t) is causal.",
+        "- Under the causal protocol a model sees only the past. The paper's DT figure of 79.82% is "
+        + (f"{100 * (0.7982 - base['table']):.1f} points above the blind table baseline measured here" if "table" in base else "to be read against the blind baselines")
+        + ": it is a causal number, and it is the one to compare a causal STRL with.",
     ]
     if causal is not None and bidir is not None:
-        gap = "above" if bidir > causal else "not above"
-        lines.append(f"- Here the bidirectional STRL is {gap} the causal one ({pct(bidir)} vs {pct(causal)}).")
+        spread = max(_acc_std(results, "strl-causal"), _acc_std(results, "strl-bidirectional"))
+        if abs(bidir - causal) <= spread:
+            verdict = "within the seed spread of the causal one: at this size and training budget it has not learned to read a_t from token t+1"
+        else:
+            verdict = "above the causal one" if bidir > causal else "below the causal one"
+        lines.append(f"- Here the bidirectional STRL ({pct(bidir)}) is {verdict} ({pct(causal)}, std over seeds up to {pct(spread)}).")
     succ = {m: _success(results, m) for m in results.runs}
     lines.append("- Closed loop (the policy drives the maze itself): success " + ", ".join(f"{m} {pct(v)}" for m, v in succ.items())
                  + ". Per-step accuracy under teacher forcing does not show whether the policy reaches the goal.")
+    ratios = [rep["energy"][p]["joules_per_decision"] / ann[p]["joules_per_decision"]
+              for m, runs in results.runs.items() if m.startswith("strl") for r in runs if (rep := r.energy)
+              for ann in [tables.dense_ann_energy(rep)] for p in rep["energy"] if p in ann]
+    if ratios:
+        word = "more" if min(ratios) > 1 else ("less" if max(ratios) < 1 else "more on some profiles and less on others")
+        lines.append(f"- Energy: per decision, the STRL models cost {min(ratios):.2f}x to {max(ratios):.2f}x their own network run as a "
+                     f"dense ANN, i.e. {word} than the ANN (see the energy table for each profile and the DT).")
     if walls is not None:
         lines.append(f"- With the four neighbouring wall bits observed (`--obs xy+walls`), causal STRL reaches {pct(walls)} per step "
                      f"and {pct(succ.get('strl-causal-walls'))} closed-loop success: unseen mazes become solvable.")

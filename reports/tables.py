@@ -46,7 +46,8 @@ def epoch_table(results: Results, model: str) -> pd.DataFrame:
 
 
 def _paper_key(model: str) -> str | None:
-    return "dt" if model == "dt" else ("strl" if model.startswith("strl") else None)
+    """The paper's row for a grid model: its DT, its STRL; none for our extra walls row."""
+    return {"dt": "dt", "strl-causal": "strl", "strl-bidirectional": "strl"}.get(model)
 
 
 def test_table(results: Results) -> pd.DataFrame:
