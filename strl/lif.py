@@ -12,6 +12,7 @@ Every spiking layer in strl is an instance of `LIF`, so hooks and exporters find
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 from torch import Tensor, nn
@@ -19,47 +20,43 @@ from torch import Tensor, nn
 __all__ = ["LIF", "spike", "SURROGATES"]
 
 
-class _SigmoidSpike(torch.autograd.Function):
-    @staticmethod
-    def forward(ctx, x: Tensor, slope: float) -> Tensor:  # type: ignore[override]
-        ctx.save_for_backward(x)
-        ctx.slope = slope
-        return (x > 0).to(x.dtype)
-
-    @staticmethod
-    def backward(ctx, grad: Tensor) -> tuple[Tensor, None]:  # type: ignore[override]
-        (x,) = ctx.saved_tensors
-        sig = torch.sigmoid(ctx.slope * x)
-        return grad * ctx.slope * sig * (1 - sig), None
+def _sigmoid_grad(x: Tensor, k: float) -> Tensor:
+    sig = torch.sigmoid(k * x)
+    return k * sig * (1 - sig)
 
 
-class _ArctanSpike(torch.autograd.Function):
-    @staticmethod
-    def forward(ctx, x: Tensor, slope: float) -> Tensor:  # type: ignore[override]
-        ctx.save_for_backward(x)
-        ctx.slope = slope
-        return (x > 0).to(x.dtype)
-
-    @staticmethod
-    def backward(ctx, grad: Tensor) -> tuple[Tensor, None]:  # type: ignore[override]
-        (x,) = ctx.saved_tensors
-        k = ctx.slope
-        return grad * (k / 2) / (1 + (math.pi / 2 * k * x) ** 2), None
+def _arctan_grad(x: Tensor, k: float) -> Tensor:
+    return (k / 2) / (1 + (math.pi / 2 * k * x) ** 2)
 
 
-SURROGATES: dict[str, type[torch.autograd.Function]] = {
-    "sigmoid": _SigmoidSpike,
-    "arctan": _ArctanSpike,
+SURROGATES: dict[str, Callable[[Tensor, float], Tensor]] = {
+    "sigmoid": _sigmoid_grad,
+    "arctan": _arctan_grad,
 }
+
+
+class _Spike(torch.autograd.Function):
+    """H(x) forward; the named surrogate derivative backward."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, slope: float, grad_fn: Callable[[Tensor, float], Tensor]) -> Tensor:  # type: ignore[override]
+        ctx.save_for_backward(x)
+        ctx.slope, ctx.grad_fn = slope, grad_fn
+        return (x > 0).to(x.dtype)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor, None, None]:  # type: ignore[override]
+        (x,) = ctx.saved_tensors
+        return grad * ctx.grad_fn(x, ctx.slope), None, None
 
 
 def spike(x: Tensor, surrogate: str = "sigmoid", slope: float = 4.0) -> Tensor:
     """Heaviside H(x) (0 at x = 0) with the named surrogate derivative."""
     try:
-        fn = SURROGATES[surrogate]
+        grad_fn = SURROGATES[surrogate]
     except KeyError:
         raise ValueError(f"unknown surrogate {surrogate!r}; choose one of {', '.join(SURROGATES)}") from None
-    return fn.apply(x, slope)
+    return _Spike.apply(x, slope, grad_fn)
 
 
 class LIF(nn.Module):

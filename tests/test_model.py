@@ -132,3 +132,11 @@ def test_sequence_longer_than_window_refused(model_cfg: ModelConfig) -> None:
     model = STRL(replace(model_cfg, max_len=10))
     with pytest.raises(ValueError, match="max_len"):
         model(**_inputs(s=12))
+
+
+@pytest.mark.parametrize(("surrogate", "expected"), [("sigmoid", 4.0 * 0.25), ("arctan", 4.0 / 2)])
+def test_surrogate_derivative_at_threshold(surrogate: str, expected: float) -> None:
+    lif = LIF(alpha=0.5, theta=1.0, surrogate=surrogate, slope=4.0)
+    x = torch.tensor([[1.0]], requires_grad=True)  # U = theta exactly: H'(0) is the surrogate's peak
+    lif(x).sum().backward()
+    assert x.grad is not None and float(x.grad) == pytest.approx(expected)
