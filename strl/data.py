@@ -14,8 +14,9 @@ import json
 import os
 import tempfile
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -132,6 +133,32 @@ class MazeDataset:
     trajectories: Trajectories
     splits: dict[str, np.ndarray]
     duplicates_removed: int
+    cache_file: str | None = None  # where load_or_build found or wrote it
+
+    @property
+    def state_dim(self) -> int:
+        return self.config.state_dim
+
+    def info(self) -> dict:
+        """The checkpoint's `dataset` entry."""
+        return {
+            "name": "maze21",
+            "cache_file": self.cache_file,
+            "sizes": {k: int(len(v)) for k, v in self.splits.items()},
+            "duplicates_removed": int(self.duplicates_removed),
+            "reached_goal_fraction": float((self.trajectories.path_length <= self.config.t_max).mean()),
+        }
+
+    def evaluate(self, model: "torch.nn.Module", ckpt: Any, target_return: float | None = None) -> dict:
+        """Test-split metrics and closed-loop rollouts on test mazes under the checkpoint's settings."""
+        from strl.evaluate import default_target_return, evaluate_split, rollout
+
+        tc, mc = ckpt.train_config, ckpt.model_config
+        test = evaluate_split(model, self.split("test"), ckpt.normalization, mc.n_actions, tc.eval_batch_size)
+        mazes = [self.maze(i) for i in self.split("test").maze_index[: tc.rollouts]]
+        target = default_target_return(self.split("train")) if target_return is None else target_return
+        closed = rollout(model, mazes, ckpt.normalization, self.config, target, tc.rollout_t_max, mc.max_len)
+        return {"test": test, "closed_loop": closed.to_dict()}
 
     def split(self, name: str) -> Trajectories:
         if name not in self.splits:
@@ -252,12 +279,12 @@ def load_or_build(cfg: DataConfig, cache_dir: Path | None = None, progress: bool
     path = (cache_dir or default_cache_dir()) / f"maze-{cache_key(cfg)}.npz"
     if path.exists():
         try:
-            return load_dataset(path), path
+            return replace(load_dataset(path), cache_file=str(path)), path
         except (OSError, ValueError, KeyError):
             path.unlink(missing_ok=True)  # a corrupt cache entry is rebuilt
     ds = build_dataset(cfg, progress=progress)
     save_dataset(ds, path)
-    return ds, path
+    return replace(ds, cache_file=str(path)), path
 
 
 def to_batch(traj: Trajectories, norm: Normalization, n_actions: int) -> dict[str, torch.Tensor]:

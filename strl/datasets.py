@@ -23,7 +23,7 @@ from strl.config import DataConfig, to_dict
 from strl.data import MazeDataset, Normalization, Trajectories, load_or_build
 from strl.maze2d import Maze2dConfig, Maze2dDataset, build_maze2d
 
-__all__ = ["MixedDataset", "parse_data_spec", "load_training_data", "evaluate_grid", "dataset_from_info", "evaluate_checkpoint"]
+__all__ = ["MixedDataset", "parse_data_spec", "load_training_data", "dataset_from_info", "evaluate_checkpoint"]
 
 
 def parse_data_spec(spec: str) -> tuple[bool, str | None]:
@@ -37,17 +37,6 @@ def parse_data_spec(spec: str) -> tuple[bool, str | None]:
         else:
             raise ValueError(f"bad --data {spec!r}: use maze, maze2d:PATH or maze,maze2d:PATH")
     return grid, path
-
-
-def evaluate_grid(model: nn.Module, ckpt: Any, ds: MazeDataset) -> dict:
-    """The grid mazes' test split and closed-loop rollouts under the checkpoint's normalisation."""
-    from strl.evaluate import default_target_return, evaluate_split, rollout
-
-    tc, mc = ckpt.train_config, ckpt.model_config
-    test = evaluate_split(model, ds.split("test"), ckpt.normalization, mc.n_actions, tc.eval_batch_size)
-    mazes = [ds.maze(i) for i in ds.split("test").maze_index[: tc.rollouts]]
-    closed = rollout(model, mazes, ckpt.normalization, ds.config, default_target_return(ds.split("train")), tc.rollout_t_max, mc.max_len)
-    return {"test": test, "closed_loop": closed.to_dict()}
 
 
 def _concat(parts: list[Trajectories]) -> Trajectories:
@@ -99,7 +88,7 @@ class MixedDataset:
                 "maze2d": self.maze2d.info()}
 
     def evaluate(self, model: nn.Module, ckpt: Any, target_return: float | None = None) -> dict:
-        grid, m2d = evaluate_grid(model, ckpt, self.grid), self.maze2d.evaluate(model, ckpt, target_return)
+        grid, m2d = self.grid.evaluate(model, ckpt), self.maze2d.evaluate(model, ckpt, target_return)
         return {**grid, "maze2d": m2d}
 
 

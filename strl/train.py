@@ -21,9 +21,9 @@ import torch
 from tqdm import tqdm
 
 from strl.checkpoint import atomic_write, build_model, load_checkpoint, save_checkpoint
-from strl.config import DataConfig, ModelConfig, TrainConfig, to_dict
+from strl.config import DataConfig, ModelConfig, TrainConfig
 from strl.data import MazeDataset, load_or_build, to_batch
-from strl.evaluate import _trim, default_target_return, evaluate_split, masked_loss_and_correct, rollout
+from strl.evaluate import _trim, evaluate_split, masked_loss_and_correct
 
 __all__ = ["TrainResult", "train", "final_evaluation", "write_json"]
 
@@ -46,18 +46,6 @@ def _save_history(out_dir: Path, history: list[dict]) -> None:
     atomic_write(out_dir / "metrics.csv", lambda fh: fh.write(pd.DataFrame(history).to_csv(index=False).encode()))
 
 
-def _dataset_info(ds: MazeDataset, path: Path | None) -> dict:
-    if not isinstance(ds, MazeDataset):  # maze2d or mixed data (strl.datasets) describe themselves
-        return ds.info()
-    return {
-        "name": "maze21",
-        "cache_file": str(path) if path else None,
-        "sizes": {k: int(len(v)) for k, v in ds.splits.items()},
-        "duplicates_removed": int(ds.duplicates_removed),
-        "reached_goal_fraction": float((ds.trajectories.path_length <= ds.config.t_max).mean()),
-    }
-
-
 def train(
     model_cfg: ModelConfig,
     data_cfg: DataConfig,
@@ -73,15 +61,13 @@ def train(
     """Train one model in out_dir (resuming from out_dir/last.pt when it exists)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    ds_path = None
     if dataset is None:
-        dataset, ds_path = load_or_build(data_cfg, cache_dir, progress=progress)
-    data_dim = data_cfg.state_dim if isinstance(dataset, MazeDataset) else dataset.state_dim
-    if model_cfg.state_dim != data_dim:
-        raise ValueError(f"model state_dim {model_cfg.state_dim} does not match the data's {data_dim} (obs={data_cfg.obs})")
+        dataset, _ = load_or_build(data_cfg, cache_dir, progress=progress)
+    if model_cfg.state_dim != dataset.state_dim:
+        raise ValueError(f"model state_dim {model_cfg.state_dim} does not match the data's {dataset.state_dim} (obs={data_cfg.obs})")
     norm = dataset.normalization()
     train_set, val_set = dataset.split("train"), dataset.split("val")
-    info = _dataset_info(dataset, ds_path)
+    info = dataset.info()
 
     torch.manual_seed(train_cfg.seed)
     model = build_model(model_cfg)
@@ -160,17 +146,10 @@ def train(
 
 
 def final_evaluation(best: Path, dataset: MazeDataset) -> dict:
-    """Test-split metrics and closed-loop rollouts of the best checkpoint; stored in it too."""
+    """The dataset's own evaluation of the best checkpoint (grid mazes: test split and closed-loop
+    rollouts; maze2d: validation split and MuJoCo closed loop); stored in the checkpoint too."""
     ckpt = load_checkpoint(best)
-    model, tc = ckpt.build_model(), ckpt.train_config
-    if not isinstance(dataset, MazeDataset):  # maze2d or mixed data (strl.datasets) evaluate themselves
-        result = {**dataset.evaluate(model, ckpt), "best_epoch": ckpt.metrics.get("best_epoch")}
-        save_checkpoint(best, model, ckpt.model_config, tc, ckpt.data_config, ckpt.normalization, {**ckpt.metrics, **result}, ckpt.dataset)
-        return result
-    test = evaluate_split(model, dataset.split("test"), ckpt.normalization, ckpt.model_config.n_actions, tc.eval_batch_size)
-    idx = dataset.split("test").maze_index[: tc.rollouts]
-    target = default_target_return(dataset.split("train"))
-    closed = rollout(model, [dataset.maze(i) for i in idx], ckpt.normalization, ckpt.data_config, target, tc.rollout_t_max, ckpt.model_config.max_len)
-    result = {"test": test, "closed_loop": closed.to_dict(), "best_epoch": ckpt.metrics.get("best_epoch")}
-    save_checkpoint(best, model, ckpt.model_config, tc, ckpt.data_config, ckpt.normalization, {**ckpt.metrics, **result}, ckpt.dataset)
+    model = ckpt.build_model()
+    result = {**dataset.evaluate(model, ckpt), "best_epoch": ckpt.metrics.get("best_epoch")}
+    save_checkpoint(best, model, ckpt.model_config, ckpt.train_config, ckpt.data_config, ckpt.normalization, {**ckpt.metrics, **result}, ckpt.dataset)
     return result
