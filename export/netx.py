@@ -92,14 +92,9 @@ class NetxSegment:
 
 def netx_dense(weight: np.ndarray, bias: np.ndarray | None, theta: float, alpha: float) -> tuple[LayerParams, dict[str, Any]]:
     """A dense layer on the grid netx holds (weight_exp 0, bias_exp 6); see the module docstring."""
-    from export.quantize import leak_to_dv
+    from export.quantize import checked_dense, leak_to_dv
 
-    if theta <= 0:
-        raise ValueError(f"theta must be > 0 to map onto a Loihi threshold, got {theta}")
-    w = np.asarray(weight, dtype=np.float64)
-    if not np.all(np.isfinite(w)):
-        raise ValueError("weights must be finite")
-    m = float(np.abs(w).max())
+    w, m = checked_dense(weight, theta)
     vth = _VTH_MAX if m == 0 else math.floor(_W_MAX_MANT * theta / m)
     if vth < 1:
         raise ValueError(f"max|W| / theta = {m / theta:.3g} exceeds 254: not representable with netx's weight_exp 0")

@@ -46,6 +46,7 @@ __all__ = [
     "QuantLayer",
     "QuantizedSTRL",
     "spiking_layers",
+    "checked_dense",
     "quantize_dense",
     "quantize_bias",
     "leak_to_dv",
@@ -107,14 +108,19 @@ def leak_to_dv(alpha: float) -> int:
     return min(round(DECAY_UNITY * (1.0 - alpha)), DECAY_UNITY - 1)
 
 
-def quantize_dense(weight: np.ndarray, theta: float) -> tuple[np.ndarray, int, int]:
-    """(mantissas, weight_exp, vth) for float weights W (n_out, n_in) feeding a LIF of threshold theta."""
+def checked_dense(weight: np.ndarray, theta: float) -> tuple[np.ndarray, float]:
+    """(W as float64, max|W|) after refusing a threshold or weights Loihi cannot map."""
     if theta <= 0:
         raise ValueError(f"theta must be > 0 to map onto a Loihi threshold, got {theta}")
     w = np.asarray(weight, dtype=np.float64)
     if not np.all(np.isfinite(w)):
         raise ValueError("weights must be finite")
-    m = float(np.abs(w).max())
+    return w, float(np.abs(w).max())
+
+
+def quantize_dense(weight: np.ndarray, theta: float) -> tuple[np.ndarray, int, int]:
+    """(mantissas, weight_exp, vth) for float weights W (n_out, n_in) feeding a LIF of threshold theta."""
+    w, m = checked_dense(weight, theta)
     if m == 0.0:
         return np.zeros(w.shape, dtype=np.int64), 0, TARGET_VTH
     best: tuple[float, int, int] | None = None
