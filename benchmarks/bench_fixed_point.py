@@ -17,16 +17,20 @@ after another (the sum of its run times); ours runs them as one (T, B, n) call. 
 simulator's use (the quantised STRL runs batch x sequence positions at once).
 One run, one machine: each ratio is what this run measured, not a distribution.
 
-Recorded (2026-12-13, 2 CPU cores shared with other jobs at load average 7-10, so wall times
-moved by up to 2x between runs; defaults: 1000 steps, 3 x 200 neurons, bit-exact every run):
+Recorded (2026-12-13), with numba installed (the compiled LIF loop, `pip install .[fast]`), on
+the 2-core machine with no other job running; defaults: 1000 steps, 3 x 200 neurons, bit-exact:
     network   seqs   lava-nc wall   ours wall   ratio    lava-nc CPU   ours CPU   CPU ratio
+    strl        1       1.177 s      0.0228 s    52x       2.045 s     0.0228 s     90x
+    general     1       1.067 s      0.0210 s    51x       1.880 s     0.0210 s     89x
+    strl       16      21.41 s       0.398 s     54x      37.32 s      0.387 s      96x
+Without numba (the ufunc loop), on the same machine under load average 7-10 from other jobs:
     strl        1       5.07 s       0.101 s     50x       2.62 s      0.045 s      58x
     general     1       1.72 s       0.173 s     10x       2.49 s      0.077 s      32x
     strl       16      55.3 s        0.836 s     66x      46.9 s       0.398 s     118x
-  (wall ratios in other runs: strl 20x-59x, general 11x-37x, strl x16 50x-73x, strl x8 104x)
-The 100x target is met only for a batch of sequences (CPU 118x with 16; wall 104x once, with 8).
-For one sequence we spend about 15 us of CPU per layer and step (strl mapping), almost all of
-it numpy's per-call overhead (six to ten ufunc calls), against lava-nc's 0.8-0.9 ms.
+The compiled loop makes ours 4-8x faster than the ufunc loop for one sequence, but the 100x
+target against lava-nc is still missed in wall time (about 52x): of our 26 ms, the LIF loops are
+about 7 ms, the three matrix products about 6 ms, and input checks, the delay shift and dtype
+conversions the rest.
 """
 
 from __future__ import annotations

@@ -305,6 +305,65 @@ def dense_current(layer: LayerParams, x: np.ndarray) -> np.ndarray:
     return _shift(acc.astype(np.int64), layer.weight_exp)
 
 
+try:  # numba is optional: with it the LIF recursion is one compiled loop, else a ufunc loop
+    from numba import njit
+except ImportError:  # pragma: no cover - exercised where numba is absent
+    njit = None
+
+USE_COMPILED = njit is not None  # tests switch it off to check the ufunc path against the same references
+
+if njit is not None:
+
+    @njit(cache=False, nogil=True)
+    def _lif_kernel(a6, bias, u_keep, v_keep, vth, u_all, v_all, s_all):  # noqa: ANN001, ANN202
+        """Lava's PyLifModelBitAcc step, scalar per neuron: a6 (T, M) = a << 6, bias (M,)."""
+        steps, m = a6.shape
+        for j in range(m):
+            u = 0
+            v = 0
+            for t in range(steps):
+                p = u * u_keep
+                q = abs(p) >> DECAY_SHIFT
+                u = (q if p >= 0 else -q) + a6[t, j]  # decay truncated toward zero, then the input
+                if u > _UV_HALF:  # one 24-bit wrap
+                    u -= 2 * _UV_HALF
+                elif u <= -_UV_HALF:
+                    u += 2 * _UV_HALF
+                p = v * v_keep
+                q = abs(p) >> DECAY_SHIFT
+                v = (q if p >= 0 else -q) + u + bias[j]
+                if v > _V_MAX:
+                    v = _V_MAX
+                elif v < -_V_MAX:
+                    v = -_V_MAX
+                spiked = v > vth
+                if spiked:
+                    v = 0
+                u_all[t, j] = u
+                v_all[t, j] = v
+                s_all[t, j] = spiked
+
+else:
+    _lif_kernel = None
+
+
+def _lif_steps_compiled(layer: LayerParams, a: np.ndarray, record: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`lif_steps` through the compiled kernel (same arithmetic, one pass over neurons and time)."""
+    steps, shape = a.shape[0], a.shape[1:]
+    flat = np.ascontiguousarray(np.left_shift(a, ACT_SHIFT).reshape(steps, -1))
+    bias = np.ascontiguousarray(np.broadcast_to(layer.effective_bias, shape).reshape(-1)).astype(np.int64)
+    u_all = np.empty(flat.shape, dtype=np.int64)
+    v_all = np.empty(flat.shape, dtype=np.int64)
+    s_all = np.empty(flat.shape, dtype=bool)
+    u_keep = DECAY_UNITY - (layer.du + DS_OFFSET)
+    v_keep = DECAY_UNITY - (layer.dv + DM_OFFSET)
+    _lif_kernel(flat, bias, u_keep, v_keep, int(layer.vth) << VTH_SHIFT, u_all, v_all, s_all)
+    u_all, v_all, s_all = (x.reshape(a.shape) for x in (u_all, v_all, s_all))
+    if not record:
+        return u_all[-1].copy(), v_all[-1].copy(), s_all
+    return u_all, v_all, s_all
+
+
 def lif_steps(layer: LayerParams, a: np.ndarray, record: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run one LIF population over a (T, B, n) int64 input; return u, v (int64) and s (bool).
 
@@ -313,6 +372,8 @@ def lif_steps(layer: LayerParams, a: np.ndarray, record: bool = True) -> tuple[n
     loop is where the simulator spends its time. With du = 4095 (no current memory, our LIF's
     mapping) u does not depend on its past, so it is computed for all steps at once.
     """
+    if USE_COMPILED and a.shape[0] > 0:
+        return _lif_steps_compiled(layer, a, record)
     steps, shape = a.shape[0], a.shape[1:]
     vth = layer.vth << VTH_SHIFT
     u_keep = DECAY_UNITY - (layer.du + DS_OFFSET)  # 0 when du = 4095: u is this step's input only
@@ -400,7 +461,7 @@ def run_chain(
     """
     inp = _check_input(layers, x)
     small = inp.shape[1] * max(layer.n_out for layer in layers) <= SKEW_MAX_ELEMENTS
-    if small and len(layers) > 1 and len({(layer.du, layer.dv) for layer in layers}) == 1:
+    if not USE_COMPILED and small and len(layers) > 1 and len({(layer.du, layer.dv) for layer in layers}) == 1:
         return _run_skewed(layers, inp, delay=delay, record=record)
     trace = ChainTrace(u=[], v=[], s=[])
     for i, layer in enumerate(layers):

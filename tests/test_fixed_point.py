@@ -53,8 +53,14 @@ def assert_matches(case: Case, label: str) -> None:
 GOLDEN_CASES = load_cases(GOLDEN)
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["numba", "ufunc"])
 @pytest.mark.parametrize("k", range(len(GOLDEN_CASES)))
-def test_simulator_equals_golden_lava_vectors(k: int) -> None:
+def test_simulator_equals_golden_lava_vectors(k: int, compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    import export.fixed_point as fp
+
+    if compiled and fp.njit is None:
+        pytest.skip("numba is not installed: only the ufunc path exists")
+    monkeypatch.setattr(fp, "USE_COMPILED", compiled)
     assert_matches(GOLDEN_CASES[k], f"golden case {k} ({GOLDEN_CASES[k].flavour})")
 
 
@@ -270,12 +276,13 @@ def test_skewed_schedule_equals_scalar_reference(chain, chunk: int, batch: int) 
     rng = np.random.default_rng(len(x))
     xb = np.stack([x] + [rng.permutation(x) for _ in range(batch - 1)], axis=1)
     old, fp.SKEW_CHUNK = fp.SKEW_CHUNK, chunk
+    compiled, fp.USE_COMPILED = fp.USE_COMPILED, False  # the skewed schedule is the ufunc path's
     try:
         fast = run_chain(layers, xb, delay=delay)
     except FixedPointOverflowError:
         assume(False)
     finally:
-        fp.SKEW_CHUNK = old
+        fp.SKEW_CHUNK, fp.USE_COMPILED = old, compiled
     for b in range(batch):
         slow = reference_run(layers, xb[:, b], delay=delay)
         for i in range(len(layers)):
