@@ -364,6 +364,32 @@ def _lif_steps_compiled(layer: LayerParams, a: np.ndarray, record: bool) -> tupl
     return u_all, v_all, s_all
 
 
+def _ufunc_step(u_prev: np.ndarray, v_prev: np.ndarray, a6_t: np.ndarray, drive_t: np.ndarray | None, bias: np.ndarray,
+                vth: np.ndarray | int, u_keep: int, v_keep: int, clip_low: bool, u: np.ndarray | None, v: np.ndarray,
+                s: np.ndarray, tmp: np.ndarray) -> None:
+    """One LIF step in place (the ufunc path's arithmetic, shared by both schedules).
+
+    u = wrap(trunc(u_prev * u_keep / 4096) + (a << 6)) unless drive_t (u + bias, known up front
+    when du = 4095) is given; v = clip(trunc(v_prev * v_keep / 4096) + u + bias); s = v > vth << 6;
+    v = 0 where s. Upper saturation is not computed: vth << 6 <= (2^17 - 1) * 64 < 2^23 - 1, so a
+    v above 2^23 - 1 spikes and resets to 0 whether clipped or not. The lower bound is real.
+    """
+    if drive_t is None:
+        _decay(u_prev, u_keep, out=u, tmp=tmp)
+        np.add(u, a6_t, out=u)
+        _wrap24(u, out=u)
+    _decay(v_prev, v_keep, out=v, tmp=tmp)
+    if drive_t is not None:
+        np.add(v, drive_t, out=v)
+    else:
+        np.add(v, u, out=v)
+        np.add(v, bias, out=v)
+    if clip_low:
+        np.maximum(v, -_V_MAX, out=v)
+    np.greater(v, vth, out=s)
+    np.copyto(v, 0, where=s)
+
+
 def lif_steps(layer: LayerParams, a: np.ndarray, record: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run one LIF population over a (T, B, n) int64 input; return u, v (int64) and s (bool).
 
@@ -399,26 +425,12 @@ def lif_steps(layer: LayerParams, a: np.ndarray, record: bool = True) -> tuple[n
     clip_low = drive is None or (drive.size and int(drive.min()) + lowest_decayed < -_V_MAX)
     for t in range(steps):
         r = t if record else t % 2
-        if u_rows is not None:  # u = wrap(trunc(u * u_keep / 4096) + (a << 6))
-            u = u_rows[r]
-            _decay(u_prev, u_keep, out=u, tmp=tmp)
-            np.add(u, a6[t], out=u)
-            _wrap24(u, out=u)
+        u = None if u_rows is None else u_rows[r]
+        _ufunc_step(u_prev, v_prev, a6[t], None if drive is None else drive[t], bias, vth, u_keep, v_keep, clip_low,
+                    u, v_all[r], s_all[t], tmp)
+        if u is not None:
             u_prev = u
-        v = v_all[r]  # v = clip(trunc(v * v_keep / 4096) + u + bias); spike if v > vth << 6; reset
-        _decay(v_prev, v_keep, out=v, tmp=tmp)
-        if drive is not None:
-            np.add(v, drive[t], out=v)
-        else:
-            np.add(v, u, out=v)
-            np.add(v, bias, out=v)
-        # Upper saturation is not computed: vth << 6 <= (2^17 - 1) * 64 < 2^23 - 1, so a v above
-        # 2^23 - 1 spikes and resets to 0 whether clipped or not. The lower bound is real.
-        if clip_low:
-            np.maximum(v, -_V_MAX, out=v)
-        s = np.greater(v, vth, out=s_all[t])
-        np.copyto(v, 0, where=s)
-        v_prev = v
+        v_prev = v_all[r]
     if not record:
         return (u_all[-1] if u_rows is None else u_prev.copy()), v_prev.copy(), s_all
     return u_all, v_all, s_all
@@ -544,24 +556,11 @@ def _run_skewed(layers: Sequence[LayerParams], inp: np.ndarray, *, delay: bool, 
         else:
             drive, clip_low = None, True
         for k in range(K):
+            _ufunc_step(up, vp, a6c[k], None if drive is None else drive[k], bias_c, vth_c, u_keep, v_keep, clip_low,
+                        uc[k] if drive is None else None, vc[k], sc[k], tp)
             if drive is None:
-                u = uc[k]
-                _decay(up, u_keep, out=u, tmp=tp)
-                np.add(u, a6c[k], out=u)
-                _wrap24(u, out=u)
-                up = u
-            v = vc[k]
-            _decay(vp, v_keep, out=v, tmp=tp)
-            if drive is not None:
-                np.add(v, drive[k], out=v)
-            else:
-                np.add(v, up, out=v)
-                np.add(v, bias_c, out=v)
-            if clip_low:
-                np.maximum(v, -_V_MAX, out=v)
-            sk = np.greater(v, vth_c, out=sc[k])
-            np.copyto(v, 0, where=sk)
-            vp = v
+                up = uc[k]
+            vp = vc[k]
         u_prev[:, cols], v_prev[:, cols] = uc[-1], vc[-1]
         for i in range(lo, hi + 1):
             rows, src = slice((g - i) * K, (g - i + 1) * K), slice(int(offs[i] - offs[lo]), int(offs[i + 1] - offs[lo]))
