@@ -288,24 +288,30 @@ def _wrap24(u: np.ndarray, out: np.ndarray) -> np.ndarray:
     return np.subtract(out, _UV_HALF - 1, out=out)
 
 
-def dense_current(layer: LayerParams, x: np.ndarray) -> np.ndarray:
-    """Synaptic input a = (W x) scaled by 2^weight_exp, for x of shape (..., n_in); int64.
+def _dense_acc(layer: LayerParams, x: np.ndarray) -> np.ndarray:
+    """W x as exact floats, shape x.shape[:-1] + (n_out,), before the weight exponent.
 
     The product runs in float BLAS on integers, where every partial sum is bounded by
     max|x| * max_row sum|w|: float32 when that bound is below 2^24 (spikes into fewer than 2^16
-    inputs), else float64 (exact below 2^53: |x| < 2^23, |w| <= 256, n_in < 2^22). The result is
-    converted back to int64 before the shift.
+    inputs), else float64 (exact below 2^53: |x| < 2^23, |w| <= 256, n_in < 2^22). Boolean x
+    (spikes of a LIF layer) is read as 0/1. The product runs on x flattened to 2-D: numpy treats
+    a 3-D @ 2-D product as a stack of row-vector products, about 7x slower for one sequence.
     """
-    x_max = 1 if x.size == 0 else int(np.abs(x).max())
+    x_max = 1 if x.size == 0 or x.dtype == bool else int(np.abs(x).max())
     bound = x_max * layer._row_abs_max
     if bound >= 1 << 53:
         raise FixedPointOverflowError(f"W x may reach {bound}, beyond exact integer accumulation (2^53)")
     dtype = np.float32 if bound < 1 << 24 else np.float64
-    acc = x.astype(dtype) @ layer._w_t(dtype)
-    return _shift(acc.astype(np.int64), layer.weight_exp)
+    acc = x.reshape(-1, x.shape[-1]).astype(dtype) @ layer._w_t(dtype)
+    return acc.reshape(x.shape[:-1] + (layer.n_out,))
 
 
-try:  # numba is optional: with it the LIF recursion is one compiled loop, else a ufunc loop
+def dense_current(layer: LayerParams, x: np.ndarray) -> np.ndarray:
+    """Synaptic input a = (W x) scaled by 2^weight_exp, for x of shape (..., n_in); int64."""
+    return _shift(_dense_acc(layer, x).astype(np.int64), layer.weight_exp)
+
+
+try:  # numba is optional: with it Dense scaling, delay and the LIF recursion are one compiled loop
     from numba import njit
 except ImportError:  # pragma: no cover - exercised where numba is absent
     njit = None
@@ -314,50 +320,68 @@ USE_COMPILED = njit is not None  # tests switch it off to check the ufunc path a
 
 if njit is not None:
 
-    @njit(cache=False, nogil=True)
-    def _lif_kernel(a6, bias, u_keep, v_keep, vth, u_all, v_all, s_all):  # noqa: ANN001, ANN202
-        """Lava's PyLifModelBitAcc step, scalar per neuron: a6 (T, M) = a << 6, bias (M,)."""
-        steps, m = a6.shape
-        for j in range(m):
-            u = 0
-            v = 0
-            for t in range(steps):
-                p = u * u_keep
-                q = abs(p) >> DECAY_SHIFT
-                u = (q if p >= 0 else -q) + a6[t, j]  # decay truncated toward zero, then the input
-                if u > _UV_HALF:  # one 24-bit wrap
-                    u -= 2 * _UV_HALF
-                elif u <= -_UV_HALF:
-                    u += 2 * _UV_HALF
-                p = v * v_keep
-                q = abs(p) >> DECAY_SHIFT
-                v = (q if p >= 0 else -q) + u + bias[j]
-                if v > _V_MAX:
-                    v = _V_MAX
-                elif v < -_V_MAX:
-                    v = -_V_MAX
-                spiked = v > vth
-                if spiked:
-                    v = 0
-                u_all[t, j] = u
-                v_all[t, j] = v
-                s_all[t, j] = spiked
+    @njit(cache=True, nogil=True, boundscheck=False)
+    def _lif_kernel(acc, weight_exp, delay, bias, u_keep, v_keep, vth, u_all, v_all, s_all):  # noqa: ANN001, ANN202
+        """Lava's Dense output stage and PyLifModelBitAcc step over (T, B, n); returns max |a|.
+
+        acc (T, B, n) is W x (ints, possibly as exact floats); a_t = acc_t scaled by 2^weight_exp,
+        taken from step t - 1 when delay. Time is the outer loop and neurons the inner one, with
+        the branches written as selects, so the compiler vectorises across neurons: sign(p) *
+        (|p| >> 12) is ((|p| >> 12) ^ m) - m with m = p >> 63 (-1 if p < 0, else 0).
+        """
+        steps, batch, n = acc.shape
+        u = np.zeros((batch, n), dtype=np.int64)
+        v = np.zeros((batch, n), dtype=np.int64)
+        a_max = 0
+        for t in range(steps):
+            src = t - 1 if delay else t
+            for b in range(batch):
+                for j in range(n):
+                    a = np.int64(acc[src, b, j]) if src >= 0 else np.int64(0)
+                    a = a << weight_exp if weight_exp > 0 else a >> -weight_exp
+                    a_max = max(a_max, abs(a))
+                    p = u[b, j] * u_keep
+                    m = p >> 63
+                    uj = ((((p ^ m) - m) >> DECAY_SHIFT) ^ m) - m + (a << ACT_SHIFT)
+                    uj -= (uj > _UV_HALF) * (2 * _UV_HALF)  # one 24-bit wrap
+                    uj += (uj <= -_UV_HALF) * (2 * _UV_HALF)
+                    p = v[b, j] * v_keep
+                    m = p >> 63
+                    vj = ((((p ^ m) - m) >> DECAY_SHIFT) ^ m) - m + uj + bias[j]
+                    vj = min(max(vj, -_V_MAX), _V_MAX)
+                    spiked = vj > vth
+                    vj = 0 if spiked else vj
+                    u[b, j] = uj
+                    v[b, j] = vj
+                    u_all[t, b, j] = uj
+                    v_all[t, b, j] = vj
+                    s_all[t, b, j] = spiked
+        return a_max
 
 else:
     _lif_kernel = None
 
 
-def _lif_steps_compiled(layer: LayerParams, a: np.ndarray, record: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`lif_steps` through the compiled kernel (same arithmetic, one pass over neurons and time)."""
-    steps, shape = a.shape[0], a.shape[1:]
-    flat = np.ascontiguousarray(np.left_shift(a, ACT_SHIFT).reshape(steps, -1))
-    bias = np.ascontiguousarray(np.broadcast_to(layer.effective_bias, shape).reshape(-1)).astype(np.int64)
-    u_all = np.empty(flat.shape, dtype=np.int64)
-    v_all = np.empty(flat.shape, dtype=np.int64)
-    s_all = np.empty(flat.shape, dtype=bool)
+def _lif_compiled(layer: LayerParams, acc: np.ndarray, weight_exp: int, delay: bool
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Run `_lif_kernel` on acc of shape (T, B, n); return u, v, s of every step and max |a|."""
+    if acc.ndim != 3 or acc.shape[-1] != layer.n_out:
+        raise ValueError(f"synaptic input must have shape (T, B, {layer.n_out}), got {acc.shape}")
+    acc = np.ascontiguousarray(acc)
+    u_all = np.empty(acc.shape, dtype=np.int64)
+    v_all = np.empty(acc.shape, dtype=np.int64)
+    s_all = np.empty(acc.shape, dtype=bool)
     u_keep = DECAY_UNITY - (layer.du + DS_OFFSET)
     v_keep = DECAY_UNITY - (layer.dv + DM_OFFSET)
-    _lif_kernel(flat, bias, u_keep, v_keep, int(layer.vth) << VTH_SHIFT, u_all, v_all, s_all)
+    a_max = _lif_kernel(acc, weight_exp, delay, layer.effective_bias, u_keep, v_keep, int(layer.vth) << VTH_SHIFT,
+                        u_all, v_all, s_all)
+    return u_all, v_all, s_all, int(a_max)
+
+
+def _lif_steps_compiled(layer: LayerParams, a: np.ndarray, record: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`lif_steps` through the compiled kernel (same arithmetic, one pass over time and neurons)."""
+    steps, shape = a.shape[0], a.shape[1:]
+    u_all, v_all, s_all, _ = _lif_compiled(layer, a.reshape(steps, -1, layer.n_out), 0, False)
     u_all, v_all, s_all = (x.reshape(a.shape) for x in (u_all, v_all, s_all))
     if not record:
         return u_all[-1].copy(), v_all[-1].copy(), s_all
@@ -476,6 +500,16 @@ def run_chain(
     if not USE_COMPILED and small and len(layers) > 1 and len({(layer.du, layer.dv) for layer in layers}) == 1:
         return _run_skewed(layers, inp, delay=delay, record=record)
     trace = ChainTrace(u=[], v=[], s=[])
+    if USE_COMPILED:  # the Dense scaling, delay and overflow check run inside the compiled loop
+        src: np.ndarray = inp
+        for i, layer in enumerate(layers):
+            u, v, s, a_max = _lif_compiled(layer, _dense_acc(layer, src), layer.weight_exp, delay)
+            _check_limit(i, a_max)
+            trace.u.append(u if record else u[-1].copy())
+            trace.v.append(v if record else v[-1].copy())
+            trace.s.append(s)
+            src = s
+        return trace
     for i, layer in enumerate(layers):
         a = _checked(i, dense_current(layer, inp))
         if delay:  # Dense sends last step's accumulation; step 0 sends the zero-initialised buffer
@@ -488,12 +522,16 @@ def run_chain(
     return trace
 
 
-def _checked(i: int, a: np.ndarray) -> np.ndarray:
-    if a.size and np.abs(a).max() > A_IN_LIMIT:
+def _check_limit(i: int, a_max: int) -> None:
+    if a_max > A_IN_LIMIT:
         raise FixedPointOverflowError(
-            f"layer {i}: synaptic input |a| = {int(np.abs(a).max())} exceeds 2^17; u would move by more than "
+            f"layer {i}: synaptic input |a| = {a_max} exceeds 2^17; u would move by more than "
             "its 24-bit range in one step (lower weight_exp or the weights)"
         )
+
+
+def _checked(i: int, a: np.ndarray) -> np.ndarray:
+    _check_limit(i, int(np.abs(a).max()) if a.size else 0)
     return a
 
 

@@ -31,6 +31,7 @@ __all__ = ["LayerSpec", "Case", "random_cases", "edge_cases", "save_cases", "loa
 
 LAYER_FIELDS = ("weights", "weight_exp", "num_weight_bits", "sign_mode", "du", "dv", "vth", "bias_mant", "bias_exp")
 RESULT_FIELDS = ("u", "v", "s")
+TIMING_FIELDS = ("lava_run_s", "lava_cpu_s", "lava_steady_s")  # set by `lava_reference --timing`
 _A_BOUND = 1 << 17  # keep |a| <= 2^17 (export.fixed_point.A_IN_LIMIT) by a static bound
 _FLAVOURS = ("plain", "wrap", "saturate", "spiky")
 
@@ -61,6 +62,7 @@ class Case:
     results: list[dict[str, np.ndarray]] = field(default_factory=list)
     lava_run_s: float = float("nan")  # wall seconds of Lava's run() (compile, start, steps), once run
     lava_cpu_s: float = float("nan")  # CPU seconds of run() + stop(), over all of Lava's processes
+    lava_steady_s: float = float("nan")  # wall seconds of steps 2..T alone (compile and start excluded)
 
 
 def _held_magnitude(w: np.ndarray, sign_mode: int, num_weight_bits: int) -> np.ndarray:
@@ -180,7 +182,7 @@ def save_cases(cases: list[Case], path: Path | str) -> None:
         for i, layer in enumerate(case.layers):
             for name in LAYER_FIELDS:
                 arrays[f"c{k}/l{i}/{name}"] = np.asarray(getattr(layer, name), dtype=np.int32)
-        for name in ("lava_run_s", "lava_cpu_s"):
+        for name in TIMING_FIELDS:
             if np.isfinite(getattr(case, name)):
                 arrays[f"c{k}/{name}"] = np.array(getattr(case, name))
         for i, res in enumerate(case.results):
@@ -207,7 +209,7 @@ def load_cases(path: Path | str) -> list[Case]:
                     results.append({r: data[f"c{k}/l{i}/{r}"].astype(np.int64) for r in RESULT_FIELDS})
             cases.append(Case(x=data[f"c{k}/x"].astype(np.int64), graded=bool(data[f"c{k}/graded"]), layers=layers,
                               flavour=str(data[f"c{k}/flavour"]), results=results,
-                              **{name: float(data[f"c{k}/{name}"]) for name in ("lava_run_s", "lava_cpu_s")
+                              **{name: float(data[f"c{k}/{name}"]) for name in TIMING_FIELDS
                                  if f"c{k}/{name}" in data}))
     return cases
 

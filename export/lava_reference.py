@@ -13,8 +13,9 @@ graded, else 0), each LIF `du`, `dv`, `vth`, `bias_mant`, `bias_exp`; it runs T 
 `Loihi2SimCfg(select_tag="fixed_pt")`. Each LIF runs lava's own `PyLifModelBitAcc` through a
 subclass that only copies u, v and the spikes after each step (fast); with `--monitor` they are
 read through Lava `Monitor` processes instead (slow; both give identical files). `--timing`
-stores each case's wall seconds of `run()` as `c<k>/lava_run_s` and the CPU seconds of all of
-Lava's processes as `c<k>/lava_cpu_s` (for benchmarks/).
+stores each case's wall seconds of `run()` as `c<k>/lava_run_s`, the CPU seconds of all of
+Lava's processes as `c<k>/lava_cpu_s`, and the wall seconds of steps 2..T alone, after a first
+one-step `run()` has compiled and started everything, as `c<k>/lava_steady_s` (benchmarks/).
 The golden-vector regeneration command is in `export.lava_cases`.
 """
 
@@ -106,9 +107,12 @@ def _cpu_seconds() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def run_case(case: Case, monitor: bool = False) -> tuple[list[dict[str, np.ndarray]], float, float]:
+def run_case(case: Case, monitor: bool = False, split: bool = False
+             ) -> tuple[list[dict[str, np.ndarray]], float, float, float]:
     """Run one case in lava-nc fixed_pt; return per-layer {u, v, s} (T, n), the wall seconds of
-    `run()` and the CPU seconds of `run()` + `stop()` summed over Lava's processes."""
+    `run()`, the CPU seconds of `run()` + `stop()` summed over Lava's processes, and (split=True,
+    T > 1) the wall seconds of steps 2..T alone: the run is then `run(1 step)`, which compiles
+    and starts the processes, and `run(T - 1 steps)`, timed on its own (NaN otherwise)."""
     import tempfile
 
     from lava.magma.core.run_conditions import RunSteps
@@ -122,7 +126,14 @@ def run_case(case: Case, monitor: bool = False) -> tuple[list[dict[str, np.ndarr
         first = probes[0][0]
         cpu_start = _cpu_seconds()
         start = time.perf_counter()
-        first.run(condition=RunSteps(num_steps=case.x.shape[0]), run_cfg=cfg)
+        steps, steady = case.x.shape[0], float("nan")
+        if split and steps > 1:
+            first.run(condition=RunSteps(num_steps=1), run_cfg=cfg)
+            warm = time.perf_counter()
+            first.run(condition=RunSteps(num_steps=steps - 1), run_cfg=cfg)
+            steady = time.perf_counter() - warm
+        else:
+            first.run(condition=RunSteps(num_steps=steps), run_cfg=cfg)
         seconds = time.perf_counter() - start
         try:
             results = []
@@ -139,7 +150,7 @@ def run_case(case: Case, monitor: bool = False) -> tuple[list[dict[str, np.ndarr
         finally:
             first.stop()  # joins Lava's processes, so their CPU time is counted below
         cpu = _cpu_seconds() - cpu_start
-    return results, seconds, cpu
+    return results, seconds, cpu, steady
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -160,10 +171,10 @@ def main(argv: list[str] | None = None) -> int:
     cases = load_cases(src)
     total = 0.0
     for case in cases:
-        case.results, seconds, cpu = run_case(case, monitor=monitor)
+        case.results, seconds, cpu, steady = run_case(case, monitor=monitor, split=timing)
         total += seconds
         if timing:  # off by default: regenerated golden files hold only deterministic data
-            case.lava_run_s, case.lava_cpu_s = seconds, cpu
+            case.lava_run_s, case.lava_cpu_s, case.lava_steady_s = seconds, cpu, steady
     save_cases(cases, out)
     print(f"ran {len(cases)} cases in lava-nc fixed_pt ({total:.2f} s of run time); wrote {out}")
     return 0

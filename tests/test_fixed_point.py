@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import subprocess
 import sys
 from pathlib import Path
@@ -53,15 +54,25 @@ def assert_matches(case: Case, label: str) -> None:
 GOLDEN_CASES = load_cases(GOLDEN)
 
 
-@pytest.mark.parametrize("compiled", [True, False], ids=["numba", "ufunc"])
-@pytest.mark.parametrize("k", range(len(GOLDEN_CASES)))
-def test_simulator_equals_golden_lava_vectors(k: int, compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+@contextlib.contextmanager
+def simulator_path(compiled: bool):
+    """Run the block on the numba kernel or on the ufunc loop (skip if numba is absent)."""
     import export.fixed_point as fp
 
     if compiled and fp.njit is None:
         pytest.skip("numba is not installed: only the ufunc path exists")
-    monkeypatch.setattr(fp, "USE_COMPILED", compiled)
-    assert_matches(GOLDEN_CASES[k], f"golden case {k} ({GOLDEN_CASES[k].flavour})")
+    old, fp.USE_COMPILED = fp.USE_COMPILED, compiled
+    try:
+        yield
+    finally:
+        fp.USE_COMPILED = old
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["numba", "ufunc"])
+@pytest.mark.parametrize("k", range(len(GOLDEN_CASES)))
+def test_simulator_equals_golden_lava_vectors(k: int, compiled: bool) -> None:
+    with simulator_path(compiled):
+        assert_matches(GOLDEN_CASES[k], f"golden case {k} ({GOLDEN_CASES[k].flavour})")
 
 
 def test_golden_vectors_cover_the_contract() -> None:
@@ -139,12 +150,14 @@ def chains(draw):  # -> (layers, x, delay)
     return layers, x.reshape(steps, widths[0]), draw(st.booleans())
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["numba", "ufunc"])
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
-@given(chains())
-def test_vectorised_equals_scalar_reference(chain) -> None:
+@given(chain=chains())
+def test_vectorised_equals_scalar_reference(chain, compiled: bool) -> None:
     layers, x, delay = chain
     try:
-        fast = run_chain(layers, x, delay=delay)
+        with simulator_path(compiled):
+            fast = run_chain(layers, x, delay=delay)
     except FixedPointOverflowError:
         assume(False)
     slow = reference_run(layers, x, delay=delay)
@@ -166,12 +179,16 @@ def test_batch_is_independent_samples() -> None:
             np.testing.assert_array_equal(batched.s[i][:, b], single.s[i][:, 0])
 
 
-def test_record_false_gives_the_same_spikes() -> None:
+@pytest.mark.parametrize("compiled", [True, False], ids=["numba", "ufunc"])
+def test_record_false_gives_the_same_spikes_and_final_state(compiled: bool) -> None:
     case = GOLDEN_CASES[7]
-    full = run_chain(layers_of(case), case.x)
-    lean = run_chain(layers_of(case), case.x, record=False)
-    for a, b in zip(full.s, lean.s):
-        np.testing.assert_array_equal(a, b)
+    with simulator_path(compiled):
+        full = run_chain(layers_of(case), case.x)
+        lean = run_chain(layers_of(case), case.x, record=False)
+    for i in range(len(full.s)):
+        np.testing.assert_array_equal(full.s[i], lean.s[i])
+        np.testing.assert_array_equal(full.u[i][-1], lean.u[i])
+        np.testing.assert_array_equal(full.v[i][-1], lean.v[i])
 
 
 def test_weights_are_clipped_and_truncated_as_lava() -> None:
@@ -233,7 +250,13 @@ def test_malformed_input_is_refused(x: np.ndarray, graded: bool, message: str) -
         run_chain([LayerParams(**GOOD, graded=graded)], x)
 
 
-def test_chain_shape_mismatch_and_overflow_are_refused() -> None:
+@pytest.mark.parametrize("compiled", [True, False], ids=["numba", "ufunc"])
+def test_chain_shape_mismatch_and_overflow_are_refused(compiled: bool) -> None:
+    with simulator_path(compiled):
+        check_chain_refusals()
+
+
+def check_chain_refusals() -> None:
     with pytest.raises(ValueError, match="expects"):
         run_chain([LayerParams(**GOOD), LayerParams(weights=np.zeros((1, 3), dtype=np.int64), vth=1)], np.zeros((4, 2), int))
     big = LayerParams(weights=np.full((1, 2), 254), vth=1, weight_exp=7, graded=True)
