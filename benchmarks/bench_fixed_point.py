@@ -23,9 +23,14 @@ One run, one machine: each ratio is what this run measured, not a distribution.
 
 Recorded (2026-12-13) on the 2-core machine with no other job running, numba installed (the
 `fast` extra, which make installs), defaults (1000 steps, 3 x 200 neurons), bit-exact:
-RECORDED
-Without numba the ufunc loop runs instead (same arithmetic, tested on the same golden vectors);
-its numbers are in the README.
+    network  seqs   spikes | steady: lava-nc   ours     ratio | cold: lava-nc  ours (cached / compiling)
+    strl        1   179560 |         1.232 s  4.38 ms    281x |       1.528 s  0.297 s  5.1x / 1.05 s 1.5x
+    general     1   354453 |         1.281 s  5.17 ms    248x |       1.439 s  0.218 s  6.6x / 0.99 s 1.5x
+    strl x16   16  2885651 |        20.67 s   70.0 ms    295x |       23.86 s  0.349 s   68x / 1.19 s  20x
+Other runs on the same quiet machine gave 310x and 365x for the single "strl" sequence. From
+cold, our first call is mostly numba loading (0.2-0.3 s) or compiling (about 1 s) the kernel;
+Lava's start-up is 0.3 s of its 1.5 s, the rest is its steps. The ufunc loop (`--ufunc`, what
+runs without numba) gave 36x, 20x and 57x steady state in the same session.
 """
 
 from __future__ import annotations

@@ -28,8 +28,12 @@ the single wrap above keeps u inside 24 bits and lava-nc's int32 arithmetic is e
 it lava-nc itself stops being a 24-bit machine (one wrap of a too-large sum, int32 overflow), so
 `run_chain` raises `FixedPointOverflowError` rather than guess.
 
-`run_chain` is the fast path; `reference_step` / `reference_run` are a slow scalar pure-Python
-transcription of the same equations, kept beside it and compared bit for bit in the tests.
+`run_chain` is the fast path: each Dense is one BLAS product over all steps, then, with numba
+installed (the `fast` extra), one compiled kernel per layer applies the weight exponent, the
+delay and the LIF recursion (vectorised across neurons, cached on disk after the first
+compile); without numba a loop of in-place numpy ufuncs does the same arithmetic. Both paths
+are tested on the same golden vectors. `reference_step` / `reference_run` are a slow scalar
+pure-Python transcription of the same equations, kept beside it and compared bit for bit.
 """
 
 from __future__ import annotations

@@ -102,8 +102,9 @@ def test_simulator_equals_live_lava(tmp_path: Path) -> None:
     procs = []
     for h, part in enumerate(halves):
         save_cases(part, tmp_path / f"in{h}.npz")
+        timing = ["--timing"] if h else []  # the benchmark's split run (1 step, then T - 1) must agree too
         procs.append(subprocess.Popen(
-            [str(LAVA_PY), "-m", "export.lava_reference", str(tmp_path / f"in{h}.npz"), str(tmp_path / f"out{h}.npz")],
+            [str(LAVA_PY), "-m", "export.lava_reference", *timing, str(tmp_path / f"in{h}.npz"), str(tmp_path / f"out{h}.npz")],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
     for proc in procs:
         _, err = proc.communicate(timeout=300)
@@ -111,6 +112,7 @@ def test_simulator_equals_live_lava(tmp_path: Path) -> None:
     for h in range(2):
         for k, case in enumerate(load_cases(tmp_path / f"out{h}.npz")):
             assert_matches(case, f"live case {2 * k + h} ({case.flavour})")
+            assert np.isfinite(case.lava_steady_s) == bool(h)
 
 
 def test_lava_reference_refuses_missing_input(tmp_path: Path) -> None:
