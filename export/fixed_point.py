@@ -322,9 +322,19 @@ except ImportError:  # pragma: no cover - exercised where numba is absent
 
 USE_COMPILED = njit is not None  # tests switch it off to check the ufunc path against the same references
 
+
+def _jit(fn):  # noqa: ANN001, ANN202
+    """numba-compile `fn`, cached on disk; where no cache location is writable (numba raises
+    RuntimeError at decoration), compile once per process instead."""
+    try:
+        return njit(cache=True, nogil=True, boundscheck=False)(fn)
+    except RuntimeError:  # pragma: no cover - read-only installs
+        return njit(nogil=True, boundscheck=False)(fn)
+
+
 if njit is not None:
 
-    @njit(cache=True, nogil=True, boundscheck=False)
+    @_jit
     def _lif_kernel(acc, weight_exp, delay, bias, u_keep, v_keep, vth, u_all, v_all, s_all):  # noqa: ANN001, ANN202
         """Lava's Dense output stage and PyLifModelBitAcc step over (T, B, n); returns max |a|.
 
