@@ -168,9 +168,10 @@ def test_trained_checkpoint_agreement_is_bounded(trained_run: Path, dataset) -> 
     half a mantissa step (relative RMS ~0.5-0.7% at 8 bits) and graded currents by theta/8192, so
     a spike differs only where the float potential lies that close to theta (measured: >= 0.997).
     Deeper layers add every upstream flip, which changes their currents by a whole weight; this
-    compounds with depth (measured on a tiny STRL at 69% test accuracy: 0.975 at the last lif2,
-    0.9895 of actions; on this barely trained fixture: >= 0.999). The bounds keep a margin of
-    about 2x the largest measured disagreement."""
+    compounds with depth and varies between checkpoints (measured on tiny STRLs over the whole
+    test split: at 69% accuracy 0.975 at the last lif2 and 0.9895 of actions; at 71.7% 0.966
+    and 0.9640; on this barely trained fixture >= 0.999). The 0.95 bounds sit below the lowest
+    of these measurements (a margin of 1.4x the largest measured disagreement)."""
     ckpt = load_checkpoint(trained_run / "best.pt")
     model = ckpt.build_model()
     report = compare(model, quantize_model(model), [_batch(ckpt, dataset.split("test"))])
