@@ -31,7 +31,7 @@ __all__ = ["LayerSpec", "Case", "random_cases", "edge_cases", "save_cases", "loa
 
 LAYER_FIELDS = ("weights", "weight_exp", "num_weight_bits", "sign_mode", "du", "dv", "vth", "bias_mant", "bias_exp")
 RESULT_FIELDS = ("u", "v", "s")
-TIMING_FIELDS = ("lava_run_s", "lava_cpu_s", "lava_steady_s")  # set by `lava_reference --timing`
+TIMING_FIELDS = ("lava_run_s", "lava_steady_s")  # set by `lava_reference --timing`
 _A_BOUND = 1 << 17  # keep |a| <= 2^17 (export.fixed_point.A_IN_LIMIT) by a static bound
 _FLAVOURS = ("plain", "wrap", "saturate", "spiky")
 
@@ -61,7 +61,6 @@ class Case:
     flavour: str = "plain"
     results: list[dict[str, np.ndarray]] = field(default_factory=list)
     lava_run_s: float = float("nan")  # wall seconds of Lava's run() (compile, start, steps), once run
-    lava_cpu_s: float = float("nan")  # CPU seconds of run() + stop(), over all of Lava's processes
     lava_steady_s: float = float("nan")  # wall seconds of steps 2..T alone (compile and start excluded)
 
 

@@ -13,9 +13,9 @@ graded, else 0), each LIF `du`, `dv`, `vth`, `bias_mant`, `bias_exp`; it runs T 
 `Loihi2SimCfg(select_tag="fixed_pt")`. Each LIF runs lava's own `PyLifModelBitAcc` through a
 subclass that only copies u, v and the spikes after each step (fast); with `--monitor` they are
 read through Lava `Monitor` processes instead (slow; both give identical files). `--timing`
-stores each case's wall seconds of `run()` as `c<k>/lava_run_s`, the CPU seconds of all of
-Lava's processes as `c<k>/lava_cpu_s`, and the wall seconds of steps 2..T alone, after a first
-one-step `run()` has compiled and started everything, as `c<k>/lava_steady_s` (benchmarks/).
+stores each case's wall seconds of `run()` as `c<k>/lava_run_s` and the wall seconds of steps
+2..T alone, after a first one-step `run()` has compiled and started everything, as
+`c<k>/lava_steady_s` (benchmarks/).
 The golden-vector regeneration command is in `export.lava_cases`.
 """
 
@@ -29,10 +29,10 @@ import numpy as np
 
 from export.lava_cases import Case, load_cases, save_cases
 
-__all__ = ["run_case", "main"]
+__all__ = ["run_case", "recording_lif_model", "main"]
 
 
-def _recording_model():
+def recording_lif_model():
     """A process model for LIF that is lava's PyLifModelBitAcc, unchanged, plus a recorder.
 
     After every inherited `run_spk` it copies u, v and the spikes; on the last step it saves
@@ -99,19 +99,10 @@ def _build(case: Case, record_dir: Path | None):
     return probes
 
 
-def _cpu_seconds() -> float:
-    """User + system CPU of this process and its reaped children (Lava's runtime processes)."""
-    import resource
-
-    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
-
-
 def run_case(case: Case, monitor: bool = False, split: bool = False
-             ) -> tuple[list[dict[str, np.ndarray]], float, float, float]:
+             ) -> tuple[list[dict[str, np.ndarray]], float, float]:
     """Run one case in lava-nc fixed_pt; return per-layer {u, v, s} (T, n), the wall seconds of
-    `run()`, the CPU seconds of `run()` + `stop()` summed over Lava's processes, and (split=True,
-    T > 1) the wall seconds of steps 2..T alone: the run is then `run(1 step)`, which compiles
+    `run()` and (split=True, T > 1) the wall seconds of steps 2..T alone: the run is then `run(1 step)`, which compiles
     and starts the processes, and `run(T - 1 steps)`, timed on its own (NaN otherwise)."""
     import tempfile
 
@@ -122,9 +113,8 @@ def run_case(case: Case, monitor: bool = False, split: bool = False
     with tempfile.TemporaryDirectory(prefix="strl_lava_") as tmp:
         probes = _build(case, None if monitor else Path(tmp))
         cfg = (Loihi2SimCfg(select_tag="fixed_pt") if monitor else
-               Loihi2SimCfg(select_tag="fixed_pt", exception_proc_model_map={LIF: _recording_model()}))
+               Loihi2SimCfg(select_tag="fixed_pt", exception_proc_model_map={LIF: recording_lif_model()}))
         first = probes[0][0]
-        cpu_start = _cpu_seconds()
         start = time.perf_counter()
         steps, steady = case.x.shape[0], float("nan")
         if split and steps > 1:
@@ -148,9 +138,8 @@ def run_case(case: Case, monitor: bool = False, split: bool = False
                         layer = {name: data[name].astype(np.int64) for name in ("u", "v", "s")}
                 results.append(layer)
         finally:
-            first.stop()  # joins Lava's processes, so their CPU time is counted below
-        cpu = _cpu_seconds() - cpu_start
-    return results, seconds, cpu, steady
+            first.stop()
+    return results, seconds, steady
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -171,10 +160,10 @@ def main(argv: list[str] | None = None) -> int:
     cases = load_cases(src)
     total = 0.0
     for case in cases:
-        case.results, seconds, cpu, steady = run_case(case, monitor=monitor, split=timing)
+        case.results, seconds, steady = run_case(case, monitor=monitor, split=timing)
         total += seconds
         if timing:  # off by default: regenerated golden files hold only deterministic data
-            case.lava_run_s, case.lava_cpu_s, case.lava_steady_s = seconds, cpu, steady
+            case.lava_run_s, case.lava_steady_s = seconds, steady
     save_cases(cases, out)
     print(f"ran {len(cases)} cases in lava-nc fixed_pt ({total:.2f} s of run time); wrote {out}")
     return 0

@@ -286,29 +286,6 @@ def _import_netx() -> Any:
     return importlib.import_module("lava.lib.dl.netx.hdf5")
 
 
-def _recording_lif() -> Any:
-    """lava-nc's PyLifModelBitAcc, unchanged, plus a copy of u, v and s after every step."""
-    from lava.magma.core.decorator import implements, requires, tag
-    from lava.magma.core.resources import CPU
-    from lava.magma.core.sync.protocols.loihi_protocol import LoihiProtocol
-    from lava.proc.lif.models import PyLifModelBitAcc
-    from lava.proc.lif.process import LIF
-
-    @implements(proc=LIF, protocol=LoihiProtocol)
-    @requires(CPU)
-    @tag("bit_accurate_loihi", "fixed_pt")
-    class Recording(PyLifModelBitAcc):
-        def run_spk(self) -> None:
-            super().run_spk()
-            hist = self.__dict__.setdefault("_hist", [])
-            hist.append((self.u.copy(), self.v.copy(), np.asarray(self.s_out_buff).copy()))
-            if self.time_step == self.proc_params["record_steps"]:
-                u, v, s = (np.stack(c) for c in zip(*hist))
-                np.savez(self.proc_params["record_path"], u=u, v=v, s=s)
-
-    return Recording
-
-
 def run_lava(net_path: Path, x: np.ndarray) -> list[dict[str, np.ndarray]]:
     """Load a netx file with `netx.hdf5.Network`, run it on x (T, n_in) in fixed_pt; per layer {u, v, s}."""
     import tempfile
@@ -319,6 +296,8 @@ def run_lava(net_path: Path, x: np.ndarray) -> list[dict[str, np.ndarray]]:
     from lava.proc.lif.process import LIF
 
     import h5py
+
+    from export.lava_reference import recording_lif_model
 
     hdf5 = _import_netx()
     steps = x.shape[0]
@@ -334,7 +313,7 @@ def run_lava(net_path: Path, x: np.ndarray) -> list[dict[str, np.ndarray]]:
             paths.append(p)
         src = RingBuffer(data=np.asarray(x, dtype=np.int32).T)  # time last
         src.s_out.connect(net.inp)
-        cfg = Loihi2SimCfg(select_tag="fixed_pt", exception_proc_model_map={LIF: _recording_lif()})
+        cfg = Loihi2SimCfg(select_tag="fixed_pt", exception_proc_model_map={LIF: recording_lif_model()})
         net.run(condition=RunSteps(num_steps=steps), run_cfg=cfg)
         net.stop()
         out = []
