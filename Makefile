@@ -17,7 +17,7 @@ LAVA_VENV := .venv-lava
 LAVA_STAMP := $(LAVA_VENV)/.installed
 LAVA_SPEC := lava-nc==0.10.0 numpy<2 h5py
 # lava-dl's netx loads the files of `strl-export --to netx`; --no-deps because it requires torch,
-# which netx's fixed-point path does not use (export/netx.py stubs lava-dl's torch-only modules).
+# which netx's fixed-point path does not use (export/lava/netx_run.py stubs lava-dl's torch-only modules).
 LAVA_DL_SPEC := lava-dl==0.6.0
 PY310 ?=
 

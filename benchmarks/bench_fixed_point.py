@@ -10,7 +10,7 @@ Row 3, `--batch` sequences through the "strl" chain: Lava has no batch axis, so 
 after another (the sum of its times); ours runs them as one (T, B, n) call, the simulator's use
 (the quantised STRL runs batch x sequence positions at once).
 
-Lava runs once in .venv-lava (`python -m export.lava_reference --timing`), as `run(1 step)`,
+Lava runs once in .venv-lava (`python -m export.lava.reference --timing`), as `run(1 step)`,
 which compiles and starts its processes, then `run(T - 1 steps)`; u, v and spikes are copied
 out per step. Ours is `run_chain(record=True)` (u, v and spikes of every layer and step). The
 results are asserted equal bit for bit before any ratio is printed. Two comparisons:
@@ -52,7 +52,7 @@ sys.path.insert(0, str(ROOT))
 
 import export.fixed_point as fp  # noqa: E402
 from export.fixed_point import LayerParams, SignMode, run_chain  # noqa: E402
-from export.lava_cases import TIMING_FIELDS, Case, LayerSpec, load_cases, save_cases  # noqa: E402
+from export.lava.cases import TIMING_FIELDS, Case, LayerSpec, load_cases, save_cases  # noqa: E402
 
 LAVA_PY = ROOT / ".venv-lava" / "bin" / "python"
 
@@ -94,7 +94,7 @@ import numpy as np
 sys.path.insert(0, {bench!r})
 from bench_fixed_point import layer_params
 from export.fixed_point import run_chain
-from export.lava_cases import load_cases
+from export.lava.cases import load_cases
 import export.fixed_point as fp
 fp.USE_COMPILED = fp.USE_COMPILED and {compiled}
 cases = load_cases({path!r})[{lo}:{hi}]
@@ -141,11 +141,11 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         save_cases(cases, Path(tmp) / "in.npz")
-        subprocess.run([str(LAVA_PY), "-m", "export.lava_reference", "--timing", str(Path(tmp) / "in.npz"),
+        subprocess.run([str(LAVA_PY), "-m", "export.lava.reference", "--timing", str(Path(tmp) / "in.npz"),
                         str(Path(tmp) / "out.npz")], cwd=ROOT, check=True, capture_output=True)
-        lava_cases = load_cases(Path(tmp) / "out.npz")
+        lava_results = load_cases(Path(tmp) / "out.npz")
         for label, (lo, hi) in zip(labels, bounds):
-            group = lava_cases[lo:hi]
+            group = lava_results[lo:hi]
             x = np.stack([c.x for c in group], axis=1)  # (T, B, n)
             trace, seconds = ours(group[0], args.repeats, x)
             for b, case in enumerate(group):

@@ -38,18 +38,15 @@ load with `Network(path, reset_interval=T_s)` (lava-dl's LIFReset, offset per la
 the one-step Dense delays) or run one token per `run`; T_s is in the file's `strl` attribute.
 That reset schedule is not checked against our simulator here.
 
-Lava side: `python -m export.netx run NET.h5 IN.npz OUT.npz` runs in the Python 3.10 Lava
-environment (`make lava-env`, lava-dl installed with --no-deps, so without torch): it imports
-`lava.lib.dl.netx.hdf5` with lava-dl's torch-only modules (slayer's RF neuron helper, netx's
-sequential modules) replaced by stubs that refuse to be used, drives `Network.inp` from a
-`RingBuffer` and records each layer's u, v and spikes after every step.
+Lava side: `export.lava.netx_run` (`python -m export.lava.netx_run NET.h5 IN.npz OUT.npz`, in
+the Python 3.10 Lava environment) loads a written file with lava-dl's `netx.hdf5.Network`, runs
+it in lava-nc's fixed_pt models and records each layer's u, v and spikes after every step.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -59,7 +56,7 @@ import numpy as np
 from export.fixed_point import LayerParams, SignMode, run_chain
 
 __all__ = ["NETX_BIAS_EXP", "NetxLayer", "NetxSegment", "netx_dense", "netx_segments", "write_netx", "read_netx",
-           "run_fixed", "export_netx", "run_lava", "main"]
+           "run_fixed", "export_netx"]
 
 NETX_BIAS_EXP = 6  # lava-dl 0.6.0 netx/hdf5.py get_neuron_params: 'bias_exp': 6
 _W_MAX_MANT = 254  # largest even mixed-mode 8-bit mantissa
@@ -248,103 +245,3 @@ def export_netx(ckpt: Any, out: Path, force: bool = False) -> dict[str, Any]:
     return {"output": str(out), "files": len(written), "bytes": sum(p.stat().st_size for p in written),
             "segments": len(segs), "synapses": int(sum(nl.params.weights.size for s in segs for nl in s.layers)),
             "neurons": int(sum(nl.params.n_out for s in segs for nl in s.layers))}
-
-
-# ------------------------------------------------------------------ the Lava side (Python 3.10)
-
-
-def _import_netx() -> Any:
-    """`lava.lib.dl.netx.hdf5` without torch: lava-dl's torch-only modules become stubs."""
-    import importlib
-    import importlib.util
-    import types
-
-    if "lava.lib.dl.netx.hdf5" in sys.modules:
-        return sys.modules["lava.lib.dl.netx.hdf5"]
-    spec = importlib.util.find_spec("lava.lib.dl.netx")
-    if spec is None or not spec.submodule_search_locations:
-        raise ImportError("lava-dl is not installed (make lava-env installs it with --no-deps)")
-    netx_dir = list(spec.submodule_search_locations)[0]
-
-    def refuse(*args: Any, **kwargs: Any) -> Any:
-        raise NotImplementedError("needs lava-dl's slayer (torch), which this environment does not have")
-
-    for name, path in (("lava.lib.dl.netx", netx_dir), ("lava.lib.dl.slayer", None), ("lava.lib.dl.slayer.neuron", None)):
-        if name not in sys.modules or getattr(sys.modules[name], "__strl_stub__", False):
-            mod = types.ModuleType(name)
-            mod.__path__ = [path] if path else []  # a package whose __init__ (which imports torch) is skipped
-            mod.__strl_stub__ = True  # type: ignore[attr-defined]
-            sys.modules[name] = mod
-    rf = types.ModuleType("lava.lib.dl.slayer.neuron.rf")
-    rf.neuron_params = refuse  # type: ignore[attr-defined]  # only RF neurons use it
-    sys.modules.setdefault("lava.lib.dl.slayer.neuron.rf", rf)
-    # Lava's compiler imports every module beside a process's file to find its models; netx's
-    # sequential_modules (torch) is one of them and holds no process model.
-    seq = types.ModuleType("lava.lib.dl.netx.sequential_modules")
-    seq.__file__ = str(Path(netx_dir) / "sequential_modules.py")  # the compiler asks where it lives
-    sys.modules.setdefault(seq.__name__, seq)
-    return importlib.import_module("lava.lib.dl.netx.hdf5")
-
-
-def run_lava(net_path: Path, x: np.ndarray) -> list[dict[str, np.ndarray]]:
-    """Load a netx file with `netx.hdf5.Network`, run it on x (T, n_in) in fixed_pt; per layer {u, v, s}."""
-    import tempfile
-
-    from lava.magma.core.run_conditions import RunSteps
-    from lava.magma.core.run_configs import Loihi2SimCfg
-    from lava.proc.io.source import RingBuffer
-    from lava.proc.lif.process import LIF
-
-    import h5py
-
-    from export.lava_reference import recording_lif_model
-
-    hdf5 = _import_netx()
-    steps = x.shape[0]
-    with h5py.File(net_path, "r") as f:
-        graded = json.loads(f.attrs["strl"])["input"] == "graded" if "strl" in f.attrs else False
-    net = hdf5.Network(net_config=str(net_path), input_message_bits=24 if graded else 0)
-    with tempfile.TemporaryDirectory(prefix="strl_netx_") as tmp:
-        paths = []
-        for i, block in enumerate(net.layers):
-            p = Path(tmp) / f"l{i}.npz"
-            block.neuron.proc_params.overwrite("record_path", str(p))
-            block.neuron.proc_params.overwrite("record_steps", steps)
-            paths.append(p)
-        src = RingBuffer(data=np.asarray(x, dtype=np.int32).T)  # time last
-        src.s_out.connect(net.inp)
-        cfg = Loihi2SimCfg(select_tag="fixed_pt", exception_proc_model_map={LIF: recording_lif_model()})
-        net.run(condition=RunSteps(num_steps=steps), run_cfg=cfg)
-        net.stop()
-        out = []
-        for p in paths:
-            with np.load(p) as d:
-                out.append({k: d[k].astype(np.int64) for k in ("u", "v", "s")})
-    return out
-
-
-def main(argv: list[str] | None = None) -> int:
-    """python -m export.netx run NET IN.npz OUT.npz [NET IN.npz OUT.npz ...]
-
-    IN holds x (T, n_in) integers; OUT gets l<i>_u, l<i>_v, l<i>_s (T, n_i) of every layer."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    if len(args) < 4 or args[0] != "run" or (len(args) - 1) % 3:
-        print("error: usage: python -m export.netx run NET IN.npz OUT.npz [NET IN.npz OUT.npz ...]", file=sys.stderr)
-        return 2
-    jobs = [tuple(Path(a) for a in args[i:i + 3]) for i in range(1, len(args), 3)]
-    for net, src, _ in jobs:
-        for p in (net, src):
-            if not p.is_file():
-                print(f"error: {p}: no such file", file=sys.stderr)
-                return 2
-    for net, src, dst in jobs:
-        with np.load(src) as d:
-            x = d["x"]
-        layers = run_lava(net, x)
-        np.savez(dst, **{f"l{i}_{k}": v for i, layer in enumerate(layers) for k, v in layer.items()})
-        print(f"ran {net.name} for {x.shape[0]} steps in lava-nc fixed_pt via lava-dl netx; wrote {dst}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

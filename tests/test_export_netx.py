@@ -138,7 +138,7 @@ def test_lava_netx_matches_fixed_point_simulator(ckpt, dataset, tmp_path: Path) 
             np.savez(src, x=inputs[s.name])
             jobs += [str(net), str(src), str(dst)]
             expected[key] = (netx.run_fixed(s, inputs[s.name]), dst)
-    proc = subprocess.run([str(LAVA_PY), "-m", "export.netx", "run", *jobs], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    proc = subprocess.run([str(LAVA_PY), "-m", "export.lava.netx_run", *jobs], capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     spiked = 0
     for key, (ours, dst) in expected.items():

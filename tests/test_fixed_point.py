@@ -22,7 +22,7 @@ from export.fixed_point import (
     run_chain,
     truncate_weights,
 )
-from export.lava_cases import Case, edge_cases, load_cases, random_cases, save_cases
+from export.lava.cases import Case, edge_cases, load_cases, random_cases, save_cases
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden" / "lava_fixed_pt.npz"
@@ -104,7 +104,7 @@ def test_simulator_equals_live_lava(tmp_path: Path) -> None:
         save_cases(part, tmp_path / f"in{h}.npz")
         timing = ["--timing"] if h else []  # the benchmark's split run (1 step, then T - 1) must agree too
         procs.append(subprocess.Popen(
-            [str(LAVA_PY), "-m", "export.lava_reference", *timing, str(tmp_path / f"in{h}.npz"), str(tmp_path / f"out{h}.npz")],
+            [str(LAVA_PY), "-m", "export.lava.reference", *timing, str(tmp_path / f"in{h}.npz"), str(tmp_path / f"out{h}.npz")],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
     for proc in procs:
         _, err = proc.communicate(timeout=300)
@@ -115,8 +115,8 @@ def test_simulator_equals_live_lava(tmp_path: Path) -> None:
             assert np.isfinite(case.lava_steady_s) == bool(h)
 
 
-def test_lava_reference_refuses_missing_input(tmp_path: Path) -> None:
-    proc = subprocess.run([sys.executable, "-m", "export.lava_reference", str(tmp_path / "nope.npz"), str(tmp_path / "o.npz")],
+def test_reference_command_refuses_missing_input(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "export.lava.reference", str(tmp_path / "nope.npz"), str(tmp_path / "o.npz")],
                           cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "does not exist" in proc.stderr
 
@@ -282,8 +282,8 @@ def test_wrap_at_the_input_limit_matches_lava_semantics() -> None:
 
 
 def test_lava_side_modules_import_without_torch() -> None:
-    """export.lava_reference runs in .venv-lava (no torch): it and export/__init__ must not need it."""
-    code = "import sys, export.lava_reference, export.lava_cases, export.fixed_point; assert 'torch' not in sys.modules"
+    """export.lava runs in .venv-lava (no torch): its modules and export/__init__ must not need it."""
+    code = "import sys, export.lava.reference, export.lava.cases, export.lava.netx_run, export.fixed_point; assert 'torch' not in sys.modules"
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
 

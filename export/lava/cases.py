@@ -1,7 +1,7 @@
 """Random Dense + LIF chain cases for the bit-exactness contract with lava-nc, and their npz form.
 
 numpy only: both the main environment and the Python 3.10 Lava environment import this file
-(`export.lava_reference` reads the cases with `load_cases`). One npz holds any number of cases
+(`export.lava.reference` reads the cases with `load_cases`). One npz holds any number of cases
 under keys `c<k>/x` (T, n_in), `c<k>/l<i>/<field>` for each layer field, and, once Lava has run
 them, `c<k>/l<i>/{u,v,s}` (T, n_i). Raw weights are stored as given to Lava's Dense: they may lie
 outside the 8-bit range or off the truncation grid, and both sides clip and truncate them.
@@ -9,8 +9,8 @@ outside the 8-bit range or off the truncation grid, and both sides clip and trun
 Regenerate the committed golden vectors (tests/golden/lava_fixed_pt.npz) with:
 
     make lava-env
-    .venv-lava/bin/python -m export.lava_cases --seed 0 --cases 24 -o /tmp/strl_cases.npz
-    .venv-lava/bin/python -m export.lava_reference /tmp/strl_cases.npz tests/golden/lava_fixed_pt.npz
+    .venv-lava/bin/python -m export.lava.cases --seed 0 --cases 24 -o /tmp/strl_cases.npz
+    .venv-lava/bin/python -m export.lava.reference /tmp/strl_cases.npz tests/golden/lava_fixed_pt.npz
 
 The file holds 24 `random_cases` followed by the 5 `edge_cases`. Random case flavours cycle so
 every set of 4 consecutive cases holds one of each: plain random chains, current wrap (du near 0, sustained drive of one sign), voltage saturation (dv = 0, strong drive,
@@ -31,7 +31,7 @@ __all__ = ["LayerSpec", "Case", "random_cases", "edge_cases", "save_cases", "loa
 
 LAYER_FIELDS = ("weights", "weight_exp", "num_weight_bits", "sign_mode", "du", "dv", "vth", "bias_mant", "bias_exp")
 RESULT_FIELDS = ("u", "v", "s")
-TIMING_FIELDS = ("lava_run_s", "lava_steady_s")  # set by `lava_reference --timing`
+TIMING_FIELDS = ("lava_run_s", "lava_steady_s")  # set by `export.lava.reference --timing`
 _A_BOUND = 1 << 17  # keep |a| <= 2^17 (export.fixed_point.A_IN_LIMIT) by a static bound
 _FLAVOURS = ("plain", "wrap", "saturate", "spiky")
 
@@ -214,7 +214,7 @@ def load_cases(path: Path | str) -> list[Case]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m export.lava_cases", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m export.lava.cases", description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cases", type=int, default=24)
     parser.add_argument("--steps", type=int, default=200, help="minimum steps per case")
