@@ -46,14 +46,14 @@ def _nir(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _fixed_point(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
-    from export.fixed_model import export_fixed_point
+    from export.fixed_strl import export_fixed_point
 
     return export_fixed_point(ckpt, _need_output(args), force=args.force, verify=args.verify, split=args.split,
                               limit=args.limit, batch_size=args.batch_size, cache_dir=args.cache_dir)
 
 
 def _fixed_point_table(summary: dict[str, Any]) -> str:
-    from export.fixed_model import render_table
+    from export.fixed_strl import render_table
 
     return render_table(summary)
 

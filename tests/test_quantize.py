@@ -1,4 +1,4 @@
-"""export.quantize and export.fixed_model: Loihi integers for STRL's spiking layers; fixed point
+"""export.quantize and export.fixed_strl: Loihi integers for STRL's spiking layers; fixed point
 against float (identical where exactly representable, bounded for a trained checkpoint); the
 `strl-export --to fixed-point` command."""
 
@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from export.cli import main
-from export.fixed_model import AgreementReport, FixedPointSTRL, compare
+from export.fixed_strl import AgreementReport, FixedPointSTRL, compare
 from export.fixed_point import LayerParams, SignMode, run_chain
 from export.quantize import (
     GRADED_VTH,
@@ -185,7 +185,7 @@ def test_trained_checkpoint_agreement_is_bounded(trained_run: Path, dataset) -> 
     assert AgreementReport.from_dict(json.loads(json.dumps(report.to_dict()))) == report
 
 
-def test_fixed_model_is_causal(trained_run: Path, dataset) -> None:
+def test_fixed_strl_is_causal(trained_run: Path, dataset) -> None:
     """Changing inputs after position t leaves the fixed-point outputs at t unchanged."""
     ckpt = load_checkpoint(trained_run / "best.pt")
     model = ckpt.build_model()
