@@ -19,9 +19,10 @@ LIF (PyLifModelBitAcc; ds_offset = 1, dm_offset = 0):
 Input to the first Dense is binary spikes (num_message_bits = 0; Lava turns any non-zero into
 1, we refuse non-binary input instead) or graded spikes (num_message_bits > 0, integers).
 
-Range contract. A value Loihi cannot hold is refused with `ValueError` when a `LayerParams` is
-built (du, dv: 12-bit unsigned; vth: 17-bit unsigned; bias_mant: 13-bit signed; bias_exp:
-0..7; weight_exp: -8..7; weights: 8-bit in their sign mode and on the `num_weight_bits` grid;
+Range contract (every limit here is a named constant of `export.loihi`, with its source). A
+value Loihi cannot hold is refused with `ValueError` when a `LayerParams` is built (du, dv:
+12-bit unsigned; vth: 17-bit unsigned; bias_mant: 13-bit signed; bias_exp: 0..7; weight_exp:
+-8..7; weights: 8-bit in their sign mode and on the `num_weight_bits` grid;
 `LayerParams.from_lava` clips and truncates raw weights as Lava does). At run time the synaptic
 input of a step must satisfy |a| <= 2^17 (`A_IN_LIMIT`): then `a << 6` moves u by at most 2^23,
 the single wrap above keeps u inside 24 bits and lava-nc's int32 arithmetic is exact; beyond
@@ -45,6 +46,34 @@ from typing import Sequence
 
 import numpy as np
 
+from export.loihi import (
+    A_IN_LIMIT,
+    ACT_SHIFT,
+    BIAS_EXP_MAX,
+    BIAS_EXP_MIN,
+    BIAS_MANT_MAX,
+    BIAS_MANT_MIN,
+    DECAY_MAX,
+    DECAY_SHIFT,
+    DECAY_UNITY,
+    DM_OFFSET,
+    DS_OFFSET,
+    DU_NO_MEMORY,
+    GRADED_LIMIT,
+    NUM_WEIGHT_BITS_MIN,
+    UV_HALF,
+    UV_WRAP,
+    V_MAX,
+    VTH_MAX,
+    VTH_SHIFT,
+    WEIGHT_BITS,
+    WEIGHT_EXP_MAX,
+    WEIGHT_EXP_MIN,
+    WEIGHT_RANGE_EXCITATORY,
+    WEIGHT_RANGE_INHIBITORY,
+    WEIGHT_RANGE_MIXED,
+)
+
 __all__ = [
     "SignMode",
     "LayerParams",
@@ -57,34 +86,7 @@ __all__ = [
     "run_chain",
     "reference_step",
     "reference_run",
-    "DECAY_SHIFT",
-    "DECAY_UNITY",
-    "ACT_SHIFT",
-    "VTH_SHIFT",
-    "UV_BITS",
-    "A_IN_LIMIT",
-    "GRADED_LIMIT",
 ]
-
-# Bit widths of lava-nc 0.10.0 AbstractPyLifModelFixed.__init__ (lava/proc/lif/models.py).
-DECAY_SHIFT = 12  # decays are 12-bit fractions: factor (4096 - d) / 4096
-DECAY_UNITY = 1 << DECAY_SHIFT
-ACT_SHIFT = 6  # synaptic input is MSB-aligned by 6 bits before it is added to u
-VTH_SHIFT = 6  # so is the threshold mantissa
-UV_BITS = 24  # u and v are 24-bit state variables
-_UV_HALF = 1 << (UV_BITS - 1)  # 2^23
-_V_MAX = _UV_HALF - 1  # v saturates at +-(2^23 - 1)
-DS_OFFSET = 1  # Loihi 1-bit offset added to du (so du = 4095 gives decay factor 0)
-DM_OFFSET = 0  # ... and to dv (0 in lava-nc's model)
-A_IN_LIMIT = 1 << 17  # |a| per step beyond which lava-nc's arithmetic is no 24-bit wrap (see above)
-GRADED_LIMIT = 1 << 23  # graded spike payloads are 24-bit signed: |x| < 2^23
-
-# Ranges Loihi can hold (PyLifModelBitAcc docstring; Dense weight_exp is a 4-bit signed field).
-_DU_DV_MAX = (1 << 12) - 1
-_VTH_MAX = (1 << 17) - 1
-_BIAS_MANT_MIN, _BIAS_MANT_MAX = -(1 << 12), (1 << 12) - 1
-_BIAS_EXP_MIN, _BIAS_EXP_MAX = 0, 7
-_WEIGHT_EXP_MIN, _WEIGHT_EXP_MAX = -8, 7
 
 
 class SignMode(IntEnum):
@@ -101,7 +103,8 @@ class FixedPointOverflowError(ValueError):
 
 def _weight_range(sign_mode: SignMode) -> tuple[int, int]:
     """Closed range of 8-bit weights in a sign mode (lava clip_weights with num_bits=8)."""
-    return {SignMode.MIXED: (-256, 255), SignMode.EXCITATORY: (0, 255), SignMode.INHIBITORY: (-255, 0)}[sign_mode]
+    return {SignMode.MIXED: WEIGHT_RANGE_MIXED, SignMode.EXCITATORY: WEIGHT_RANGE_EXCITATORY,
+            SignMode.INHIBITORY: WEIGHT_RANGE_INHIBITORY}[sign_mode]
 
 
 def clip_weights(weights: np.ndarray, sign_mode: SignMode) -> np.ndarray:
@@ -114,7 +117,7 @@ def truncate_weights(weights: np.ndarray, sign_mode: SignMode, num_weight_bits: 
     """Drop low bits as lava's `truncate_weights`: floor shifts, on the magnitude if inhibitory."""
     sign_mode = SignMode(sign_mode)
     w = np.asarray(weights, dtype=np.int64)
-    k = 8 - num_weight_bits + int(sign_mode == SignMode.MIXED)
+    k = WEIGHT_BITS - num_weight_bits + int(sign_mode == SignMode.MIXED)
     if sign_mode == SignMode.INHIBITORY:
         return -(((-w) >> k) << k)
     return (w >> k) << k
@@ -159,9 +162,9 @@ class LayerParams:
     weights: np.ndarray
     vth: int
     weight_exp: int = 0
-    num_weight_bits: int = 8
+    num_weight_bits: int = WEIGHT_BITS
     sign_mode: SignMode = SignMode.MIXED
-    du: int = 4095
+    du: int = DU_NO_MEMORY
     dv: int = 0
     bias_mant: np.ndarray | int = 0
     bias_exp: np.ndarray | int = 0
@@ -174,11 +177,11 @@ class LayerParams:
             raise ValueError(f"weights must be a non-empty 2-D (n_out, n_in) array, got shape {w.shape}")
         set_(self, "weights", w)
         for name, lo, hi in (
-            ("vth", 0, _VTH_MAX),
-            ("du", 0, _DU_DV_MAX),
-            ("dv", 0, _DU_DV_MAX),
-            ("weight_exp", _WEIGHT_EXP_MIN, _WEIGHT_EXP_MAX),
-            ("num_weight_bits", 1, 8),
+            ("vth", 0, VTH_MAX),
+            ("du", 0, DECAY_MAX),
+            ("dv", 0, DECAY_MAX),
+            ("weight_exp", WEIGHT_EXP_MIN, WEIGHT_EXP_MAX),
+            ("num_weight_bits", NUM_WEIGHT_BITS_MIN, WEIGHT_BITS),
         ):
             value = getattr(self, name)
             if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
@@ -200,8 +203,8 @@ class LayerParams:
         n = w.shape[0]
         bm = _int_array("bias_mant", self.bias_mant, (n,))
         be = _int_array("bias_exp", self.bias_exp, (n,))
-        _check_range("bias_mant", bm, _BIAS_MANT_MIN, _BIAS_MANT_MAX)
-        _check_range("bias_exp", be, _BIAS_EXP_MIN, _BIAS_EXP_MAX)
+        _check_range("bias_mant", bm, BIAS_MANT_MIN, BIAS_MANT_MAX)
+        _check_range("bias_exp", be, BIAS_EXP_MIN, BIAS_EXP_MAX)
         set_(self, "bias_mant", bm)
         set_(self, "bias_exp", be)
         set_(self, "graded", bool(self.graded))
@@ -223,7 +226,7 @@ class LayerParams:
     def from_lava(cls, weights: np.ndarray, **kwargs: object) -> "LayerParams":
         """Build from raw Dense weights, clipping and truncating them as lava-nc's Dense does."""
         mode = SignMode(kwargs.get("sign_mode", SignMode.MIXED))
-        bits = int(kwargs.get("num_weight_bits", 8))  # type: ignore[call-overload]
+        bits = int(kwargs.get("num_weight_bits", WEIGHT_BITS))  # type: ignore[call-overload]
         w = truncate_weights(clip_weights(_int_array("weights", weights), mode), mode, bits)
         return cls(weights=w, **kwargs)  # type: ignore[arg-type]
 
@@ -287,9 +290,9 @@ def _wrap24(u: np.ndarray, out: np.ndarray) -> np.ndarray:
     On that domain it equals ((u + 2^23 - 1) mod 2^24) - (2^23 - 1), three ufuncs; the |a| <= 2^17
     contract keeps u there (|decayed u| <= 2^23 and |a << 6| <= 2^23).
     """
-    np.add(u, _UV_HALF - 1, out=out)
-    np.bitwise_and(out, (1 << UV_BITS) - 1, out=out)
-    return np.subtract(out, _UV_HALF - 1, out=out)
+    np.add(u, UV_HALF - 1, out=out)
+    np.bitwise_and(out, UV_WRAP - 1, out=out)
+    return np.subtract(out, UV_HALF - 1, out=out)
 
 
 def _dense_acc(layer: LayerParams, x: np.ndarray) -> np.ndarray:
@@ -357,12 +360,12 @@ if njit is not None:
                     p = u[b, j] * u_keep
                     m = p >> 63
                     uj = ((((p ^ m) - m) >> DECAY_SHIFT) ^ m) - m + (a << ACT_SHIFT)
-                    uj -= (uj > _UV_HALF) * (2 * _UV_HALF)  # one 24-bit wrap
-                    uj += (uj <= -_UV_HALF) * (2 * _UV_HALF)
+                    uj -= (uj > UV_HALF) * UV_WRAP  # one 24-bit wrap
+                    uj += (uj <= -UV_HALF) * UV_WRAP
                     p = v[b, j] * v_keep
                     m = p >> 63
                     vj = ((((p ^ m) - m) >> DECAY_SHIFT) ^ m) - m + uj + bias[j]
-                    vj = min(max(vj, -_V_MAX), _V_MAX)
+                    vj = min(max(vj, -V_MAX), V_MAX)
                     spiked = vj > vth
                     vj = 0 if spiked else vj
                     u[b, j] = uj
@@ -423,7 +426,7 @@ def _ufunc_step(u_prev: np.ndarray, v_prev: np.ndarray, a6_t: np.ndarray, drive_
         np.add(v, u, out=v)
         np.add(v, bias, out=v)
     if clip_low:
-        np.maximum(v, -_V_MAX, out=v)
+        np.maximum(v, -V_MAX, out=v)
     np.greater(v, vth, out=s)
     np.copyto(v, 0, where=s)
 
@@ -459,8 +462,8 @@ def lif_steps(layer: LayerParams, a: np.ndarray, record: bool = True) -> tuple[n
     bias = layer.effective_bias
     # The lower saturation can be skipped when it provably never binds: v_prev >= -(2^23 - 1),
     # so its decayed value is >= -floor((2^23 - 1) keep / 4096), and the drive is known up front.
-    lowest_decayed = -((_V_MAX * v_keep) >> DECAY_SHIFT)
-    clip_low = drive is None or (drive.size and int(drive.min()) + lowest_decayed < -_V_MAX)
+    lowest_decayed = -((V_MAX * v_keep) >> DECAY_SHIFT)
+    clip_low = drive is None or (drive.size and int(drive.min()) + lowest_decayed < -V_MAX)
     for t in range(steps):
         r = t if record else t % 2
         u = None if u_rows is None else u_rows[r]
@@ -604,7 +607,7 @@ def _run_skewed(layers: Sequence[LayerParams], inp: np.ndarray, *, delay: bool, 
         if u_keep == 0:
             _wrap24(a6c, out=uc)
             drive = uc + bias_c
-            clip_low = int(drive.min()) - ((_V_MAX * v_keep) >> DECAY_SHIFT) < -_V_MAX
+            clip_low = int(drive.min()) - ((V_MAX * v_keep) >> DECAY_SHIFT) < -V_MAX
         else:
             drive, clip_low = None, True
         for k in range(K):
@@ -638,13 +641,13 @@ def _ref_trunc_div(p: int) -> int:
 def _ref_lif_neuron(u: int, v: int, a: int, layer: LayerParams, j: int) -> tuple[int, int, bool]:
     u = _ref_trunc_div(u * (DECAY_UNITY - (layer.du + DS_OFFSET)))
     u += a << ACT_SHIFT
-    if u > _UV_HALF:
-        u -= 2 * _UV_HALF
-    elif u <= -_UV_HALF:
-        u += 2 * _UV_HALF
+    if u > UV_HALF:
+        u -= UV_WRAP
+    elif u <= -UV_HALF:
+        u += UV_WRAP
     bias = int(layer.bias_mant[j]) << int(layer.bias_exp[j])
     v = _ref_trunc_div(v * (DECAY_UNITY - (layer.dv + DM_OFFSET))) + u + bias
-    v = max(-_V_MAX, min(_V_MAX, v))
+    v = max(-V_MAX, min(V_MAX, v))
     spiked = v > (layer.vth << VTH_SHIFT)
     return u, (0 if spiked else v), spiked
 

@@ -23,7 +23,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from export.fixed_point import A_IN_LIMIT, FixedPointOverflowError, dense_current, lif_steps
+from export.fixed_point import FixedPointOverflowError, dense_current, lif_steps
+from export.loihi import A_IN_LIMIT
 from export.quantize import QuantizedSTRL, QuantLayer
 from strl.lif import LIF
 from strl.model import attention_mask

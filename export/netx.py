@@ -54,14 +54,20 @@ from typing import Any
 import numpy as np
 
 from export.fixed_point import LayerParams, SignMode, run_chain
+from export.loihi import (
+    BIAS_MANT_MAX,
+    BIAS_MANT_MIN,
+    DU_NO_MEMORY,
+    MIXED_WEIGHT_MAX_EVEN,
+    NETX_BIAS_EXP,
+    NETX_IDECAY_OFFSET,
+    VTH_MAX,
+    WEIGHT_RANGE_MIXED,
+)
 
-__all__ = ["NETX_BIAS_EXP", "NetxLayer", "NetxSegment", "netx_dense", "netx_segments", "write_netx", "read_netx",
+__all__ = ["NetxLayer", "NetxSegment", "netx_dense", "netx_segments", "write_netx", "read_netx",
            "run_fixed", "export_netx"]
 
-NETX_BIAS_EXP = 6  # lava-dl 0.6.0 netx/hdf5.py get_neuron_params: 'bias_exp': 6
-_W_MAX_MANT = 254  # largest even mixed-mode 8-bit mantissa
-_VTH_MAX = (1 << 17) - 1
-_BIAS_MANT_MIN, _BIAS_MANT_MAX = -(1 << 12), (1 << 12) - 1
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,12 +98,12 @@ def netx_dense(weight: np.ndarray, bias: np.ndarray | None, theta: float, alpha:
     from export.quantize import checked_dense, leak_to_dv
 
     w, m = checked_dense(weight, theta)
-    vth = _VTH_MAX if m == 0 else math.floor(_W_MAX_MANT * theta / m)
+    vth = VTH_MAX if m == 0 else math.floor(MIXED_WEIGHT_MAX_EVEN * theta / m)
     if vth < 1:
         raise ValueError(f"max|W| / theta = {m / theta:.3g} exceeds 254: not representable with netx's weight_exp 0")
-    vth = min(vth, _VTH_MAX)
+    vth = min(vth, VTH_MAX)
     unit = theta / vth
-    mant = np.clip(2 * np.rint(w / (2 * unit)), -256, _W_MAX_MANT).astype(np.int64)
+    mant = np.clip(2 * np.rint(w / (2 * unit)), WEIGHT_RANGE_MIXED[0], MIXED_WEIGHT_MAX_EVEN).astype(np.int64)
     report: dict[str, Any] = {"vth": vth, "weight_step": 2 * unit,
                               "weight_max_abs_error": float(np.abs(mant * unit - w).max())}
     n = w.shape[0]
@@ -105,10 +111,10 @@ def netx_dense(weight: np.ndarray, bias: np.ndarray | None, theta: float, alpha:
         bm = np.zeros(n, dtype=np.int64)
     else:
         target = np.rint(np.asarray(bias, dtype=np.float64) * vth / theta)
-        report["biases_clipped"] = int(((target < _BIAS_MANT_MIN) | (target > _BIAS_MANT_MAX)).sum())
-        bm = np.clip(target, _BIAS_MANT_MIN, _BIAS_MANT_MAX).astype(np.int64)
+        report["biases_clipped"] = int(((target < BIAS_MANT_MIN) | (target > BIAS_MANT_MAX)).sum())
+        bm = np.clip(target, BIAS_MANT_MIN, BIAS_MANT_MAX).astype(np.int64)
         report["bias_max_abs_error"] = float(np.abs(bm * unit - bias).max())
-    params = LayerParams(weights=mant, vth=vth, weight_exp=0, sign_mode=SignMode.MIXED, du=4095, dv=leak_to_dv(alpha),
+    params = LayerParams(weights=mant, vth=vth, weight_exp=0, sign_mode=SignMode.MIXED, du=DU_NO_MEMORY, dv=leak_to_dv(alpha),
                          bias_mant=bm, bias_exp=np.full(n, NETX_BIAS_EXP, dtype=np.int64))
     return params, report
 
@@ -116,7 +122,7 @@ def netx_dense(weight: np.ndarray, bias: np.ndarray | None, theta: float, alpha:
 def _graded_layer(name: str, lif: Any, n: int) -> NetxLayer:
     from export.quantize import GRADED_VTH, leak_to_dv
 
-    params = LayerParams(weights=np.eye(n, dtype=np.int64), vth=GRADED_VTH, sign_mode=SignMode.EXCITATORY, du=4095,
+    params = LayerParams(weights=np.eye(n, dtype=np.int64), vth=GRADED_VTH, sign_mode=SignMode.EXCITATORY, du=DU_NO_MEMORY,
                          dv=leak_to_dv(lif.alpha), bias_exp=np.full(n, NETX_BIAS_EXP, dtype=np.int64), graded=True)
     return NetxLayer(name, params, lif.theta, {"vth": GRADED_VTH, "current_scale": GRADED_VTH / lif.theta})
 
@@ -169,7 +175,7 @@ def write_netx(segment: NetxSegment, path: Path) -> None:
                 g.create_dataset("bias", data=p.bias_mant.astype(np.int16))  # 13-bit
             n = g.create_group("neuron")
             _string(n, "type", "CUBA")
-            for key, value in (("iDecay", p.du + 1), ("vDecay", p.dv), ("vThMant", p.vth), ("refDelay", 1)):
+            for key, value in (("iDecay", p.du + NETX_IDECAY_OFFSET), ("vDecay", p.dv), ("vThMant", p.vth), ("refDelay", 1)):
                 n.create_dataset(key, data=np.int64(value))
             n.create_dataset("gradedSpike", data=np.bool_(False))
         f.attrs["strl"] = json.dumps({"segment": segment.name, "input": segment.input_kind, "source": segment.source,

@@ -48,6 +48,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from export.loihi import ACT_SHIFT, DECAY_UNITY
 from export.output import atomic_output, check_targets
 from strl.lif import LIF
 from strl.model import STRL, attention_mask
@@ -416,7 +417,7 @@ def quantized_graph(model: STRL) -> ExportedGraph:
 
         ql = by_lif[name]
         p = ql.params
-        alpha = 1.0 - p.dv / 4096
+        alpha = 1.0 - p.dv / DECAY_UNITY
         tau = DT_S / (1.0 - alpha) if alpha < 1 else np.inf
         meta = {"alpha": alpha, "dt": DT_S, "reset": RESET_MODE, "kind": ql.kind, "vth_mant": p.vth, "du": p.du,
                 "dv": p.dv, "current_scale": ql.current_scale,
@@ -439,7 +440,7 @@ def quantized_graph(model: STRL) -> ExportedGraph:
             if linear.bias is None:
                 return nir.Linear(weight=w, metadata=meta)
             meta.update(bias_mant=p.bias_mant.astype(np.int32), bias_exp=p.bias_exp.astype(np.int32))
-            return nir.Affine(weight=w, bias=(p.effective_bias / 64.0).astype(np.float32), metadata=meta)
+            return nir.Affine(weight=w, bias=(p.effective_bias / float(1 << ACT_SHIFT)).astype(np.float32), metadata=meta)
         scale = ql.current_scale
         meta = {"kind": "graded", "current_scale": scale,
                 "host_rounding": "the host computes W x + b and sends a = clip(round(.), +-2^17) as a graded spike"}

@@ -35,7 +35,23 @@ import numpy as np
 import torch
 from torch import nn
 
-from export.fixed_point import A_IN_LIMIT, DECAY_UNITY, LayerParams, SignMode
+from export.fixed_point import LayerParams, SignMode
+from export.loihi import (
+    A_IN_LIMIT,
+    ACT_SHIFT,
+    BIAS_EXP_MAX,
+    BIAS_EXP_MIN,
+    BIAS_MANT_MAX,
+    BIAS_MANT_MIN,
+    DECAY_MAX,
+    DECAY_UNITY,
+    DU_NO_MEMORY,
+    MIXED_WEIGHT_MAX_EVEN,
+    VTH_MAX,
+    WEIGHT_EXP_MAX,
+    WEIGHT_EXP_MIN,
+    WEIGHT_RANGE_MIXED,
+)
 from strl.config import ModelConfig, to_dict
 from strl.lif import LIF
 
@@ -57,9 +73,6 @@ __all__ = [
 FORMAT_VERSION = 1
 GRADED_VTH = 4096  # threshold mantissa of host-fed LIFs: current step theta/4096, range +-32 theta
 TARGET_VTH = 4096  # dense layers pick the weight_exp whose vth lands nearest this (v range +-32 theta)
-_W_MAX_MANT = 254  # largest even mixed-mode 8-bit mantissa
-_VTH_MAX = (1 << 17) - 1
-_BIAS_MANT_MAX = (1 << 12) - 1
 
 
 @dataclass(frozen=True)
@@ -105,7 +118,7 @@ def leak_to_dv(alpha: float) -> int:
     """dv = round(4096 (1 - alpha)), clipped to the 12-bit field (alpha = 0 cannot be exact)."""
     if not 0.0 <= alpha < 1.0:
         raise ValueError(f"alpha must lie in [0, 1), got {alpha}")
-    return min(round(DECAY_UNITY * (1.0 - alpha)), DECAY_UNITY - 1)
+    return min(round(DECAY_UNITY * (1.0 - alpha)), DECAY_MAX)
 
 
 def checked_dense(weight: np.ndarray, theta: float) -> tuple[np.ndarray, float]:
@@ -124,9 +137,9 @@ def quantize_dense(weight: np.ndarray, theta: float) -> tuple[np.ndarray, int, i
     if m == 0.0:
         return np.zeros(w.shape, dtype=np.int64), 0, TARGET_VTH
     best: tuple[float, int, int] | None = None
-    for exp in range(-8, 8):
-        vth = math.floor(_W_MAX_MANT * 2.0**exp * theta / m)
-        if 1 <= vth <= _VTH_MAX:
+    for exp in range(WEIGHT_EXP_MIN, WEIGHT_EXP_MAX + 1):
+        vth = math.floor(MIXED_WEIGHT_MAX_EVEN * 2.0**exp * theta / m)
+        if 1 <= vth <= VTH_MAX:
             dist = abs(math.log2(vth) - math.log2(TARGET_VTH))
             if best is None or dist < best[0]:
                 best = (dist, exp, vth)
@@ -135,18 +148,18 @@ def quantize_dense(weight: np.ndarray, theta: float) -> tuple[np.ndarray, int, i
     _, exp, vth = best
     unit = 2.0**exp * theta / vth  # float value of one mantissa unit
     mant = 2 * np.rint(w / (2 * unit))  # nearest even: the mixed-mode 8-bit grid
-    return np.clip(mant, -256, _W_MAX_MANT).astype(np.int64), exp, vth
+    return np.clip(mant, WEIGHT_RANGE_MIXED[0], MIXED_WEIGHT_MAX_EVEN).astype(np.int64), exp, vth
 
 
 def quantize_bias(bias: np.ndarray, v_scale: float) -> tuple[np.ndarray, np.ndarray, int]:
     """(bias_mant, bias_exp, n_clipped) with bias_mant << bias_exp ~ bias * v_scale, per neuron."""
     target = np.asarray(bias, dtype=np.float64) * v_scale
-    exp = np.zeros(target.shape, dtype=np.int64)
-    for e in range(8):  # smallest exponent whose 13-bit mantissa holds the value
-        exp = np.where(np.abs(np.rint(target / 2.0**exp)) > _BIAS_MANT_MAX, e, exp)
+    exp = np.full(target.shape, BIAS_EXP_MIN, dtype=np.int64)
+    for e in range(BIAS_EXP_MIN, BIAS_EXP_MAX + 1):  # smallest exponent whose 13-bit mantissa holds the value
+        exp = np.where(np.abs(np.rint(target / 2.0**exp)) > BIAS_MANT_MAX, e, exp)
     mant = np.rint(target / 2.0**exp)
-    clipped = int((np.abs(mant) > _BIAS_MANT_MAX).sum())
-    return np.clip(mant, -_BIAS_MANT_MAX - 1, _BIAS_MANT_MAX).astype(np.int64), exp, clipped
+    clipped = int((np.abs(mant) > BIAS_MANT_MAX).sum())
+    return np.clip(mant, BIAS_MANT_MIN, BIAS_MANT_MAX).astype(np.int64), exp, clipped
 
 
 @dataclass(frozen=True, eq=False)
@@ -179,12 +192,12 @@ def _dense_layer(spec: SpikingLayer, linear: nn.Linear, lif: LIF) -> QuantLayer:
     mant, exp, vth = quantize_dense(w, lif.theta)
     unit = 2.0**exp * lif.theta / vth
     err = mant * unit - w
-    v_scale = 64 * vth / lif.theta
+    v_scale = (1 << ACT_SHIFT) * vth / lif.theta  # v units per float unit of current
     report: dict[str, Any] = {
         "weight_step": 2 * unit,
         "weight_max_abs_error": float(np.abs(err).max()),
         "weight_rel_rms_error": float(np.sqrt((err**2).mean() / max((w**2).mean(), 1e-300))),
-        "weights_clipped": int((np.abs(np.rint(w / (2 * unit)) * 2) > 256).sum()),
+        "weights_clipped": int((np.abs(np.rint(w / (2 * unit)) * 2) > -WEIGHT_RANGE_MIXED[0]).sum()),
     }
     if linear.bias is not None:
         b = linear.bias.detach().double().numpy()
@@ -194,7 +207,7 @@ def _dense_layer(spec: SpikingLayer, linear: nn.Linear, lif: LIF) -> QuantLayer:
     else:
         bm, be = np.zeros(mant.shape[0], dtype=np.int64), np.zeros(mant.shape[0], dtype=np.int64)
     dv = leak_to_dv(lif.alpha)
-    params = LayerParams(weights=mant, vth=vth, weight_exp=exp, sign_mode=SignMode.MIXED, du=4095, dv=dv,
+    params = LayerParams(weights=mant, vth=vth, weight_exp=exp, sign_mode=SignMode.MIXED, du=DU_NO_MEMORY, dv=dv,
                          bias_mant=bm, bias_exp=be, graded=False)
     return QuantLayer(spec.lif, spec.linear, "dense", params, lif.theta, report)
 
@@ -202,8 +215,8 @@ def _dense_layer(spec: SpikingLayer, linear: nn.Linear, lif: LIF) -> QuantLayer:
 def _graded_layer(spec: SpikingLayer, lif: LIF, n: int) -> QuantLayer:
     if lif.theta <= 0:
         raise ValueError(f"{spec.lif}: theta must be > 0 to map onto a Loihi threshold, got {lif.theta}")
-    params = LayerParams(weights=np.eye(n, dtype=np.int64), vth=GRADED_VTH, sign_mode=SignMode.EXCITATORY, du=4095,
-                         dv=leak_to_dv(lif.alpha), graded=True)
+    params = LayerParams(weights=np.eye(n, dtype=np.int64), vth=GRADED_VTH, sign_mode=SignMode.EXCITATORY,
+                         du=DU_NO_MEMORY, dv=leak_to_dv(lif.alpha), graded=True)
     report = {"current_step": lif.theta / GRADED_VTH, "current_range": A_IN_LIMIT * lif.theta / GRADED_VTH}
     return QuantLayer(spec.lif, spec.linear, "graded", params, lif.theta, report)
 

@@ -18,6 +18,7 @@ pytest.importorskip("h5py")
 from export import netx  # noqa: E402
 from export.cli import main  # noqa: E402
 from export.fixed_point import LayerParams  # noqa: E402
+from export.loihi import NETX_BIAS_EXP  # noqa: E402
 from strl.checkpoint import load_checkpoint  # noqa: E402
 from strl.data import to_batch  # noqa: E402
 from strl.model import attention_mask  # noqa: E402
@@ -57,7 +58,7 @@ def test_file_layout_and_integers(ckpt, tmp_path: Path) -> None:
             np.testing.assert_array_equal(spec["weight"], p.weights)
             assert spec["neuron"] == {"type": "CUBA", "iDecay": 4096, "vDecay": p.dv, "vThMant": p.vth, "refDelay": 1,
                                       "gradedSpike": False}
-            assert (p.bias_exp == netx.NETX_BIAS_EXP).all() and p.weight_exp == 0
+            assert (p.bias_exp == NETX_BIAS_EXP).all() and p.weight_exp == 0
             if "bias" in spec:
                 np.testing.assert_array_equal(spec["bias"], p.bias_mant)
             LayerParams(weights=spec["weight"], vth=int(spec["neuron"]["vThMant"]), dv=int(spec["neuron"]["vDecay"]),

@@ -14,7 +14,6 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from export.fixed_point import (
-    A_IN_LIMIT,
     FixedPointOverflowError,
     LayerParams,
     SignMode,
@@ -23,6 +22,7 @@ from export.fixed_point import (
     truncate_weights,
 )
 from export.lava.cases import Case, edge_cases, load_cases, random_cases, save_cases
+from export.loihi import A_IN_LIMIT
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden" / "lava_fixed_pt.npz"

@@ -2,9 +2,10 @@
 `.venv-lava`: lava-nc 0.10.0, numpy<2, lava-dl 0.6.0 installed --no-deps, no torch).
 
 Nothing here imports torch, directly or through a project module (tests/test_layering.py checks
-it): these modules import only numpy, h5py, lava and each other. The main environment imports
-`export.lava.cases` too (to build and read cases).
-    cases       random and edge-case Dense + LIF chains and their npz form (numpy only)
+it): these modules import only numpy, h5py, lava, each other and the torch-free
+`export.fixed_point` and `export.loihi`. The main environment imports `export.lava.cases` too
+(to build and read cases).
+    cases       random and edge-case Dense + LIF chains and their npz form
     reference   runs cases in lava-nc's bit-accurate models and records u, v, spikes per step
     netx_run    runs a lava-dl netx file (`strl-export --to netx`) the same way
 Each of `reference` and `netx_run` is a command (`python -m export.lava.<module> ...`) and runs

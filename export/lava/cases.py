@@ -1,7 +1,8 @@
 """Random Dense + LIF chain cases for the bit-exactness contract with lava-nc, and their npz form.
 
-numpy only: both the main environment and the Python 3.10 Lava environment import this file
-(`export.lava.reference` reads the cases with `load_cases`). One npz holds any number of cases
+numpy (and the torch-free `export.fixed_point`, `export.loihi`) only: both the main environment
+and the Python 3.10 Lava environment import this file (`export.lava.reference` reads the cases
+with `load_cases`). One npz holds any number of cases
 under keys `c<k>/x` (T, n_in), `c<k>/l<i>/<field>` for each layer field, and, once Lava has run
 them, `c<k>/l<i>/{u,v,s}` (T, n_i). Raw weights are stored as given to Lava's Dense: they may lie
 outside the 8-bit range or off the truncation grid, and both sides clip and truncate them.
@@ -27,12 +28,26 @@ from pathlib import Path
 
 import numpy as np
 
+from export.fixed_point import clip_weights, truncate_weights
+from export.loihi import (
+    A_IN_LIMIT,
+    BIAS_EXP_MAX,
+    BIAS_EXP_MIN,
+    BIAS_MANT_MAX,
+    BIAS_MANT_MIN,
+    DECAY_MAX,
+    DU_NO_MEMORY,
+    GRADED_LIMIT,
+    VTH_MAX,
+    WEIGHT_EXP_MAX,
+    WEIGHT_EXP_MIN,
+)
+
 __all__ = ["LayerSpec", "Case", "random_cases", "edge_cases", "save_cases", "load_cases", "main"]
 
 LAYER_FIELDS = ("weights", "weight_exp", "num_weight_bits", "sign_mode", "du", "dv", "vth", "bias_mant", "bias_exp")
 RESULT_FIELDS = ("u", "v", "s")
 TIMING_FIELDS = ("lava_run_s", "lava_steady_s")  # set by `export.lava.reference --timing`
-_A_BOUND = 1 << 17  # keep |a| <= 2^17 (export.fixed_point.A_IN_LIMIT) by a static bound
 _FLAVOURS = ("plain", "wrap", "saturate", "spiky")
 
 
@@ -66,41 +81,40 @@ class Case:
 
 def _held_magnitude(w: np.ndarray, sign_mode: int, num_weight_bits: int) -> np.ndarray:
     """|w| after Lava's clipping and truncation (floor shifts can grow a negative weight)."""
-    lo, hi = {1: (-256, 255), 2: (0, 255), 3: (-255, 0)}[sign_mode]
-    w = np.clip(w, lo, hi)
-    k = 8 - num_weight_bits + int(sign_mode == 1)
-    w = -(((-w) >> k) << k) if sign_mode == 3 else (w >> k) << k
-    return np.abs(w)
+    return np.abs(truncate_weights(clip_weights(w, sign_mode), sign_mode, num_weight_bits))
 
 
 def _fit_weights(w: np.ndarray, sign_mode: int, num_weight_bits: int, weight_exp: int, x_max: int) -> np.ndarray:
     """Shrink w until max_row sum |w| * x_max * 2^weight_exp <= 2^17 (no step can overflow)."""
-    while _held_magnitude(w, sign_mode, num_weight_bits).sum(axis=1).max() * x_max * 2.0**weight_exp > _A_BOUND:
+    while _held_magnitude(w, sign_mode, num_weight_bits).sum(axis=1).max() * x_max * 2.0**weight_exp > A_IN_LIMIT:
         w = (w / 2).astype(np.int64)
     return w
 
 
 def _layer(rng: np.random.Generator, n_in: int, n_out: int, sign_mode: int, weight_exp: int, flavour: str) -> LayerSpec:
-    """Raw parameters for one layer fed by 0/1 spikes (`_fit_weights` keeps |a| <= 2^17)."""
+    """Raw parameters for one layer fed by 0/1 spikes (`_fit_weights` keeps |a| <= A_IN_LIMIT)."""
     if flavour == "wrap":
         # one sign of drive, slow current decay: u integrates past 2^23 and wraps
         base = rng.integers(100, 300, (n_out, n_in)) * (-1 if sign_mode == 3 else 1)
         if sign_mode == 1:
             base *= rng.choice([-1, 1], size=(n_out, 1))
-        du, dv, vth = int(rng.integers(0, 3)), int(rng.integers(0, 4096)), int(rng.integers(1 << 16, 1 << 17))
+        du, dv, vth = int(rng.integers(0, 3)), int(rng.integers(0, DECAY_MAX + 1)), int(rng.integers(1 << 16, VTH_MAX + 1))
     elif flavour == "saturate":
         base = rng.integers(-300, 300, (n_out, n_in))
         if sign_mode == 1:
             base = base - 150  # mostly negative drive: v runs into -(2^23 - 1)
-        du, dv, vth = int(rng.choice([4095, int(rng.integers(0, 4096))])), 0, (1 << 17) - 1
+        du, dv, vth = int(rng.choice([DU_NO_MEMORY, int(rng.integers(0, DECAY_MAX + 1))])), 0, VTH_MAX
     else:
         base = rng.integers(-300, 300, (n_out, n_in))
-        du, dv = int(rng.integers(0, 4096)), int(rng.integers(0, 4096))
+        du, dv = int(rng.integers(0, DECAY_MAX + 1)), int(rng.integers(0, DECAY_MAX + 1))
         vth = int(rng.integers(0, 64)) if flavour == "spiky" else int(rng.integers(0, 1 << 12))
     num_weight_bits = int(rng.choice([8, 8, 7, 5, 3, 1]))
     w = _fit_weights(base.astype(np.int64), sign_mode, num_weight_bits, weight_exp, 1)
-    bias_mant = rng.integers(-4096, 4096, n_out) if flavour in ("spiky", "plain") else rng.integers(-64, 64, n_out)
-    bias_exp = np.zeros(n_out, dtype=np.int64) if flavour == "wrap" else rng.integers(0, 8, n_out)
+    if flavour in ("spiky", "plain"):
+        bias_mant = rng.integers(BIAS_MANT_MIN, BIAS_MANT_MAX + 1, n_out)  # the whole 13-bit range
+    else:
+        bias_mant = rng.integers(-64, 64, n_out)
+    bias_exp = np.zeros(n_out, dtype=np.int64) if flavour == "wrap" else rng.integers(BIAS_EXP_MIN, BIAS_EXP_MAX + 1, n_out)
     return LayerSpec(w, weight_exp, num_weight_bits, sign_mode, du, dv, vth, bias_mant, bias_exp)
 
 
@@ -111,8 +125,8 @@ def _input(rng: np.random.Generator, steps: int, layer: LayerSpec, graded: bool,
         rate = 0.8 if flavour in ("wrap", "saturate") else rng.uniform(0.1, 0.6)
         return (rng.random((steps, n_in)) < rate).astype(np.int64), layer
     rows = _held_magnitude(layer.weights, layer.sign_mode, layer.num_weight_bits).sum(axis=1).max()
-    budget = _A_BOUND / (max(int(rows), 1) * 2.0**layer.weight_exp)
-    x_max = int(np.clip(budget * rng.uniform(0.3, 1.0), 1, (1 << 22)))
+    budget = A_IN_LIMIT / (max(int(rows), 1) * 2.0**layer.weight_exp)
+    x_max = int(np.clip(budget * rng.uniform(0.3, 1.0), 1, GRADED_LIMIT // 2))
     x = rng.integers(-x_max, x_max + 1, (steps, n_in))
     if flavour == "wrap":
         x = np.abs(x)  # sustained drive of one sign
@@ -147,25 +161,26 @@ def edge_cases() -> list[Case]:
     """Hand-made cases at the edges of the ranges: synaptic input exactly +-2^17 (u = -2^23 wraps to
     +2^23, u = +2^23 is kept), positive saturation into a spike at vth = 2^17 - 1, vth = 0, extreme
     biases, weight_exp -8 and 7, and out-of-range raw weights in every sign mode."""
-    def spec(w, du=4095, dv=0, vth=(1 << 17) - 1, weight_exp=0, sign_mode=1, bits=8, bias_mant=0, bias_exp=0):
+    def spec(w, du=DU_NO_MEMORY, dv=0, vth=VTH_MAX, weight_exp=0, sign_mode=1, bits=8, bias_mant=0, bias_exp=0):
         w = np.asarray(w, dtype=np.int64)
         n = w.shape[0]
         return LayerSpec(w, weight_exp, bits, sign_mode, du, dv, vth, np.broadcast_to(bias_mant, n).astype(np.int64),
                          np.broadcast_to(bias_exp, n).astype(np.int64))
 
     steps = 200
-    limit = np.full((steps, 1), 1 << 16)  # with weight +-2 this is a = +-2^17 every step
+    limit = np.full((steps, 1), A_IN_LIMIT // 2)  # with weight +-2 this is a = +-2^17 every step
     out = []
-    for du in (4095, 0, 7):
+    for du in (DU_NO_MEMORY, 0, 7):
         out.append(Case(x=limit, graded=True, flavour="edge",
                         layers=[spec([[2], [-2]], du=du), spec([[2, 2]], dv=2048, vth=10)]))
     out.append(Case(x=np.full((steps, 2), 1 << 15), graded=True, flavour="edge",  # v saturates at +(2^23 - 1), spikes
                     layers=[spec([[2, 2], [2, 0]], weight_exp=0, dv=0), spec([[255, -255]], sign_mode=1, vth=0)]))
     rng = np.random.default_rng(7)
     out.append(Case(x=(rng.random((steps, 3)) < 0.5).astype(np.int64), graded=False, flavour="edge",
-                    layers=[spec([[300, -300, 1], [-7, 3, 255], [0, 0, 0]], vth=0, dv=4095, bias_mant=[-4096, 4095, 1],
-                                 bias_exp=[7, 7, 0], weight_exp=7, bits=3),
-                            spec([[300, -1, 9]], sign_mode=2, weight_exp=-8, vth=0, bits=5, bias_mant=3, bias_exp=2),
+                    layers=[spec([[300, -300, 1], [-7, 3, 255], [0, 0, 0]], vth=0, dv=DECAY_MAX,
+                                 bias_mant=[BIAS_MANT_MIN, BIAS_MANT_MAX, 1], bias_exp=[BIAS_EXP_MAX, BIAS_EXP_MAX, 0],
+                                 weight_exp=WEIGHT_EXP_MAX, bits=3),
+                            spec([[300, -1, 9]], sign_mode=2, weight_exp=WEIGHT_EXP_MIN, vth=0, bits=5, bias_mant=3, bias_exp=2),
                             spec([[-300]], sign_mode=3, weight_exp=-3, du=100, dv=9, vth=1, bias_mant=64)]))
     return out
 

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from export.loihi import GRADED_MESSAGE_BITS
+
 __all__ = ["run_lava", "main"]
 
 
@@ -77,7 +79,7 @@ def run_lava(net_path: Path, x: np.ndarray) -> list[dict[str, np.ndarray]]:
     steps = x.shape[0]
     with h5py.File(net_path, "r") as f:
         graded = json.loads(f.attrs["strl"])["input"] == "graded" if "strl" in f.attrs else False
-    net = hdf5.Network(net_config=str(net_path), input_message_bits=24 if graded else 0)
+    net = hdf5.Network(net_config=str(net_path), input_message_bits=GRADED_MESSAGE_BITS if graded else 0)
     with tempfile.TemporaryDirectory(prefix="strl_netx_") as tmp:
         paths = []
         for i, block in enumerate(net.layers):

@@ -1,7 +1,7 @@
 """Run Dense + LIF chains in lava-nc's bit-accurate models and record u, v and spikes per step.
 
 The reference side of the contract in `export.fixed_point`. Runs in the Python 3.10 Lava
-environment (`make lava-env`) and imports only numpy, lava and `export.lava.cases` (numpy only):
+environment (`make lava-env`) and imports only numpy, lava, `export.lava.cases` and `export.loihi`:
 
     .venv-lava/bin/python -m export.lava.reference IN.npz OUT.npz [--monitor] [--timing]
 
@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from export.lava.cases import Case, load_cases, save_cases
+from export.loihi import GRADED_MESSAGE_BITS
 
 __all__ = ["run_case", "recording_lif_model", "main"]
 
@@ -78,7 +79,7 @@ def _build(case: Case, record_dir: Path | None):
             weight_exp=spec.weight_exp,
             num_weight_bits=spec.num_weight_bits,
             sign_mode=SignMode(spec.sign_mode),
-            num_message_bits=24 if (i == 0 and case.graded) else 0,
+            num_message_bits=GRADED_MESSAGE_BITS if (i == 0 and case.graded) else 0,
         )
         n = spec.weights.shape[0]
         extra = {} if record_dir is None else {"record_path": str(record_dir / f"l{i}.npz"), "record_steps": steps}
