@@ -1,8 +1,13 @@
 """Cost of counting: energy.hooks.count_ops against plain inference, and against NeuroBench 2.3.0's
 hooks doing its (smaller) share of the same work, on the same model and batches.
 
-    .venv/bin/python benchmarks/bench_energy.py [--preset tiny] [--kind strl] [--batches 4] [--batch 64] [--repeats 5] [--threads N]
+    .venv/bin/python benchmarks/bench_energy.py [--preset tiny] [--kind strl dt] [--batches 4] [--batch 64] [--repeats 5]
+        [--threads N] [--json PATH | --no-json]
     (or `make bench`)
+
+The results (machine facts, every repeat's seconds, the best, the ratios) go to
+benchmarks/results/energy.json unless --json names another file or --no-json is given; the
+README's counting-overhead figures are that file's (measured with --batches 2 --repeats 7 --threads 1).
 
 The model is the preset's STRL (or DT) with random weights scaled so that the LIF layers fire;
 the batches are `--batches` x `--batch` sequences of length max_len with random valid lengths
@@ -20,7 +25,6 @@ One run, one machine (2 shared cores here): each ratio is what this run measured
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from dataclasses import replace
@@ -30,7 +34,9 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))  # _results
 
+from _results import default_path, machine, write_json  # noqa: E402
 from energy.hooks import count_ops  # noqa: E402
 from strl.checkpoint import build_model  # noqa: E402
 from strl.config import get_preset  # noqa: E402
@@ -83,19 +89,8 @@ def neurobench_hooks(model, batches):
         nb.cleanup_hooks()
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", default="tiny")
-    p.add_argument("--kind", choices=["strl", "dt"], default="strl")
-    p.add_argument("--batches", type=int, default=4)
-    p.add_argument("--batch", type=int, default=64)
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
-    p.add_argument("--json", type=Path, default=None, help="also write the rows here")
-    args = p.parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    cfg = replace(get_preset(args.preset).model, kind=args.kind)
+def bench_kind(args: argparse.Namespace, kind: str) -> dict:
+    cfg = replace(get_preset(args.preset).model, kind=kind)
     torch.manual_seed(0)
     model = build_model(cfg).eval()
     with torch.no_grad():
@@ -103,26 +98,49 @@ def main(argv: list[str] | None = None) -> int:
             prm.mul_(2.0)
     batches = make_batches(cfg, args.batches, args.batch)
     runs = {"plain": plain, "strl-energy": ours, "neurobench": neurobench_hooks}
-    best = dict.fromkeys(runs, float("inf"))
+    times: dict[str, list[float]] = {name: [] for name in runs}
     with torch.no_grad():
         plain(model, batches[:1])  # warm-up
         for _ in range(args.repeats):
             for name, fn in runs.items():
                 t0 = time.perf_counter()
                 fn(model, batches)
-                best[name] = min(best[name], time.perf_counter() - t0)
+                times[name].append(time.perf_counter() - t0)
+    best = {name: min(ts) for name, ts in times.items()}
     tokens = int(sum(bt["mask"].sum() for bt in batches))
-    rows = [{"method": n, "seconds": round(s, 4), "ratio_vs_plain": round(s / best["plain"], 3)} for n, s in best.items()]
-    result = {"preset": args.preset, "kind": args.kind, "batches": args.batches, "batch": args.batch, "tokens": tokens,
-              "threads": torch.get_num_threads(), "rows": rows,
+    rows = [{"method": n, "seconds": round(s, 4), "seconds_all": [round(t, 4) for t in times[n]],
+             "ratio_vs_plain": round(s / best["plain"], 3)} for n, s in best.items()]
+    result = {"preset": args.preset, "kind": kind, "batches": args.batches, "batch": args.batch, "tokens": tokens,
+              "repeats": args.repeats, "threads": torch.get_num_threads(), "rows": rows,
               "strl_energy_over_neurobench": round(best["strl-energy"] / best["neurobench"], 3)}
-    print(f"{args.preset} {args.kind}: {args.batches} batches x {args.batch} sequences ({tokens} valid tokens), "
+    print(f"{args.preset} {kind}: {args.batches} batches x {args.batch} sequences ({tokens} valid tokens), "
           f"best of {args.repeats}, torch threads {torch.get_num_threads()}")
     for r in rows:
         print(f"  {r['method']:12s} {r['seconds']:8.3f} s   {r['ratio_vs_plain']:.2f}x plain")
     print(f"  strl-energy / neurobench = {result['strl_energy_over_neurobench']:.2f}")
-    if args.json:
-        args.json.write_text(json.dumps(result, indent=2))
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--preset", default="tiny")
+    p.add_argument("--kind", nargs="+", choices=["strl", "dt"], default=["strl", "dt"], help="one run per model kind")
+    p.add_argument("--batches", type=int, default=4)
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--json", type=Path, default=default_path("energy"), help="write the results here (default: %(default)s)")
+    p.add_argument("--no-json", action="store_true", help="print only")
+    args = p.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    runs = [bench_kind(args, kind) for kind in args.kind]
+    if not args.no_json:
+        out = {"schema_version": 2, "benchmark": "bench_energy", "machine": machine(packages=("torch", "numpy", "neurobench")),
+               "settings": {"preset": args.preset, "batches": args.batches, "batch": args.batch, "repeats": args.repeats,
+                            "threads": torch.get_num_threads(), "timing": "best of repeats, interleaved, torch.no_grad()"},
+               "runs": runs}
+        print(f"wrote {write_json(args.json, out)}", file=sys.stderr)
     return 0
 
 

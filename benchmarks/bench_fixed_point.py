@@ -1,6 +1,7 @@
 """Speed of export.fixed_point against lava-nc 0.10.0 fixed_pt on the same network and input.
 
     .venv/bin/python benchmarks/bench_fixed_point.py [--steps 1000] [--width 200] [--layers 3] [--batch 16]
+        [--ufunc] [--json PATH | --no-json]
     (or `make bench`; needs `make lava-env`)
 
 Rows 1-2, one input sequence: two Dense + LIF chains of `--layers` layers, `--width` neurons
@@ -21,16 +22,11 @@ results are asserted equal bit for bit before any ratio is printed. Two comparis
                 once with it filled, as every run after the first on a machine is.
 One run, one machine: each ratio is what this run measured, not a distribution.
 
-Recorded (2026-12-13) on the 2-core machine with no other job running, numba installed (the
-`fast` extra, which make installs), defaults (1000 steps, 3 x 200 neurons), bit-exact:
-    network  seqs   spikes | steady: lava-nc   ours     ratio | cold: lava-nc  ours (cached / compiling)
-    strl        1   179560 |         1.232 s  4.38 ms    281x |       1.528 s  0.297 s  5.1x / 1.05 s 1.5x
-    general     1   354453 |         1.281 s  5.17 ms    248x |       1.439 s  0.218 s  6.6x / 0.99 s 1.5x
-    strl x16   16  2885651 |        20.67 s   70.0 ms    295x |       23.86 s  0.349 s   68x / 1.19 s  20x
-Other runs on the same quiet machine gave 310x and 365x for the single "strl" sequence. From
-cold, our first call is mostly numba loading (0.2-0.3 s) or compiling (about 1 s) the kernel;
-Lava's start-up is 0.3 s of its 1.5 s, the rest is its steps. The ufunc loop (`--ufunc`, what
-runs without numba) gave 36x, 20x and 57x steady state in the same session.
+The results (machine facts, every repeat's seconds, Lava's timings, the ratios) go to
+benchmarks/results/fixed_point.json (with --ufunc: fixed_point_ufunc.json) unless --json names
+another file or --no-json is given; the README's fixed-point speed table is those files'. The
+figures recorded here before those files existed (2026-12-13, quiet machine: 281x/248x/295x
+steady state, 5.1x/6.6x/68x from cold) are in git history; the JSON files are the record now.
 """
 
 from __future__ import annotations
@@ -49,9 +45,10 @@ import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))  # _results
 
-import export.fixed_point as fp  # noqa: E402
-from export.fixed_point import LayerParams, SignMode, run_chain  # noqa: E402
+from _results import default_path, machine, write_json  # noqa: E402
+from export.fixed_point import LayerParams, SignMode, resolve_backend, run_chain  # noqa: E402
 from export.lava.cases import TIMING_FIELDS, Case, LayerSpec, load_cases, save_cases  # noqa: E402
 
 LAVA_PY = ROOT / ".venv-lava" / "bin" / "python"
@@ -76,16 +73,16 @@ def layer_params(case: Case) -> list[LayerParams]:
                                   bias_exp=s.bias_exp) for s in case.layers]
 
 
-def ours(case: Case, repeats: int, x: np.ndarray):
-    """Best of `repeats` warm calls: (trace, wall seconds)."""
+def ours(case: Case, repeats: int, x: np.ndarray, backend: str):
+    """Best of `repeats` warm calls: (trace, best wall seconds, every call's seconds)."""
     layers = layer_params(case)
-    run_chain(layers, x, delay=True, record=True)  # warm-up: numba compiles (or loads) on the first call
-    best, trace = float("inf"), None
+    run_chain(layers, x, delay=True, record=True, backend=backend)  # warm-up: numba compiles (or loads) on the first call
+    times, trace = [], None
     for _ in range(repeats):
         start = time.perf_counter()
-        trace = run_chain(layers, x, delay=True, record=True)
-        best = min(best, time.perf_counter() - start)
-    return trace, best
+        trace = run_chain(layers, x, delay=True, record=True, backend=backend)
+        times.append(time.perf_counter() - start)
+    return trace, min(times), times
 
 
 COLD = """
@@ -95,24 +92,22 @@ sys.path.insert(0, {bench!r})
 from bench_fixed_point import layer_params
 from export.fixed_point import run_chain
 from export.lava.cases import load_cases
-import export.fixed_point as fp
-fp.USE_COMPILED = fp.USE_COMPILED and {compiled}
 cases = load_cases({path!r})[{lo}:{hi}]
 x = np.stack([c.x for c in cases], axis=1)
 layers = layer_params(cases[0])
 start = time.perf_counter()
-run_chain(layers, x, delay=True, record=True)
+run_chain(layers, x, delay=True, record=True, backend={backend!r})
 print(time.perf_counter() - start)
 """
 
 
-def ours_cold(path: Path, lo: int, hi: int, cache_dir: Path) -> float:
+def ours_cold(path: Path, lo: int, hi: int, cache_dir: Path, backend: str) -> float:
     """Wall seconds of the first `run_chain` call in a fresh process, imports excluded.
 
     numba keeps the compiled kernel in `cache_dir` (NUMBA_CACHE_DIR): the first process with an
     empty one pays the compile, later ones load it.
     """
-    code = COLD.format(bench=str(ROOT / "benchmarks"), path=str(path), lo=lo, hi=hi, compiled=fp.USE_COMPILED)
+    code = COLD.format(bench=str(ROOT / "benchmarks"), path=str(path), lo=lo, hi=hi, backend=backend)
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir)}
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, capture_output=True, text=True, env=env)
     return float(proc.stdout.split()[-1])
@@ -126,11 +121,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--batch", type=int, default=16, help="sequences in the batched row (0: skip it)")
     parser.add_argument("--ufunc", action="store_true", help="time the numpy ufunc loop, not the numba kernel")
-    parser.add_argument("--json", type=Path, help="also write the results here")
+    parser.add_argument("--json", type=Path, default=None,
+                        help="write the results here (default: benchmarks/results/fixed_point.json, or fixed_point_ufunc.json with --ufunc)")
+    parser.add_argument("--no-json", action="store_true", help="print only")
     args = parser.parse_args(argv)
-    if args.ufunc:
-        fp.USE_COMPILED = False
-    print(f"our simulator: {'numba kernel' if fp.USE_COMPILED else 'numpy ufunc loop'}")
+    if args.json is None:
+        args.json = default_path("fixed_point_ufunc" if args.ufunc else "fixed_point")
+    backend = resolve_backend("ufunc" if args.ufunc else "auto")  # "auto": numba where installed
+    print(f"our simulator: {'numba kernel' if backend == 'numba' else 'numpy ufunc loop'}")
     if not LAVA_PY.exists():
         print("error: no .venv-lava; run `make lava-env` first", file=sys.stderr)
         return 2
@@ -147,19 +145,19 @@ def main(argv: list[str] | None = None) -> int:
         for label, (lo, hi) in zip(labels, bounds):
             group = lava_results[lo:hi]
             x = np.stack([c.x for c in group], axis=1)  # (T, B, n)
-            trace, seconds = ours(group[0], args.repeats, x)
+            trace, seconds, all_seconds = ours(group[0], args.repeats, x, backend)
             for b, case in enumerate(group):
                 for i, res in enumerate(case.results):  # bit-exact, or no ratio
                     assert np.array_equal(trace.u[i][:, b], res["u"]), f"{label}: u differs in layer {i}"
                     assert np.array_equal(trace.v[i][:, b], res["v"]), f"{label}: v differs in layer {i}"
                     assert np.array_equal(trace.s[i][:, b], res["s"].astype(bool)), f"{label}: s differs in layer {i}"
-            compiling = ours_cold(Path(tmp) / "in.npz", lo, hi, Path(tmp) / f"numba{lo}") if fp.USE_COMPILED else None
-            cold = ours_cold(Path(tmp) / "in.npz", lo, hi, Path(tmp) / f"numba{lo}")
+            compiling = ours_cold(Path(tmp) / "in.npz", lo, hi, Path(tmp) / f"numba{lo}", backend) if backend == "numba" else None
+            cold = ours_cold(Path(tmp) / "in.npz", lo, hi, Path(tmp) / f"numba{lo}", backend)
             lava = {name: float(sum(getattr(c, name) for c in group)) for name in TIMING_FIELDS}
             spikes = int(sum(int(r["s"].sum()) for c in group for r in c.results))
             rows.append({"network": label, "sequences": len(group), "steps": args.steps, "layers": args.layers,
                          "width": args.width, "spikes": spikes, "bit_exact": True,
-                         "lava_steady_s": lava["lava_steady_s"], "ours_s": seconds,
+                         "lava_steady_s": lava["lava_steady_s"], "ours_s": seconds, "ours_s_all": all_seconds,
                          "speedup": lava["lava_steady_s"] / seconds,
                          "lava_s": lava["lava_run_s"], "ours_cold_s": cold, "cold_speedup": lava["lava_run_s"] / cold,
                          **({} if compiling is None else
@@ -170,13 +168,33 @@ def main(argv: list[str] | None = None) -> int:
               f" {args.repeats}")
         print(table[["sequences", "spikes", "lava_steady_s", "ours_s", "speedup"]].to_string())
         print("from cold: Lava's whole run(); ours the first call of a fresh process"
-              + (", numba cache full / empty" if fp.USE_COMPILED else ""))
-        cold_cols = ["lava_s", "ours_cold_s", "cold_speedup"] + (["ours_compile_s", "compile_speedup"] if fp.USE_COMPILED else [])
+              + (", numba cache full / empty" if backend == "numba" else ""))
+        cold_cols = ["lava_s", "ours_cold_s", "cold_speedup"] + (["ours_compile_s", "compile_speedup"] if backend == "numba" else [])
         print(table[cold_cols].to_string())
     print("u, v and spikes equal bit for bit in every layer, step and sequence")
-    if args.json:
-        args.json.write_text(json.dumps({"schema_version": 1, "rows": rows}, indent=2))
+    if not args.no_json:
+        out = {"schema_version": 2, "benchmark": "bench_fixed_point",
+               "machine": machine(packages=("numpy", "numba"), lava_python=str(LAVA_PY),
+                                  lava_packages=_lava_versions()),
+               "settings": {"steps": args.steps, "width": args.width, "layers": args.layers, "repeats": args.repeats,
+                            "batch": args.batch, "simulator": "numba kernel" if backend == "numba" else "numpy ufunc loop",
+                            "steady_state": "Lava steps 2..T after a 1-step run() against our best of `repeats` warm calls",
+                            "from_cold": "Lava's whole run() against our first call in a fresh process, numba cache full "
+                                         "(ours_cold_s) / empty (ours_compile_s)"},
+               "rows": rows}
+        print(f"wrote {write_json(args.json, out)}", file=sys.stderr)
     return 0
+
+
+def _lava_versions() -> dict[str, str | None]:
+    code = ("import importlib.metadata as m, platform, json\n"
+            "def v(d):\n    try: return m.version(d)\n    except m.PackageNotFoundError: return None\n"
+            "print(json.dumps({'python': platform.python_version(), 'lava-nc': v('lava-nc'), 'numpy': v('numpy')}))")
+    try:
+        out = subprocess.run([str(LAVA_PY), "-c", code], capture_output=True, text=True, check=True, timeout=60)
+        return json.loads(out.stdout)
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return {}
 
 
 if __name__ == "__main__":
