@@ -1,0 +1,102 @@
+"""The README's energy table, computed from the committed energy reports of the reproduction grid.
+
+    .venv/bin/python benchmarks/energy_table.py [--results reports/results] [--model strl-causal] [--baseline dt]
+
+Reads `<results>/<model>/seed*/energy.json` and `<results>/<baseline>/seed*/energy.json` (what
+`strl-reproduce run` writes: `strl-energy report best.pt --split test --max-trajectories 200
+--format json` per run) and prints, per profile, the mean over seeds of: joules per decision, the
+host share, the same network priced as a dense ANN (ratio of means, as the reproduction report's
+energy table), the baseline's joules per decision and the ratios; then the facts the README's
+energy paragraph cites (trajectories, decisions, firing rate, MACs per decision, the share of
+the fp32 energy that NeuroBench does not see). Nothing is measured here: every number is a
+committed file's, so the README's figures can be checked against those files with one command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PROFILES = ("cmos45-fp32", "cmos45-int8", "loihi", "truenorth")
+# Work NeuroBench's hooks do not see (DESIGN section 6, README "Against NeuroBench"): attention
+# products (Q K^T, softmax x V), adds (residuals, biases, embedding sums) and nonlinear ops
+# (softmax, scaling, LayerNorm, the mean over micro-steps).
+UNSEEN_BY_NEUROBENCH = ("ac_attention", "add", "nonlinear")
+
+
+def _reports(results: Path, model: str) -> list[dict]:
+    paths = sorted((results / model).glob("seed*/energy.json"))
+    if not paths:
+        raise SystemExit(f"error: no {results / model}/seed*/energy.json")
+    return [json.loads(p.read_text()) for p in paths]
+
+
+def _mean(xs: list[float]) -> float:
+    return statistics.fmean(xs)
+
+
+def table(results: Path, model: str, baseline: str) -> dict:
+    ours, base = _reports(results, model), _reports(results, baseline)
+    rows = []
+    for prof in PROFILES:
+        j = _mean([r["energy"][prof]["joules_per_decision"] for r in ours])
+        host = _mean([r["energy"][prof]["joules_host"] / r["energy"][prof]["joules_total"] for r in ours])
+        ann = _mean([r["ann_baseline"]["dense_same_network"]["energy"][prof]["joules_per_decision"] for r in ours])
+        priced_on = ours[0]["ann_baseline"]["dense_same_network"]["energy"][prof].get("priced_on", prof)
+        b = _mean([r["energy"][prof]["joules_per_decision"] for r in base])
+        rows.append({"profile": prof, "j_per_decision": j, "host_share": host, "dense_ann_j_per_decision": ann,
+                     "dense_ann_priced_on": priced_on, "over_dense_ann": j / ann, "baseline_j_per_decision": b, "over_baseline": j / b})
+    fp32 = [r["energy"]["cmos45-fp32"] for r in ours]
+    unseen = _mean([sum(e["breakdown"][k]["joules"] for k in UNSEEN_BY_NEUROBENCH) / e["joules_total"] for e in fp32])
+    return {
+        "model": model, "baseline": baseline, "seeds": len(ours), "baseline_seeds": len(base),
+        "files": [str(p.relative_to(ROOT) if p.is_relative_to(ROOT) else p)
+                  for m in (model, baseline) for p in sorted((results / m).glob("seed*/energy.json"))],
+        "split": ours[0]["split"], "trajectories": sorted({r["trajectories"] for r in ours}),
+        "decisions": sorted({r["tokens"] for r in ours}), "model_config": ours[0]["model"],
+        "firing_rate": _mean([r["totals"]["firing_rate"] for r in ours]),
+        "firing_rate_by_seed": [r["totals"]["firing_rate"] for r in ours],
+        "mac_per_decision": _mean([r["per_decision"]["mac"] for r in ours]),
+        "dense_ann_mac_per_decision": _mean([r["ann_baseline"]["dense_same_network"]["counts"]["mac"] / r["tokens"] for r in ours]),
+        "fp32_share_unseen_by_neurobench": unseen,
+        "rows": rows,
+    }
+
+
+def render(t: dict) -> str:
+    lines = [f"{t['model']} vs the same network as a dense ANN and vs {t['baseline']}, mean over {t['seeds']} seeds "
+             f"({t['split']} split, {'/'.join(map(str, t['trajectories']))} trajectories, "
+             f"{'/'.join(f'{d:,}' for d in t['decisions'])} decisions per seed; firing rate {t['firing_rate']:.3f})", "",
+             "| profile | STRL J/decision | host share | same net as dense ANN | STRL / dense ANN | DT | STRL / DT |",
+             "|---|---|---|---|---|---|---|"]
+    for r in t["rows"]:
+        host = "" if r["dense_ann_priced_on"] == r["profile"] else f" ({r['dense_ann_priced_on'].split('-')[-1]} host)"
+        lines.append(f"| {r['profile']} | {r['j_per_decision']:.3e} | {100 * r['host_share']:.0f}% | "
+                     f"{r['dense_ann_j_per_decision']:.3e}{host} | {r['over_dense_ann']:.2f} | "
+                     f"{r['baseline_j_per_decision']:.3e} | {r['over_baseline']:.2f} |")
+    ratios = [r["over_dense_ann"] for r in t["rows"]]
+    lines += ["", f"STRL / dense ANN: {min(ratios):.2f}x to {max(ratios):.2f}x; MACs per decision {t['mac_per_decision']:,.0f} "
+                  f"against the dense ANN's {t['dense_ann_mac_per_decision']:,.0f}; share of the fp32 energy NeuroBench does "
+                  f"not see {100 * t['fp32_share_unseen_by_neurobench']:.1f}%",
+              "files: " + ", ".join(t["files"])]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--results", type=Path, default=ROOT / "reports" / "results")
+    p.add_argument("--model", default="strl-causal")
+    p.add_argument("--baseline", default="dt")
+    p.add_argument("--format", choices=["md", "json"], default="md")
+    args = p.parse_args(argv)
+    t = table(args.results, args.model, args.baseline)
+    print(json.dumps(t, indent=2) if args.format == "json" else render(t))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
