@@ -29,10 +29,11 @@ the single wrap above keeps u inside 24 bits and lava-nc's int32 arithmetic is e
 it lava-nc itself stops being a 24-bit machine (one wrap of a too-large sum, int32 overflow), so
 `run_chain` raises `FixedPointOverflowError` rather than guess.
 
-`run_chain` is the fast path: each Dense is one BLAS product over all steps, then, with numba
-installed (the `fast` extra), one compiled kernel per layer applies the weight exponent, the
-delay and the LIF recursion (vectorised across neurons, cached on disk after the first
-compile); without numba a loop of in-place numpy ufuncs does the same arithmetic. Both paths
+`run_chain` is the fast path: each Dense is one BLAS product over all steps, then one of two
+backends, chosen per call with `backend=`: "numba" (the `fast` extra) runs one compiled kernel
+per layer that applies the weight exponent, the delay and the LIF recursion (vectorised across
+neurons, cached on disk after the first compile); "ufunc" runs a loop of in-place numpy ufuncs
+with the same arithmetic; "auto" (the default) is numba where it is installed. Both backends
 are tested on the same golden vectors. `reference_step` / `reference_run` are a slow scalar
 pure-Python transcription of the same equations, kept beside it and compared bit for bit.
 """
@@ -42,7 +43,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Sequence
+from typing import Literal, Sequence, get_args
 
 import numpy as np
 
@@ -82,6 +83,9 @@ __all__ = [
     "clip_weights",
     "truncate_weights",
     "dense_current",
+    "Backend",
+    "BACKENDS",
+    "resolve_backend",
     "lif_steps",
     "run_chain",
     "reference_step",
@@ -323,7 +327,24 @@ try:  # numba is optional: with it Dense scaling, delay and the LIF recursion ar
 except ImportError:  # pragma: no cover - exercised where numba is absent
     njit = None
 
-USE_COMPILED = njit is not None  # tests switch it off to check the ufunc path against the same references
+Backend = Literal["auto", "numba", "ufunc"]  # the `backend=` of lif_steps, run_chain and their callers
+BACKENDS: tuple[str, ...] = get_args(Backend)
+
+
+def resolve_backend(backend: Backend = "auto") -> Literal["numba", "ufunc"]:
+    """The backend a `backend=` value runs: "numba" or "ufunc" ("auto": numba where it is installed).
+
+    Raises ValueError for a name not in BACKENDS, and for "numba" where numba is not installed
+    (asking for the compiled kernel explicitly should not silently time the ufunc loop).
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}: expected one of {', '.join(map(repr, BACKENDS))}")
+    if backend == "auto":
+        return "numba" if njit is not None else "ufunc"
+    if backend == "numba" and njit is None:
+        raise ValueError("backend 'numba' needs numba, which is not installed (pip install 'strl[fast]'), "
+                         "or use backend 'ufunc' or 'auto'")
+    return backend
 
 
 def _jit(fn):  # noqa: ANN001, ANN202
@@ -431,15 +452,17 @@ def _ufunc_step(u_prev: np.ndarray, v_prev: np.ndarray, a6_t: np.ndarray, drive_
     np.copyto(v, 0, where=s)
 
 
-def lif_steps(layer: LayerParams, a: np.ndarray, record: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def lif_steps(layer: LayerParams, a: np.ndarray, record: bool = True, *, backend: Backend = "auto"
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run one LIF population over a (T, B, n) int64 input; return u, v (int64) and s (bool).
 
-    With record=False u and v come back as the final state only, shape (B, n). The loop body is
+    With record=False u and v come back as the final state only, shape (B, n). `backend`: see
+    `resolve_backend`; "numba" runs the compiled kernel, "ufunc" the loop below. Its loop body is
     a fixed list of in-place ufuncs writing straight into the recorded arrays (no copies): this
     loop is where the simulator spends its time. With du = 4095 (no current memory, our LIF's
     mapping) u does not depend on its past, so it is computed for all steps at once.
     """
-    if USE_COMPILED and a.shape[0] > 0:
+    if resolve_backend(backend) == "numba" and a.shape[0] > 0:
         return _lif_steps_compiled(layer, a, record)
     steps, shape = a.shape[0], a.shape[1:]
     vth = layer.vth << VTH_SHIFT
@@ -502,7 +525,7 @@ def _check_input(layers: Sequence[LayerParams], x: np.ndarray) -> np.ndarray:
 
 
 def run_chain(
-    layers: Sequence[LayerParams], x: np.ndarray, *, delay: bool = True, record: bool = True
+    layers: Sequence[LayerParams], x: np.ndarray, *, delay: bool = True, record: bool = True, backend: Backend = "auto"
 ) -> ChainTrace:
     """Run a feed-forward chain Dense_0 -> LIF_0 -> Dense_1 -> LIF_1 ... on input x.
 
@@ -510,14 +533,16 @@ def run_chain(
     reproduces Lava's one-step buffer in each Dense (layer l sees its input l+1 steps late);
     delay=False feeds every layer in the same step (the STRL micro-step alignment). The chain
     has no recurrence, so each Dense runs over all T steps in one matrix product and only the
-    LIF recursion loops over time. Raises `FixedPointOverflowError` if |a| > 2^17 anywhere.
+    LIF recursion loops over time. `backend`: see `resolve_backend` (both give identical traces).
+    Raises `FixedPointOverflowError` if |a| > 2^17 anywhere.
     """
+    backend = resolve_backend(backend)
     inp = _check_input(layers, x)
     small = inp.shape[1] * max(layer.n_out for layer in layers) <= SKEW_MAX_ELEMENTS
-    if not USE_COMPILED and small and len(layers) > 1 and len({(layer.du, layer.dv) for layer in layers}) == 1:
+    if backend == "ufunc" and small and len(layers) > 1 and len({(layer.du, layer.dv) for layer in layers}) == 1:
         return _run_skewed(layers, inp, delay=delay, record=record)
     trace = ChainTrace(u=[], v=[], s=[])
-    if USE_COMPILED:  # the Dense scaling, delay and overflow check run inside the compiled loop
+    if backend == "numba":  # the Dense scaling, delay and overflow check run inside the compiled loop
         src: np.ndarray = inp
         for i, layer in enumerate(layers):
             u, v, s, a_max = _lif_compiled(layer, _dense_acc(layer, src), layer.weight_exp, delay)
@@ -531,7 +556,7 @@ def run_chain(
         a = _checked(i, dense_current(layer, inp))
         if delay:  # Dense sends last step's accumulation; step 0 sends the zero-initialised buffer
             a = np.concatenate([np.zeros_like(a[:1]), a[:-1]])
-        u, v, s = lif_steps(layer, a, record=record)
+        u, v, s = lif_steps(layer, a, record=record, backend="ufunc")
         trace.u.append(u)
         trace.v.append(v)
         trace.s.append(s)

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from export.fixed_point import FixedPointOverflowError, dense_current, lif_steps
+from export.fixed_point import Backend, FixedPointOverflowError, dense_current, lif_steps, resolve_backend
 from export.loihi import A_IN_LIMIT
 from export.quantize import QuantizedSTRL, QuantLayer
 from strl.lif import LIF
@@ -33,11 +33,14 @@ __all__ = ["FixedPointSTRL", "AgreementReport", "compare", "export_fixed_point",
 
 
 class FixedPointSTRL:
-    """A quantised STRL; call it like the float model. `spikes` keeps the last call's spikes."""
+    """A quantised STRL; call it like the float model. `spikes` keeps the last call's spikes.
 
-    def __init__(self, model: nn.Module, quantized: QuantizedSTRL) -> None:
+    `backend` picks the fixed-point simulator's LIF loop (`export.fixed_point.resolve_backend`)."""
+
+    def __init__(self, model: nn.Module, quantized: QuantizedSTRL, *, backend: Backend = "auto") -> None:
         self.model = model.eval()
         self.q = quantized
+        self.backend = resolve_backend(backend)
         self.spikes: dict[str, Tensor] = {}
         self.clipped: dict[str, int] = {}  # graded inputs clipped to |a| <= 2^17, per layer
 
@@ -53,7 +56,7 @@ class FixedPointSTRL:
             a = np.rint(current * q.current_scale)
             self.clipped[q.lif] = self.clipped.get(q.lif, 0) + int((np.abs(a) > A_IN_LIMIT).sum())
             a = np.clip(a, -A_IN_LIMIT, A_IN_LIMIT).astype(np.int64)
-        _, _, spikes = lif_steps(q.params, a, record=False)
+        _, _, spikes = lif_steps(q.params, a, record=False, backend=self.backend)
         out = torch.from_numpy(spikes).to(torch.float32).reshape(t, b, s, -1)
         self.spikes[q.lif] = out
         return out
@@ -112,9 +115,10 @@ class AgreementReport:
 
 
 @torch.no_grad()
-def compare(model: nn.Module, quantized: QuantizedSTRL, batches: Iterable[dict[str, Tensor]]) -> AgreementReport:
+def compare(model: nn.Module, quantized: QuantizedSTRL, batches: Iterable[dict[str, Tensor]], *,
+            backend: Backend = "auto") -> AgreementReport:
     """Run float and fixed-point models on the batches (dicts as `strl.data.to_batch` makes)."""
-    fixed = FixedPointSTRL(model, quantized)
+    fixed = FixedPointSTRL(model, quantized, backend=backend)
     float_spikes: dict[str, Tensor] = {}
     hooks = [mod.register_forward_hook(lambda _m, _i, out, name=name: float_spikes.__setitem__(name, out))
              for name, mod in model.named_modules() if isinstance(mod, LIF)]
@@ -167,7 +171,8 @@ def verify_batches(ckpt: Any, split: str = "test", limit: int | None = None, bat
 
 
 def export_fixed_point(ckpt: Any, out_dir: Path, *, force: bool = False, verify: bool = False, split: str = "test",
-                       limit: int | None = None, batch_size: int = 64, cache_dir: Path | None = None) -> dict[str, Any]:
+                       limit: int | None = None, batch_size: int = 64, cache_dir: Path | None = None,
+                       backend: Backend = "auto") -> dict[str, Any]:
     """Quantise an STRL checkpoint, write out_dir/fixed_point.{npz,json}; with verify also run
     fixed point against float on `split` and write out_dir/verify.json. Returns the summary."""
     from export.output import atomic_output, check_targets
@@ -178,13 +183,14 @@ def export_fixed_point(ckpt: Any, out_dir: Path, *, force: bool = False, verify:
         raise ValueError(f"{out_dir}: exists and is not a folder (--to fixed-point writes a folder)")
     if limit is not None and limit < 1 or batch_size < 1:
         raise ValueError("--limit and --batch-size must be >= 1")
+    resolve_backend(backend)  # refuse a bad backend before anything is written
     check_targets([out_dir / "fixed_point.npz", out_dir / "fixed_point.json"] + ([out_dir / "verify.json"] if verify else []), force)
     model = ckpt.build_model()
     quantized = quantize_model(model)
     files = quantized.save(out_dir, force=force)
     summary: dict[str, Any] = {"folder": str(out_dir), "files": [str(f) for f in files], "layers": quantized.report_rows()}
     if verify:
-        report = compare(model, quantized, verify_batches(ckpt, split, limit, batch_size, cache_dir))
+        report = compare(model, quantized, verify_batches(ckpt, split, limit, batch_size, cache_dir), backend=backend)
         summary["verify"] = {"split": split, **report.to_dict()}
         with atomic_output(out_dir / "verify.json", force) as tmp:
             tmp.write_text(json.dumps(summary["verify"], indent=2) + "\n")

@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from export.fixed_point import LayerParams, SignMode, run_chain
+from export.fixed_point import Backend, LayerParams, SignMode, run_chain
 from export.loihi import (
     BIAS_MANT_MAX,
     BIAS_MANT_MIN,
@@ -203,10 +203,10 @@ def read_netx(path: Path) -> list[dict[str, Any]]:
 # ------------------------------------------------------------------------ our fixed-point model
 
 
-def run_fixed(segment: NetxSegment, x: np.ndarray) -> list[dict[str, np.ndarray]]:
+def run_fixed(segment: NetxSegment, x: np.ndarray, *, backend: Backend = "auto") -> list[dict[str, np.ndarray]]:
     """Our fixed-point simulator on a segment: x (T, n_in) or (T, B, n_in) integers; per layer
     {u, v, s} of shape (T, [B,] n), with Lava's one-step delay in every dense layer."""
-    trace = run_chain([nl.params for nl in segment.layers], x, delay=True)
+    trace = run_chain([nl.params for nl in segment.layers], x, delay=True, backend=backend)
     squeeze = np.asarray(x).ndim == 2
     return [{"u": u[:, 0] if squeeze else u, "v": v[:, 0] if squeeze else v, "s": (s[:, 0] if squeeze else s).astype(np.int64)}
             for u, v, s in zip(trace.u, trace.v, trace.s)]

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import subprocess
 import sys
 from pathlib import Path
@@ -17,7 +16,9 @@ from export.fixed_point import (
     FixedPointOverflowError,
     LayerParams,
     SignMode,
+    lif_steps,
     reference_run,
+    resolve_backend,
     run_chain,
     truncate_weights,
 )
@@ -42,8 +43,8 @@ def layers_of(case: Case) -> list[LayerParams]:
     ]
 
 
-def assert_matches(case: Case, label: str) -> None:
-    trace = run_chain(layers_of(case), case.x, delay=True)
+def assert_matches(case: Case, label: str, backend: str) -> None:
+    trace = run_chain(layers_of(case), case.x, delay=True, backend=backend)
     assert len(case.results) == len(case.layers), f"{label}: no Lava results stored"
     for i, res in enumerate(case.results):
         for name, ours in (("u", trace.u[i][:, 0]), ("v", trace.v[i][:, 0]), ("s", trace.s[i][:, 0].astype(np.int64))):
@@ -54,25 +55,24 @@ def assert_matches(case: Case, label: str) -> None:
 GOLDEN_CASES = load_cases(GOLDEN)
 
 
-@contextlib.contextmanager
-def simulator_path(compiled: bool):
-    """Run the block on the numba kernel or on the ufunc loop (skip if numba is absent)."""
-    import export.fixed_point as fp
-
-    if compiled and fp.njit is None:
-        pytest.skip("numba is not installed: only the ufunc path exists")
-    old, fp.USE_COMPILED = fp.USE_COMPILED, compiled
+def available(backend: str) -> bool:
     try:
-        yield
-    finally:
-        fp.USE_COMPILED = old
+        resolve_backend(backend)  # type: ignore[arg-type]
+    except ValueError:
+        return False
+    return True
 
 
-@pytest.mark.parametrize("compiled", [True, False], ids=["numba", "ufunc"])
+# Both backends, each run explicitly (numba skipped where it is not installed).
+BACKENDS = [pytest.param(b, marks=pytest.mark.skipif(not available(b), reason="numba is not installed"))
+            for b in ("numba", "ufunc")]
+AVAILABLE = [b for b in ("numba", "ufunc") if available(b)]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("k", range(len(GOLDEN_CASES)))
-def test_simulator_equals_golden_lava_vectors(k: int, compiled: bool) -> None:
-    with simulator_path(compiled):
-        assert_matches(GOLDEN_CASES[k], f"golden case {k} ({GOLDEN_CASES[k].flavour})")
+def test_simulator_equals_golden_lava_vectors(k: int, backend: str) -> None:
+    assert_matches(GOLDEN_CASES[k], f"golden case {k} ({GOLDEN_CASES[k].flavour})", backend)
 
 
 def test_golden_vectors_cover_the_contract() -> None:
@@ -111,7 +111,8 @@ def test_simulator_equals_live_lava(tmp_path: Path) -> None:
         assert proc.returncode == 0, err[-2000:]
     for h in range(2):
         for k, case in enumerate(load_cases(tmp_path / f"out{h}.npz")):
-            assert_matches(case, f"live case {2 * k + h} ({case.flavour})")
+            for backend in AVAILABLE:
+                assert_matches(case, f"live case {2 * k + h} ({case.flavour}, {backend})", backend)
             assert np.isfinite(case.lava_steady_s) == bool(h)
 
 
@@ -152,14 +153,13 @@ def chains(draw):  # -> (layers, x, delay)
     return layers, x.reshape(steps, widths[0]), draw(st.booleans())
 
 
-@pytest.mark.parametrize("compiled", [True, False], ids=["numba", "ufunc"])
+@pytest.mark.parametrize("backend", BACKENDS)
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
 @given(chain=chains())
-def test_vectorised_equals_scalar_reference(chain, compiled: bool) -> None:
+def test_vectorised_equals_scalar_reference(chain, backend: str) -> None:
     layers, x, delay = chain
     try:
-        with simulator_path(compiled):
-            fast = run_chain(layers, x, delay=delay)
+        fast = run_chain(layers, x, delay=delay, backend=backend)
     except FixedPointOverflowError:
         assume(False)
     slow = reference_run(layers, x, delay=delay)
@@ -181,12 +181,11 @@ def test_batch_is_independent_samples() -> None:
             np.testing.assert_array_equal(batched.s[i][:, b], single.s[i][:, 0])
 
 
-@pytest.mark.parametrize("compiled", [True, False], ids=["numba", "ufunc"])
-def test_record_false_gives_the_same_spikes_and_final_state(compiled: bool) -> None:
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_record_false_gives_the_same_spikes_and_final_state(backend: str) -> None:
     case = GOLDEN_CASES[7]
-    with simulator_path(compiled):
-        full = run_chain(layers_of(case), case.x)
-        lean = run_chain(layers_of(case), case.x, record=False)
+    full = run_chain(layers_of(case), case.x, backend=backend)
+    lean = run_chain(layers_of(case), case.x, record=False, backend=backend)
     for i in range(len(full.s)):
         np.testing.assert_array_equal(full.s[i], lean.s[i])
         np.testing.assert_array_equal(full.u[i][-1], lean.u[i])
@@ -252,30 +251,47 @@ def test_malformed_input_is_refused(x: np.ndarray, graded: bool, message: str) -
         run_chain([LayerParams(**GOOD, graded=graded)], x)
 
 
-@pytest.mark.parametrize("compiled", [True, False], ids=["numba", "ufunc"])
-def test_chain_shape_mismatch_and_overflow_are_refused(compiled: bool) -> None:
-    with simulator_path(compiled):
-        check_chain_refusals()
-
-
-def check_chain_refusals() -> None:
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_chain_shape_mismatch_and_overflow_are_refused(backend: str) -> None:
     with pytest.raises(ValueError, match="expects"):
-        run_chain([LayerParams(**GOOD), LayerParams(weights=np.zeros((1, 3), dtype=np.int64), vth=1)], np.zeros((4, 2), int))
+        run_chain([LayerParams(**GOOD), LayerParams(weights=np.zeros((1, 3), dtype=np.int64), vth=1)], np.zeros((4, 2), int),
+                  backend=backend)
     big = LayerParams(weights=np.full((1, 2), 254), vth=1, weight_exp=7, graded=True)
     with pytest.raises(FixedPointOverflowError, match="2\\^17"):
-        run_chain([big], np.full((3, 2), 10))
+        run_chain([big], np.full((3, 2), 10), backend=backend)
     ok = LayerParams(weights=np.full((1, 1), 2), vth=1, graded=True)
-    run_chain([ok], np.full((3, 1), A_IN_LIMIT // 2))  # exactly at the limit is allowed
+    run_chain([ok], np.full((3, 1), A_IN_LIMIT // 2), backend=backend)  # exactly at the limit is allowed
 
 
-def test_wrap_at_the_input_limit_matches_lava_semantics() -> None:
+def test_backend_is_validated() -> None:
+    layer, x = LayerParams(**GOOD), np.zeros((3, 2), dtype=np.int64)
+    for bad in ("gpu", "Numba", None):
+        with pytest.raises(ValueError, match="unknown backend"):
+            run_chain([layer], x, backend=bad)  # type: ignore[arg-type]
+        with pytest.raises(ValueError, match="unknown backend"):
+            lif_steps(layer, x[:, None, :1], backend=bad)  # type: ignore[arg-type]
+    assert resolve_backend("ufunc") == "ufunc"
+    assert resolve_backend() == resolve_backend("auto") == ("numba" if available("numba") else "ufunc")
+
+
+def test_numba_backend_is_refused_without_numba(monkeypatch: pytest.MonkeyPatch) -> None:
+    import export.fixed_point as fp
+
+    monkeypatch.setattr(fp, "njit", None)  # as on a machine without the `fast` extra
+    assert resolve_backend("auto") == "ufunc"
+    with pytest.raises(ValueError, match="needs numba"):
+        run_chain([LayerParams(**GOOD)], np.zeros((3, 2), dtype=np.int64), backend="numba")
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_wrap_at_the_input_limit_matches_lava_semantics(backend: str) -> None:
     """a = -2^17 gives u = -2^23, which Lava wraps to +2^23 (u <= -2^23: u += 2^24); a = +2^17
     gives u = 2^23, kept (only u > 2^23 wraps). Both paths (du = 4095 and du < 4095) agree with
     the scalar reference, which transcribes Lava's two np.where lines."""
     for du in (4095, 0, 7):
         layer = LayerParams(weights=np.array([[2], [-2]]), vth=(1 << 17) - 1, du=du, dv=0, graded=True)
         x = np.full((6, 1), 1 << 16)
-        fast, slow = run_chain([layer], x, delay=False), reference_run([layer], x, delay=False)
+        fast, slow = run_chain([layer], x, delay=False, backend=backend), reference_run([layer], x, delay=False)
         assert fast.u[0][0, 0].tolist() == [1 << 23, 1 << 23]
         for name in ("u", "v", "s"):
             np.testing.assert_array_equal(getattr(fast, name)[0], getattr(slow, name)[0])
@@ -301,13 +317,12 @@ def test_skewed_schedule_equals_scalar_reference(chain, chunk: int, batch: int) 
     rng = np.random.default_rng(len(x))
     xb = np.stack([x] + [rng.permutation(x) for _ in range(batch - 1)], axis=1)
     old, fp.SKEW_CHUNK = fp.SKEW_CHUNK, chunk
-    compiled, fp.USE_COMPILED = fp.USE_COMPILED, False  # the skewed schedule is the ufunc path's
     try:
-        fast = run_chain(layers, xb, delay=delay)
+        fast = run_chain(layers, xb, delay=delay, backend="ufunc")  # the skewed schedule is the ufunc backend's
     except FixedPointOverflowError:
         assume(False)
     finally:
-        fp.SKEW_CHUNK, fp.USE_COMPILED = old, compiled
+        fp.SKEW_CHUNK = old
     for b in range(batch):
         slow = reference_run(layers, xb[:, b], delay=delay)
         for i in range(len(layers)):

@@ -199,6 +199,28 @@ def test_fixed_strl_is_causal(trained_run: Path, dataset) -> None:
     assert torch.equal(fixed(*args)[:, : t + 1], before)
 
 
+def test_fixed_strl_backends_agree(trained_run: Path, dataset) -> None:
+    """The numba and ufunc LIF loops give the same spikes and logits for the whole model."""
+    from export.fixed_point import resolve_backend
+
+    try:
+        resolve_backend("numba")
+    except ValueError:
+        pytest.skip("numba is not installed: only the ufunc backend exists")
+    ckpt = load_checkpoint(trained_run / "best.pt")
+    model = ckpt.build_model()
+    q = quantize_model(model)
+    b = _batch(ckpt, dataset.split("test").subset(np.arange(3)))
+    args = (b["states"], b["prev_actions"], b["rtg"], b["timesteps"], b["mask"])
+    fast, slow = FixedPointSTRL(model, q, backend="numba"), FixedPointSTRL(model, q, backend="ufunc")
+    assert torch.equal(fast(*args), slow(*args))
+    assert fast.spikes.keys() == slow.spikes.keys()
+    for name in fast.spikes:
+        assert torch.equal(fast.spikes[name], slow.spikes[name]), name
+    with pytest.raises(ValueError, match="unknown backend"):
+        FixedPointSTRL(model, q, backend="gpu")  # type: ignore[arg-type]
+
+
 def test_cli_exports_and_verifies(trained_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "fx"
     rc = main(["--to", "fixed-point", str(trained_run / "best.pt"), "-o", str(out), "--verify", "--format", "json",
