@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from strl.cliutil import emit, make_parser, run_main
+from strl.cliutil import add_batch_size, add_cache_dir, add_split, emit, make_parser, run_main
 
 __all__ = ["main"]
 
@@ -18,7 +18,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = make_parser("strl-energy", "Energy accounting for strl checkpoints (DESIGN section 6).", formats=FORMATS)
     p.add_argument("command", choices=["report"], help="report: count, price and compare")
     p.add_argument("checkpoint", type=Path, help="an STRL or DT checkpoint (best.pt)")
-    p.add_argument("--split", choices=["train", "val", "test"], default="test", help="dataset split to count over")
+    add_split(p, "the split of the checkpoint's own data to count over")
     p.add_argument("--max-trajectories", type=int, default=None, help="count only the first N trajectories of the split")
     p.add_argument("--profile", action="append", default=None, metavar="NAME",
                    help="price on this profile (repeatable; default: all built-in and user profiles)")
@@ -26,8 +26,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="add the profiles of this TOML file (layout of energy/data/profiles.toml)")
     p.add_argument("--baseline", type=Path, default=None, help="an ANN checkpoint (the DT) to compare against")
     p.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write PNG plots into this folder")
-    p.add_argument("--batch-size", type=int, default=64, help="trajectories per forward pass (counts do not depend on it)")
-    p.add_argument("--cache-dir", type=Path, default=None, help="dataset cache (default: the checkpoint's, else $STRL_CACHE)")
+    add_batch_size(p, 64, "trajectories per forward pass (counts do not depend on it)")
+    add_cache_dir(p)
     args = p.parse_args(argv)
 
     def body() -> int:

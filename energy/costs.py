@@ -20,6 +20,8 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
+from strl.errors import StrlError
+
 __all__ = ["OP_KINDS", "PJ_TO_J", "OpCost", "CostProfile", "ProfileError", "builtin_profiles", "load_profile_file",
            "load_profiles", "op_counts", "price", "resolve"]
 
@@ -29,7 +31,7 @@ PROFILE_KINDS = ("cmos", "neuromorphic")
 SCHEMA_VERSION = 1
 
 
-class ProfileError(ValueError):
+class ProfileError(StrlError, ValueError):
     """A malformed, unknown or clashing cost profile."""
 
 

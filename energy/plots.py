@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from energy.report import EnergyReport
+from strl.files import atomic_path
 
 __all__ = ["plot_firing_rates", "plot_energy_by_profile", "plot_breakdown", "write_plots", "PLOT_FILES"]
 
@@ -77,6 +78,7 @@ def write_plots(report: EnergyReport, out_dir: Path) -> list[Path]:
         FigureCanvasAgg(fig)
         fn(report, fig.add_subplot())
         path = out_dir / name
-        fig.savefig(path, dpi=100)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=100, format="png")
         paths.append(path)
     return paths

@@ -9,6 +9,7 @@ import json
 from typing import Any
 
 from energy.report import EnergyReport
+from strl.errors import ConfigError
 
 __all__ = ["FORMATS", "render", "layer_rows", "energy_rows"]
 
@@ -67,10 +68,15 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def _data(report: EnergyReport) -> str:
+    d = report.dataset
+    return f"data {d['name']} (state_dim {d['state_dim']}), " if d else ""
+
+
 def _header(report: EnergyReport) -> list[str]:
     m = report.model
     lines = [f"checkpoint {report.checkpoint} ({report.kind}, d={m['d_model']}, L={m['n_layers']}, T_s={report.t_steps}, "
-             f"{m['attention']}); split {report.split}: {report.trajectories} trajectories, {report.tokens} decisions"]
+             f"{m['attention']}); {_data(report)}split {report.split}: {report.trajectories} trajectories, {report.tokens} decisions"]
     if report.uncounted:
         lines.append("UNCOUNTED modules (their ops are not in the totals): "
                      + ", ".join(f"{u['name']} ({u['type']}, {u['calls']} calls)" for u in report.uncounted))
@@ -133,4 +139,4 @@ def render(report: EnergyReport, fmt: str) -> str:
         parts += [f"<li>{html.escape(h)}</li>" for h in header] + ["</ul>"]
         parts += [f"<h2>{html.escape(t)}</h2>{_html_table(r)}" for t, r in sections]
         return "<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>strl energy report</title></head><body>" + "".join(parts) + "</body></html>\n"
-    raise ValueError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    raise ConfigError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")

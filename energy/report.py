@@ -19,6 +19,10 @@ from torch import nn
 
 from energy.costs import CostProfile, op_counts, price
 from energy.hooks import OpCounts, count_ops
+from strl.checkpoint import Checkpoint, load_checkpoint
+from strl.errors import ConfigError, DataError
+from strl.sources import dataset_for
+from strl.trajectories import Trajectories, iter_batches, model_inputs
 
 __all__ = ["SCHEMA_VERSION", "EnergyReport", "measure", "build_report", "energy_entry", "ann_op_counts", "layer_op_counts"]
 
@@ -46,18 +50,19 @@ class EnergyReport:
     uncounted: list[dict[str, Any]]
     profiles: dict[str, dict[str, Any]]
     notes: list[str] = field(default_factory=list)
+    dataset: dict[str, Any] = field(default_factory=dict)  # name, state_dim, split counted (absent in older reports)
     schema_version: int = SCHEMA_VERSION
 
     def __post_init__(self) -> None:
         if self.schema_version != SCHEMA_VERSION:
-            raise ValueError(f"energy report schema_version {self.schema_version!r} is not {SCHEMA_VERSION}")
+            raise DataError(f"energy report schema_version {self.schema_version!r} is not {SCHEMA_VERSION}")
         if self.tokens < 0 or self.trajectories < 0:
-            raise ValueError("tokens and trajectories must be >= 0")
+            raise DataError("tokens and trajectories must be >= 0")
         if self.kind not in ("strl", "dt"):
-            raise ValueError(f"kind must be 'strl' or 'dt', got {self.kind!r}")
+            raise DataError(f"kind must be 'strl' or 'dt', got {self.kind!r}")
         missing = set(self.energy) - set(self.profiles)
         if missing:
-            raise ValueError(f"energy priced on profiles {sorted(missing)} that the report does not define")
+            raise DataError(f"energy priced on profiles {sorted(missing)} that the report does not define")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -66,32 +71,24 @@ class EnergyReport:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "EnergyReport":
         names = {f.name for f in fields(cls)}
-        unknown, missing = set(d) - names, {f.name for f in fields(cls) if f.name not in ("notes",)} - set(d)
+        unknown, missing = set(d) - names, {f.name for f in fields(cls) if f.name not in ("notes", "dataset")} - set(d)
         if unknown or missing:
-            raise ValueError(f"not an energy report (unknown keys {sorted(unknown)}, missing {sorted(missing)})")
+            raise DataError(f"not an energy report (unknown keys {sorted(unknown)}, missing {sorted(missing)})")
         return cls(**d)
 
 
-def _trim(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    s = max(int(batch["mask"].sum(1).max()), 1)
-    return {k: v[:, :s] for k, v in batch.items()}
-
-
 @torch.no_grad()
-def measure(model: nn.Module, traj, norm, n_actions: int, batch_size: int = 64, progress: bool = False) -> OpCounts:
-    """Run the model over the trajectories (strl.data.Trajectories) with count_ops; return the counts."""
-    from strl.data import to_batch
-
+def measure(model: nn.Module, traj: Trajectories, norm, n_actions: int, batch_size: int = 64, progress: bool = False) -> OpCounts:
+    """Run the model over the trajectories with count_ops; return the counts."""
     model.eval()
-    starts = range(0, len(traj), batch_size)
+    batches = iter_batches(traj, norm, n_actions, batch_size)
     if progress:
         from tqdm import tqdm
 
-        starts = tqdm(starts, desc="counting", unit="batch", disable=None)
+        batches = tqdm(batches, total=-(-len(traj) // batch_size), desc="counting", unit="batch", disable=None)
     with count_ops(model) as counts:
-        for start in starts:
-            b = _trim(to_batch(traj.subset(np.arange(start, min(start + batch_size, len(traj)))), norm, n_actions))
-            model(b["states"], b["prev_actions"], b["rtg"], b["timesteps"], b["mask"])
+        for b in batches:
+            model(*model_inputs(b))
     return counts
 
 
@@ -142,15 +139,14 @@ def _per(totals: dict[str, Any], n: int) -> dict[str, float]:
     return {k: totals[k] / n for k in keys} if n else {}
 
 
-def build_report(checkpoint: Path, split: str, profiles: dict[str, CostProfile], chosen: list[CostProfile],
+def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostProfile], chosen: list[CostProfile],
                  baseline: Path | None = None, max_trajectories: int | None = None, batch_size: int = 64,
                  cache_dir: Path | None = None, progress: bool = False) -> EnergyReport:
-    """Count the checkpoint (and the baseline) over the split and price on the chosen profiles."""
-    from strl.checkpoint import load_checkpoint
-
+    """Count the checkpoint (and the baseline) over a split of its own data (default: the
+    held-out split, `strl.sources.dataset_for`) and price on the chosen profiles."""
     ckpt = load_checkpoint(checkpoint)
     base = load_checkpoint(baseline) if baseline is not None else None
-    traj = _split(ckpt, split, max_trajectories, cache_dir)
+    data, split, traj = _split(ckpt, split, max_trajectories, cache_dir)
     counts, totals = _counted(ckpt, traj, batch_size, progress)
     tokens, n_traj = counts.tokens, counts.trajectories
     layers = [r.to_dict() for r in counts.layers.values() if r.kind not in HIDDEN_KINDS]
@@ -167,7 +163,7 @@ def build_report(checkpoint: Path, split: str, profiles: dict[str, CostProfile],
         f"the same {ckpt.kind.upper()} network as a dense ANN: every synaptic op a MAC, one pass instead of T_s = "
         f"{ckpt.model_config.t_steps if ckpt.kind == 'strl' else 1}, each LIF an activation")
     if base is not None:
-        btraj = _split(base, split, max_trajectories, cache_dir)
+        _, _, btraj = _split(base, split, max_trajectories, cache_dir)
         bcounts, btotals = _counted(base, btraj, batch_size, progress)
         side = _ann_side(btotals["ann"], chosen, profiles, bcounts.tokens, bcounts.trajectories, energy)
         side.update(checkpoint=str(baseline), kind=base.kind, tokens=bcounts.tokens, trajectories=bcounts.trajectories,
@@ -181,7 +177,7 @@ def build_report(checkpoint: Path, split: str, profiles: dict[str, CostProfile],
         layers=layers, totals={k: v for k, v in totals.items() if k != "ann"} | {"ann_dense": totals["ann"]},
         per_decision=_per(totals, tokens), per_trajectory=_per(totals, n_traj), energy=energy, ann_baseline=ann,
         uncounted=list(counts.uncounted.values()), profiles={n: p.to_dict() for n, p in used.items()},
-        notes=_notes(ckpt, layers, energy, ann),
+        notes=_notes(ckpt, layers, energy, ann), dataset=data,
     )
 
 
@@ -198,19 +194,17 @@ def _ann_side(ann: dict[str, int], chosen: list[CostProfile], profiles: dict[str
     return {"counts": dict(ann), "energy": energy}
 
 
-def _split(ckpt, split: str, max_trajectories: int | None, cache_dir: Path | None):
-    from strl.data import load_or_build
-
-    cached = (ckpt.dataset or {}).get("cache_file")
-    if cache_dir is None and cached and Path(cached).is_file():
-        cache_dir = Path(cached).parent
-    ds, _ = load_or_build(ckpt.data_config, cache_dir)
+def _split(ckpt: Checkpoint, split: str | None, max_trajectories: int | None,
+           cache_dir: Path | None) -> tuple[dict[str, Any], str, Trajectories]:
+    """The checkpoint's own data: a summary, the split's name and its (first N) trajectories."""
+    if max_trajectories is not None and max_trajectories < 1:
+        raise ConfigError(f"--max-trajectories must be >= 1, got {max_trajectories}")
+    ds = dataset_for(ckpt, cache_dir)
+    split = split or ds.held_out
     traj = ds.split(split)
     if max_trajectories is not None:
-        if max_trajectories < 1:
-            raise ValueError(f"--max-trajectories must be >= 1, got {max_trajectories}")
         traj = traj.subset(np.arange(min(max_trajectories, len(traj))))
-    return traj
+    return {"name": ds.name, "state_dim": ds.state_dim, "split": split, "split_trajectories": len(ds.split(split))}, split, traj
 
 
 def _notes(ckpt, layers: list[dict[str, Any]], energy: dict[str, Any], ann: dict[str, Any]) -> list[str]:

@@ -10,7 +10,7 @@ surrogate gradient is a backward-only thing and does not appear). The causal mas
 the graph from the sequence length (Trilu), so it holds for any S up to max_len. We use torch's
 TorchScript-based exporter (`dynamo=False`), which needs no extra package; opset 17.
 
-`verify` runs onnxruntime and torch on the test split and compares logits on valid tokens:
+`verify` runs onnxruntime and torch on the held-out split (test; val for maze2d) and compares logits on valid tokens:
 the contract is max |diff| <= 1e-5 and identical argmax actions.
 """
 
@@ -21,11 +21,12 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 
 from export.output import VerificationError, atomic_output, check_targets
+from strl.sources import dataset_for
+from strl.trajectories import Normalization, Trajectories, iter_batches
 
 __all__ = ["VerificationError", "OPSET", "INPUT_NAMES", "LOGITS_TOL", "to_onnx_bytes", "export_onnx", "verify_onnx"]
 
@@ -82,17 +83,12 @@ def _session(data: bytes) -> Any:
 
 
 @torch.no_grad()
-def verify_onnx(data: bytes, model: nn.Module, traj: Any, norm: Any, batch_size: int = 64) -> dict[str, Any]:
+def verify_onnx(data: bytes, model: nn.Module, traj: Trajectories, norm: Normalization, batch_size: int = 64) -> dict[str, Any]:
     """onnxruntime vs torch on trajectories: max |logit diff| and argmax agreement on valid tokens."""
-    from strl.data import to_batch
-
     sess = _session(data)
     model = model.eval()
     max_diff, tokens, same = 0.0, 0, 0
-    for start in range(0, len(traj), batch_size):
-        b = to_batch(traj.subset(np.arange(start, min(start + batch_size, len(traj)))), norm, model.cfg.n_actions)
-        s = int(b["mask"].sum(1).max())
-        b = {k: v[:, :s] for k, v in b.items()}
+    for b in iter_batches(traj, norm, model.cfg.n_actions, batch_size):
         ref = model(*(b[k] for k in INPUT_NAMES))
         (got,) = sess.run(["logits"], {k: b[k].numpy() for k in INPUT_NAMES})
         got = torch.from_numpy(got)
@@ -107,7 +103,7 @@ def verify_onnx(data: bytes, model: nn.Module, traj: Any, norm: Any, batch_size:
 
 def export_onnx(ckpt: Any, out: Path, force: bool = False, verify: bool = False, cache_dir: Path | None = None,
                 dataset: Any = None) -> dict[str, Any]:
-    """`strl-export --to onnx`: write the checked ONNX file; with verify, compare on the test split.
+    """`strl-export --to onnx`: write the checked ONNX file; with verify, compare on the held-out split.
 
     A failed verification raises VerificationError after the file is written, so the caller sees
     both the file and the numbers that failed."""
@@ -120,11 +116,9 @@ def export_onnx(ckpt: Any, out: Path, force: bool = False, verify: bool = False,
     summary: dict[str, Any] = {"output": str(out), "bytes": out.stat().st_size, "opset": OPSET,
                                "t_steps_unrolled": model.cfg.t_steps if model.cfg.kind == "strl" else None}
     if verify:
-        if dataset is None:
-            from strl.data import load_or_build
-
-            dataset, _ = load_or_build(ckpt.data_config, cache_dir)
-        result = verify_onnx(data, model, dataset.split("test"), ckpt.normalization)
+        dataset = dataset_for(ckpt, cache_dir) if dataset is None else dataset
+        result = {"verify_split": dataset.held_out, "verify_dataset": dataset.name,
+                  **verify_onnx(data, model, dataset.split(dataset.held_out), ckpt.normalization)}
         summary.update(result)
         if not result["verified"]:
             raise VerificationError(f"onnx verification failed: max |logit diff| {result['max_abs_logit_diff']:.3g} "

@@ -1,22 +1,23 @@
 """Writing export files so that none is ever left half-written, and refusing what must be refused.
 
-Every exporter writes through `atomic_output`: a temp file beside the target, renamed into
-place only when the writer returns. An existing target without `force`, and a folder that
-cannot be written, are refused with a one-line `OutputError` (a ValueError: exit 2 in the CLI).
+Every exporter writes through `atomic_output`: `strl.files.atomic_path` (a temp file beside the
+target, renamed into place only when the writer returns), after refusing an existing target
+without `force`; a folder that cannot be written is refused with a one-line `OutputError`.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
+
+from strl.errors import StrlError
+from strl.files import atomic_path
 
 __all__ = ["OutputError", "VerificationError", "atomic_output", "check_targets"]
 
 
-class OutputError(ValueError):
+class OutputError(StrlError, ValueError):
     """An output path that exists (without --force) or cannot be written."""
 
 
@@ -34,28 +35,14 @@ def check_targets(paths: Sequence[Path], force: bool) -> None:
             raise OutputError(f"{path}: exists (use --force to overwrite)")
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 @contextmanager
 def atomic_output(path: Path, force: bool) -> Iterator[Path]:
     """Yield a temporary path beside `path`; rename it into place only if the body succeeds."""
-    path = Path(path)
     check_targets([path], force)
-    parent = path.parent
+    stack = ExitStack()
     try:
-        parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=parent, prefix=f".{path.name}.", suffix=".tmp")
+        tmp = stack.enter_context(atomic_path(path))
     except OSError as exc:
         raise OutputError(f"{path}: cannot write there ({exc.strerror or type(exc).__name__})") from None
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with stack:  # the body's errors reach atomic_path, which removes the temp file
+        yield tmp

@@ -19,10 +19,14 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
+from energy.costs import load_profiles, resolve
+from energy.report import build_report
 from strl.baselines import blind_baselines
-from strl.config import get_preset, to_dict
+from strl.config import get_preset, run_config, to_dict
 from strl.data import load_or_build
-from strl.train import train, write_json
+from strl.errors import ConfigError
+from strl.files import write_json
+from strl.train import train
 
 __all__ = ["GRID_MODELS", "GridSpec", "run_grid", "energy_report_json"]
 
@@ -50,21 +54,19 @@ class GridSpec:
     def __post_init__(self) -> None:
         unknown = [m for m in self.models if m not in GRID_MODELS]
         if unknown:
-            raise ValueError(f"unknown grid model(s) {', '.join(unknown)}; choose from {', '.join(GRID_MODELS)}")
+            raise ConfigError(f"unknown grid model(s) {', '.join(unknown)}; choose from {', '.join(GRID_MODELS)}")
         if self.seeds < 1:
-            raise ValueError(f"seeds must be >= 1, got {self.seeds}")
+            raise ConfigError(f"seeds must be >= 1, got {self.seeds}")
         get_preset(self.preset)
 
 
 def energy_report_json(checkpoint: Path, out: Path, max_trajectories: int, cache_dir: Path | None) -> None:
-    """Run `strl-energy report` on a checkpoint and write its JSON (raises on failure)."""
-    from energy.cli import main as energy_main
-
-    argv = ["report", str(checkpoint), "--split", "test", "--max-trajectories", str(max_trajectories), "--format", "json", "-o", str(out)]
-    if cache_dir is not None:
-        argv += ["--cache-dir", str(cache_dir)]
-    if energy_main(argv) != 0:
-        raise RuntimeError(f"strl-energy report failed for {checkpoint}")
+    """The energy report (`energy.report.build_report`, every built-in profile, test split) of a
+    checkpoint, written as JSON like `strl-energy report --format json`."""
+    profiles = load_profiles()
+    report = build_report(checkpoint, "test", profiles, resolve(None, profiles), max_trajectories=max_trajectories,
+                          cache_dir=cache_dir)
+    write_json(out, report.to_dict())
 
 
 def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progress: bool = True,
@@ -89,12 +91,11 @@ def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progr
         base_path = out_dir / f"baselines-{over['obs']}.json"
         if not base_path.exists():
             write_json(base_path, blind_baselines(dataset.split("train"), dataset.split("test")))
-        model_cfg = replace(preset.model, kind=over["kind"], attention=over["attention"], state_dim=data_cfg.state_dim,
-                            dropout=0.1 if over["kind"] == "dt" else 0.0, max_len=data_cfg.t_max)
         for seed in range(spec.seeds):
+            run = run_config(spec.preset, kind=over["kind"], attention=over["attention"], data=data_cfg, seed=seed, **train_over)
             run_dir = out_dir / name / f"seed{seed}"
             if not (run_dir / "test_metrics.json").exists():
-                train(model_cfg, data_cfg, replace(preset.train, seed=seed, **train_over), run_dir, dataset=dataset, progress=progress)
+                train(run.model, run.data, run.train, run_dir, dataset=dataset, progress=progress)
             if energy is not None and not (run_dir / "energy.json").exists():
                 energy(run_dir / "best.pt", run_dir / "energy.json", spec.energy_trajectories, cache_dir)
     return out_dir

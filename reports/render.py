@@ -16,7 +16,7 @@ import pandas as pd  # noqa: E402
 from reports import plots, tables  # noqa: E402
 from reports.results import Results, load_results  # noqa: E402
 from reports.tables import mean_std  # noqa: E402
-from strl.cliutil import write_text_atomic  # noqa: E402
+from strl.files import atomic_path, write_text  # noqa: E402
 
 __all__ = ["render", "interpretation"]
 
@@ -29,10 +29,9 @@ def _figure(path: Path, draw, figsize: tuple[float, float] = (6, 4)) -> str:
     fig, ax = plt.subplots(figsize=figsize)
     draw(ax)
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
-    tmp.replace(path)
     return path.name
 
 
@@ -139,7 +138,7 @@ def render(root: Path) -> Path:
             parts.append(f"![energy {profile}](figures/{name})")
     text = "\n\n".join(parts) + "\n"
     md_path = Path(root) / "reproduction.md"
-    write_text_atomic(md_path, text)
+    write_text(md_path, text)
     html = markdown.markdown(text, extensions=["tables"])
-    write_text_atomic(md_path.with_suffix(".html"), f"<!doctype html><meta charset='utf-8'><title>STRL reproduction</title>\n{html}\n")
+    write_text(md_path.with_suffix(".html"), f"<!doctype html><meta charset='utf-8'><title>STRL reproduction</title>\n{html}\n")
     return md_path

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from strl.errors import DataError
 
 __all__ = ["RunResult", "Results", "load_results"]
 
@@ -32,14 +33,14 @@ def _read(path: Path) -> object:
     try:
         return json.loads(path.read_text())
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc.msg})") from None
+        raise DataError(f"{path}: not valid JSON ({exc.msg})") from None
 
 
 def load_results(root: Path) -> Results:
     """Read grid.json, baselines-*.json and every finished <model>/seed<k>/ folder."""
     root = Path(root)
     if not (root / "grid.json").is_file():
-        raise ValueError(f"{root}: not a results folder (no grid.json)")
+        raise DataError(f"{root}: not a results folder (no grid.json)")
     grid = _read(root / "grid.json")
     runs: dict[str, list[RunResult]] = {}
     for model in grid["models"]:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from strl.data import Trajectories
+from strl.trajectories import Trajectories
 
 __all__ = ["blind_baselines", "BASELINES"]
 

@@ -11,7 +11,6 @@ code is refused before anything runs. Anything that is not a checkpoint of ours 
 from __future__ import annotations
 
 import os
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,15 +20,17 @@ import torch
 from torch import nn
 
 from strl.config import DataConfig, ModelConfig, TrainConfig, config_from_dict, to_dict
-from strl.data import Normalization
+from strl.errors import StrlError
+from strl.files import atomic_write
+from strl.trajectories import Normalization
 
-__all__ = ["FORMAT_VERSION", "Checkpoint", "CheckpointError", "save_checkpoint", "load_checkpoint", "build_model", "atomic_write"]
+__all__ = ["FORMAT_VERSION", "Checkpoint", "CheckpointError", "save_checkpoint", "load_checkpoint", "build_model"]
 
 FORMAT_VERSION = 1
 _REQUIRED = ("format_version", "kind", "model_config", "train_config", "data_config", "state_dict", "normalization", "metrics", "dataset")
 
 
-class CheckpointError(ValueError):
+class CheckpointError(StrlError, ValueError):
     """A file that is not a readable strl checkpoint of this format version."""
 
 
@@ -63,20 +64,6 @@ def build_model(cfg: ModelConfig) -> nn.Module:
     return STRL(cfg) if cfg.kind == "strl" else DecisionTransformer(cfg)
 
 
-def atomic_write(path: Path, write: Any) -> None:
-    """Call write(fileobj) on a temp file next to path, then rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def save_checkpoint(
     path: Path,
     model: nn.Module,
@@ -101,7 +88,7 @@ def save_checkpoint(
     }
     if resume is not None:
         blob["resume"] = resume
-    atomic_write(Path(path), lambda fh: torch.save(blob, fh))
+    atomic_write(path, lambda fh: torch.save(blob, fh))
 
 
 def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:

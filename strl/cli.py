@@ -2,31 +2,15 @@
 
 from __future__ import annotations
 
-import io
 import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Sequence
 
-from strl.cliutil import emit, make_parser, run_main, to_json
+from strl.cliutil import add_batch_size, add_cache_dir, add_split, emit, make_parser, render_table, run_main, to_json
 
-__all__ = ["data_main", "train_main", "eval_main", "render_table"]
-
-
-def render_table(title: str, rows: list[dict[str, Any]]) -> str:
-    """A rich table as plain text (columns from the first row's keys)."""
-    from rich.console import Console
-    from rich.table import Table
-
-    table = Table(title=title)
-    for key in rows[0] if rows else []:
-        table.add_column(str(key), justify="right" if not isinstance(rows[0][key], str) else "left")
-    for row in rows:
-        table.add_row(*(f"{v:.4f}" if isinstance(v, float) else ("-" if v is None else str(v)) for v in row.values()))
-    console = Console(width=160, record=True, file=io.StringIO(), force_terminal=False)  # recorded, not printed
-    console.print(table)
-    return console.export_text()
+__all__ = ["data_main", "train_main", "eval_main", "summary_row"]
 
 
 def _add_data_options(p) -> None:
@@ -35,7 +19,7 @@ def _add_data_options(p) -> None:
     p.add_argument("--data-seed", type=int, default=None, help="seed of the maze generator")
     p.add_argument("--t-max", type=int, default=None, help="episode truncation T_max (paper: 100)")
     p.add_argument("--obs", choices=["xy", "xy+walls"], default=None, help="observation: (x, y), or plus 4 wall bits")
-    p.add_argument("--cache-dir", type=Path, default=None, help="dataset cache folder (default $STRL_CACHE or ~/.cache/strl)")
+    add_cache_dir(p)
 
 
 def _data_config(args):
@@ -48,8 +32,8 @@ def _data_config(args):
 
 def data_main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["maze2d"]:  # `strl-data maze2d ...`: the D4RL maze2d file (strl.maze2d_cli)
-        from strl.maze2d_cli import maze2d_data_main
+    if argv[:1] == ["maze2d"]:  # `strl-data maze2d ...`: the D4RL maze2d file (strl.maze2d.command)
+        from strl.maze2d.command import maze2d_data_main
 
         return maze2d_data_main(argv[1:])
     p = make_parser("strl-data", "Generate (or find in the cache) the 21x21 maze dataset. "
@@ -83,7 +67,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--attention", choices=["causal", "bidirectional"], default="causal", help="attention mask")
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimiser steps")
-    p.add_argument("--batch-size", type=int, default=None)
+    add_batch_size(p, None, "trajectories per optimiser step (default: the preset's)")
     p.add_argument("--lr", type=float, default=None)
     p.add_argument("--seed", type=int, default=None, help="training seed")
     p.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes on test mazes")
@@ -97,22 +81,18 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     def body() -> int:
-        from strl.config import get_preset
-        from strl.datasets import load_training_data, parse_data_spec
+        from strl.config import run_config
+        from strl.sources import load_training_data, parse_data_spec
         from strl.train import train
 
-        preset = get_preset(args.preset)
         data_cfg = _data_config(args)
         dataset = load_training_data(args.data, data_cfg, args.cache_dir, args.maze2d_obs, args.maze2d_rewards, progress=True)
-        state_dim = data_cfg.state_dim if dataset is None else dataset.state_dim
-        model_cfg = replace(preset.model, kind=args.model, attention=args.attention, state_dim=state_dim,
-                            dropout=0.1 if args.model == "dt" else 0.0, max_len=data_cfg.t_max)
         grid, maze2d_path = parse_data_spec(args.data)
-        if args.epochs is None and args.preset == "paper" and maze2d_path and not grid:
-            args.epochs = 20  # the paper trains maze2d for 20 epochs (section 5, D4RL results)
-        over = {"epochs": args.epochs, "max_steps": args.max_steps, "batch_size": args.batch_size, "lr": args.lr,
-                "seed": args.seed, "rollouts": args.rollouts, "rollout_t_max": args.rollout_t_max}
-        train_cfg = replace(preset.train, **{k: v for k, v in over.items() if v is not None})
+        run = run_config(args.preset, kind=args.model, attention=args.attention, data=data_cfg, state_dim=dataset.state_dim,
+                         maze2d_only=bool(maze2d_path) and not grid, epochs=args.epochs, max_steps=args.max_steps,
+                         batch_size=args.batch_size, lr=args.lr, seed=args.seed, rollouts=args.rollouts,
+                         rollout_t_max=args.rollout_t_max)
+        model_cfg, train_cfg = run.model, run.train
         result = train(model_cfg, data_cfg, train_cfg, args.out, dataset=dataset, cache_dir=args.cache_dir, resume=not args.no_resume)
         print(f"strl-train: best checkpoint {result.best}", file=sys.stderr)
         if args.format == "json":
@@ -124,9 +104,9 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     return run_main("strl-train", body)
 
 
-def _summary_row(name: str, metrics: dict) -> dict[str, Any]:
+def summary_row(name: str, metrics: dict) -> dict[str, Any]:
     t, c = metrics.get("test", {}), metrics.get("closed_loop", {})
-    if "normalized_score" in c:  # maze2d (strl.maze2d_env): validation split, D4RL return and score
+    if "normalized_score" in c:  # maze2d (strl.maze2d.env): validation split, D4RL return and score
         return {"model": name, "split": t.get("split"), "loss": t.get("loss"), "accuracy": t.get("accuracy"),
                 "path_fidelity": t.get("path_fidelity"), "success_rate": c.get("success_rate"), "d4rl_return": c.get("mean_return"),
                 "d4rl_score": c.get("normalized_score"), "rollout_t_max": c.get("t_max"), "target_return": c.get("target_return")}
@@ -142,48 +122,38 @@ def _summary_table(name: str, metrics: dict) -> str:
         return ""
     extra = _summary_table(f"{name} on maze2d", metrics["maze2d"]) if "maze2d" in metrics else ""  # mixed data
     title = "maze2d validation and closed loop" if "normalized_score" in metrics.get("closed_loop", {}) else "test and closed loop"
-    return render_table(title, [_summary_row(name, metrics)]) + extra
+    return render_table(title, [summary_row(name, metrics)]) + extra
 
 
 def eval_main(argv: Sequence[str] | None = None) -> int:
     p = make_parser("strl-eval", "Evaluate a checkpoint: test-split accuracy, confusion, path fidelity, closed loop.")
     p.add_argument("checkpoint", type=Path)
-    p.add_argument("--split", choices=["train", "val", "test"], default="test")
+    add_split(p, "the split to evaluate (closed loop: on its mazes)")
     p.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes (default: the checkpoint's)")
-    p.add_argument("--rollout-t-max", type=int, default=None, help="closed-loop horizon (default: the checkpoint's)")
+    p.add_argument("--rollout-t-max", type=int, default=None, help="closed-loop horizon on grid mazes (default: the checkpoint's)")
     p.add_argument("--target-return", type=float, default=None, help="conditioning return (default: median G_1 of train)")
-    p.add_argument("--cache-dir", type=Path, default=None)
+    add_cache_dir(p)
     args = p.parse_args(argv)
 
     def body() -> int:
         from strl.checkpoint import load_checkpoint
-        from strl.data import load_or_build
-        from strl.evaluate import default_target_return, evaluate_split, rollout
+        from strl.evaluate import evaluate
+        from strl.sources import dataset_for
 
         ckpt = load_checkpoint(args.checkpoint)
-        head = {"checkpoint": str(args.checkpoint), "kind": ckpt.kind, "attention": ckpt.model_config.attention}
-        if ckpt.dataset.get("name") in ("maze2d", "maze+maze2d"):  # maze2d data evaluate themselves (strl.datasets)
-            from strl.datasets import evaluate_checkpoint
-
-            result = {**head, **evaluate_checkpoint(ckpt, args.cache_dir, args.rollouts, args.target_return)}
-            args.split = result["test"].get("split", "test")
-        else:
-            ds, _ = load_or_build(ckpt.data_config, args.cache_dir)
-            model = ckpt.build_model()
-            split = ds.split(args.split)
-            metrics = evaluate_split(model, split, ckpt.normalization, ckpt.model_config.n_actions, ckpt.train_config.eval_batch_size)
-            n = ckpt.train_config.rollouts if args.rollouts is None else args.rollouts
-            t_max = args.rollout_t_max or ckpt.train_config.rollout_t_max
-            target = default_target_return(ds.split("train")) if args.target_return is None else args.target_return
-            mazes = [ds.maze(i) for i in split.maze_index[:n]]
-            closed = rollout(model, mazes, ckpt.normalization, ckpt.data_config, target, t_max, ckpt.model_config.max_len).to_dict()
-            result = {**head, "split": args.split, "test": metrics, "closed_loop": closed}
+        over = {k: v for k, v in {"rollouts": args.rollouts, "rollout_t_max": args.rollout_t_max}.items() if v is not None}
+        ckpt = replace(ckpt, train_config=replace(ckpt.train_config, **over))
+        dataset = dataset_for(ckpt, args.cache_dir)
+        split = args.split or dataset.held_out
+        metrics = evaluate(dataset, ckpt.build_model(), ckpt, args.target_return, split)
+        result = {"checkpoint": str(args.checkpoint), "kind": ckpt.kind, "attention": ckpt.model_config.attention,
+                  "dataset": dataset.name, "split": split, **metrics}
         if args.format == "json":
             emit(to_json(result), args.output)
         else:
             name = f"{ckpt.kind} ({ckpt.model_config.attention})"
             extra = _summary_table(f"{name} on maze2d", result["maze2d"]) if "maze2d" in result else ""  # mixed data
-            emit(render_table(f"{args.split} split and closed loop", [_summary_row(name, result)]) + extra, args.output)
+            emit(render_table(f"{split} split and closed loop", [summary_row(name, result)]) + extra, args.output)
         return 0
 
     return run_main("strl-eval", body)

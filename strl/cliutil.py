@@ -1,25 +1,48 @@
-"""What every strl command shares: the parser, one-line errors, output formats, atomic -o.
+"""What every strl command shares: the parser and its shared options, one-line errors, output
+formats, tables, atomic -o.
 
 Commands are `main(argv=None) -> int`: 0 on success, 2 on bad input with one line on stderr
-(argparse's usage errors included), never a traceback for a user error.
+(argparse's usage errors included), never a traceback for a user error. A user error is a
+`strl.errors.StrlError` (or a file the user named that cannot be opened); anything else is a
+bug and keeps its traceback. `-o PATH` always names what the command writes: its report, or the
+file it produces (export, maze2d generation), written atomically.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+from rich.console import Console
+from rich.table import Table
+
 from strl import __version__
+from strl.errors import StrlError
+from strl.files import write_text
 
-__all__ = ["UserError", "Parser", "make_parser", "run_main", "emit", "write_text_atomic"]
+__all__ = [
+    "UserError",
+    "Parser",
+    "make_parser",
+    "add_cache_dir",
+    "add_split",
+    "add_batch_size",
+    "run_main",
+    "emit",
+    "to_json",
+    "render_table",
+]
+
+SPLITS = ("train", "val", "test")
 
 
-class UserError(Exception):
-    """Bad input: reported as one line on stderr with exit code 2."""
+class UserError(StrlError):
+    """Bad command-line input: reported as one line on stderr with exit code 2."""
 
 
 class Parser(argparse.ArgumentParser):
@@ -29,41 +52,65 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def make_parser(prog: str, description: str, formats: Sequence[str] = ("table", "json")) -> Parser:
+def make_parser(prog: str, description: str, formats: Sequence[str] = ("table", "json"),
+                output_help: str = "write the output here instead of stdout") -> Parser:
+    """The parser with --version, --format and -o (whose help says what this command writes)."""
     p = Parser(prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     p.add_argument("--format", choices=list(formats), default=formats[0], help="output format")
-    p.add_argument("-o", "--output", type=Path, default=None, help="write the output here instead of stdout")
+    p.add_argument("-o", "--output", type=Path, default=None, help=output_help)
     return p
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    from strl.checkpoint import atomic_write
+def add_cache_dir(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--cache-dir", type=Path, default=None, help="dataset cache folder (default $STRL_CACHE or ~/.cache/strl)")
 
-    atomic_write(path, lambda fh: fh.write(text.encode()))
+
+def add_split(p: argparse.ArgumentParser, what: str = "the split to use") -> None:
+    p.add_argument("--split", choices=list(SPLITS), default=None,
+                   help=f"{what} (default: the data's held-out split: test for grid mazes, val for maze2d)")
+
+
+def add_batch_size(p: argparse.ArgumentParser, default: int | None, what: str = "trajectories per forward pass") -> None:
+    p.add_argument("--batch-size", type=int, default=default, help=what)
+
+
+def render_table(title: str, rows: list[dict[str, Any]]) -> str:
+    """A rich table as plain text (columns from the first row's keys)."""
+    table = Table(title=title)
+    for key in rows[0] if rows else []:
+        table.add_column(str(key), justify="right" if not isinstance(rows[0][key], str) else "left")
+    for row in rows:
+        table.add_row(*(f"{v:.4f}" if isinstance(v, float) else ("-" if v is None else str(v)) for v in row.values()))
+    console = Console(width=160, record=True, file=io.StringIO(), force_terminal=False)  # recorded, not printed
+    console.print(table)
+    return console.export_text()
 
 
 def emit(text: str, output: Path | None) -> None:
     """Print text, or write it atomically to output."""
+    text = text if text.endswith("\n") else text + "\n"
     if output is None:
-        sys.stdout.write(text if text.endswith("\n") else text + "\n")
+        sys.stdout.write(text)
     else:
-        write_text_atomic(output, text if text.endswith("\n") else text + "\n")
+        write_text(output, text)
 
 
 def to_json(obj: Any) -> str:
     return json.dumps(obj, indent=2, default=str)
 
 
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 def run_main(prog: str, body: Callable[[], int]) -> int:
     """Run a command body, turning user errors into one line on stderr and exit 2."""
-    from strl.checkpoint import CheckpointError
-
     try:
         return body()
-    except (UserError, CheckpointError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        print(f"{prog}: error: {msg}", file=sys.stderr)
+    except (StrlError, FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
+        print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)

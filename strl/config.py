@@ -1,4 +1,5 @@
-"""Frozen configuration dataclasses and the presets `tiny`, `small` and `paper`.
+"""Frozen configuration dataclasses, the presets `tiny`, `small` and `paper`, and the one
+function that turns a preset and a few choices into the configs of a run (`run_config`).
 
 Every constructor takes one of these; checkpoints store them as plain dicts (`asdict`) so a
 model rebuilds from the file alone.
@@ -6,8 +7,10 @@ model rebuilds from the file alone.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
+
+from strl.errors import ConfigError
 
 __all__ = [
     "ModelConfig",
@@ -16,6 +19,8 @@ __all__ = [
     "Preset",
     "PRESETS",
     "get_preset",
+    "RunConfig",
+    "run_config",
     "config_from_dict",
     "to_dict",
 ]
@@ -52,18 +57,18 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         if self.kind not in ("strl", "dt"):
-            raise ValueError(f"kind must be 'strl' or 'dt', got {self.kind!r}")
+            raise ConfigError(f"kind must be 'strl' or 'dt', got {self.kind!r}")
         if self.attention not in ("causal", "bidirectional"):
-            raise ValueError(f"attention must be 'causal' or 'bidirectional', got {self.attention!r}")
+            raise ConfigError(f"attention must be 'causal' or 'bidirectional', got {self.attention!r}")
         if self.surrogate not in ("sigmoid", "arctan"):
-            raise ValueError(f"surrogate must be 'sigmoid' or 'arctan', got {self.surrogate!r}")
+            raise ConfigError(f"surrogate must be 'sigmoid' or 'arctan', got {self.surrogate!r}")
         if self.d_model % self.n_heads:
-            raise ValueError(f"d_model={self.d_model} is not divisible by n_heads={self.n_heads}")
+            raise ConfigError(f"d_model={self.d_model} is not divisible by n_heads={self.n_heads}")
         if not 0.0 <= self.alpha < 1.0:
-            raise ValueError(f"alpha must lie in [0, 1), got {self.alpha}")
+            raise ConfigError(f"alpha must lie in [0, 1), got {self.alpha}")
         for name in ("state_dim", "n_actions", "d_model", "n_layers", "d_hidden", "t_steps", "max_len"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
@@ -85,17 +90,17 @@ class DataConfig:
 
     def __post_init__(self) -> None:
         if self.rtg_scale <= 0:
-            raise ValueError(f"rtg_scale must be > 0, got {self.rtg_scale}")
+            raise ConfigError(f"rtg_scale must be > 0, got {self.rtg_scale}")
         if self.size < 5 or self.size % 2 == 0:
-            raise ValueError(f"maze size must be odd and >= 5, got {self.size}")
+            raise ConfigError(f"maze size must be odd and >= 5, got {self.size}")
         if self.n_mazes < 3:
-            raise ValueError(f"n_mazes must be >= 3 (one per split), got {self.n_mazes}")
+            raise ConfigError(f"n_mazes must be >= 3 (one per split), got {self.n_mazes}")
         if abs(sum(self.split) - 1.0) > 1e-9 or min(self.split) <= 0:
-            raise ValueError(f"split fractions must be positive and sum to 1, got {self.split}")
+            raise ConfigError(f"split fractions must be positive and sum to 1, got {self.split}")
         if self.obs not in ("xy", "xy+walls"):
-            raise ValueError(f"obs must be 'xy' or 'xy+walls', got {self.obs!r}")
+            raise ConfigError(f"obs must be 'xy' or 'xy+walls', got {self.obs!r}")
         if self.t_max < 1:
-            raise ValueError(f"t_max must be >= 1, got {self.t_max}")
+            raise ConfigError(f"t_max must be >= 1, got {self.t_max}")
 
     @property
     def state_dim(self) -> int:
@@ -120,9 +125,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.lr <= 0 or self.batch_size < 1 or self.epochs < 1 or self.grad_clip <= 0:
-            raise ValueError("lr, grad_clip must be > 0 and batch_size, epochs >= 1")
+            raise ConfigError("lr, grad_clip must be > 0 and batch_size, epochs >= 1")
         if self.max_steps is not None and self.max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+            raise ConfigError(f"max_steps must be >= 1, got {self.max_steps}")
 
 
 @dataclass(frozen=True)
@@ -157,7 +162,34 @@ def get_preset(name: str) -> Preset:
     try:
         return PRESETS[name]
     except KeyError:
-        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}") from None
+        raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}") from None
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """The three configs of one training run."""
+
+    model: ModelConfig
+    data: DataConfig
+    train: TrainConfig
+
+
+def run_config(preset: str, *, kind: str = "strl", attention: str = "causal", data: DataConfig | None = None,
+               state_dim: int | None = None, maze2d_only: bool = False, **train: Any) -> RunConfig:
+    """The per-run policy, in one place (used by `strl-train`, `make run` and the grid):
+    the preset's configs with the model kind and attention; dropout 0.1 for the DT (as
+    kzl/decision-transformer), none for STRL; `max_len` = the data's `t_max` (one position per
+    trajectory step); `state_dim` of the data (default: the grid observation's); on maze2d
+    alone the `paper` preset trains 20 epochs (paper section 5, D4RL results). `train` holds
+    TrainConfig overrides; a None value keeps the preset's."""
+    p = get_preset(preset)
+    data = p.data if data is None else data
+    over = {k: v for k, v in train.items() if v is not None}
+    if maze2d_only and preset == "paper":
+        over.setdefault("epochs", 20)
+    model = replace(p.model, kind=kind, attention=attention, state_dim=data.state_dim if state_dim is None else state_dim,
+                    dropout=0.1 if kind == "dt" else 0.0, max_len=data.t_max)
+    return RunConfig(model, data, replace(p.train, **over))
 
 
 def config_from_dict(cls: type, data: dict[str, Any]) -> Any:
@@ -165,7 +197,7 @@ def config_from_dict(cls: type, data: dict[str, Any]) -> Any:
     names = {f.name for f in fields(cls)}
     unknown = set(data) - names
     if unknown:
-        raise ValueError(f"unknown {cls.__name__} fields: {', '.join(sorted(unknown))}")
+        raise ConfigError(f"unknown {cls.__name__} fields: {', '.join(sorted(unknown))}")
     kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
     return cls(**kwargs)
 
@@ -173,6 +205,3 @@ def config_from_dict(cls: type, data: dict[str, Any]) -> Any:
 def to_dict(cfg: Any) -> dict[str, Any]:
     """Plain-type dict of a config (tuples become lists for JSON and weights_only loading)."""
     return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items()}
-
-
-

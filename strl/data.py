@@ -1,10 +1,10 @@
-"""Expert trajectories, returns-to-go, the split by layout, normalisation and batching.
+"""The 21x21 grid-maze dataset (paper section 5): expert trajectories, the split by layout, the cache.
 
 A dataset is a set of padded trajectories (one per maze, the A* path truncated at T_max) with
 a mask of valid steps, split 70/15/15 by maze layout (a layout that occurs twice is kept once,
 so no layout is in two splits). States are normalised with the mean and std of the training
-split's valid steps (paper eq. 18, eps added to std). Generated datasets are cached as `.npz`
-files keyed by the generation parameters.
+split's valid steps (paper eq. 18, `strl.trajectories.Normalization`). Generated datasets are
+cached as `.npz` files keyed by the generation parameters.
 """
 
 from __future__ import annotations
@@ -12,38 +12,31 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
-from strl.config import DataConfig, to_dict
+from strl.config import DataConfig, config_from_dict, to_dict
+from strl.errors import DataError
+from strl.files import atomic_write
 from strl.maze import Maze, astar, generate_maze, path_actions, wall_bits
+from strl.trajectories import Normalization, Trajectories, returns_to_go
 
 __all__ = [
-    "Trajectories",
     "MazeDataset",
-    "Normalization",
     "expert_trajectory",
-    "returns_to_go",
     "build_dataset",
     "load_or_build",
+    "load_dataset",
+    "cache_path",
     "default_cache_dir",
-    "to_batch",
     "observe",
 ]
 
-NORM_EPS = 1e-6  # eps added to sigma in eq. 18
 DATASET_FORMAT = 1
-
-
-def returns_to_go(rewards: np.ndarray) -> np.ndarray:
-    """G_t = sum_{k >= t} r_k (undiscounted, over the logged episode)."""
-    return np.cumsum(rewards[::-1])[::-1].astype(np.float32)
 
 
 def observe(grid: np.ndarray, x: int, y: int, obs: str) -> list[float]:
@@ -70,62 +63,6 @@ def expert_trajectory(maze: Maze, cfg: DataConfig) -> dict[str, np.ndarray]:
 
 
 @dataclass(frozen=True)
-class Trajectories:
-    """Padded trajectories: arrays of shape (N, T_max[, d_s]); `mask` marks valid steps."""
-
-    states: np.ndarray  # (N, T, d_s) float32, raw (not normalised)
-    actions: np.ndarray  # (N, T) int64, 0 where padded
-    rewards: np.ndarray  # (N, T) float32
-    rtg: np.ndarray  # (N, T) float32
-    mask: np.ndarray  # (N, T) bool
-    maze_index: np.ndarray  # (N,) int64, the maze each trajectory comes from
-    path_length: np.ndarray  # (N,) int64, full A* length (before truncation)
-
-    def __len__(self) -> int:
-        return int(self.actions.shape[0])
-
-    def subset(self, idx: np.ndarray) -> "Trajectories":
-        return Trajectories(**{k: getattr(self, k)[idx] for k in self.__dataclass_fields__})
-
-    @property
-    def lengths(self) -> np.ndarray:
-        return self.mask.sum(axis=1)
-
-
-@dataclass(frozen=True)
-class Normalization:
-    """Per-dimension state statistics of the training split (paper eq. 18), and the constant
-    that returns-to-go are divided by before W_r (the Decision Transformer's `scale`; the paper
-    is silent, DataConfig.rtg_scale chooses it)."""
-
-    mean: tuple[float, ...]
-    std: tuple[float, ...]  # already includes eps
-    rtg_scale: float = 1.0
-
-    def __post_init__(self) -> None:
-        if len(self.mean) != len(self.std) or min(self.std, default=1.0) <= 0 or self.rtg_scale <= 0:
-            raise ValueError("normalization needs equal-length mean/std, std > 0 and rtg_scale > 0")
-
-    @classmethod
-    def fit(cls, traj: Trajectories, rtg_scale: float = 1.0) -> "Normalization":
-        valid = traj.states[traj.mask].astype(np.float64)
-        return cls(tuple(valid.mean(0).tolist()), tuple((valid.std(0) + NORM_EPS).tolist()), float(rtg_scale))
-
-    def apply(self, states: np.ndarray) -> np.ndarray:
-        return ((states - np.asarray(self.mean)) / np.asarray(self.std)).astype(np.float32)
-
-    def apply_rtg(self, rtg: np.ndarray) -> np.ndarray:
-        return (np.asarray(rtg) / self.rtg_scale).astype(np.float32)
-
-    def to_dict(self) -> dict[str, list[float] | float]:
-        return {"state_mean": list(self.mean), "state_std": list(self.std), "rtg_scale": self.rtg_scale}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "Normalization":
-        return cls(tuple(float(v) for v in d["state_mean"]), tuple(float(v) for v in d["state_std"]), float(d.get("rtg_scale", 1.0)))
-
-
-@dataclass(frozen=True)
 class MazeDataset:
     """All trajectories plus the split (indices into them) and the generating config."""
 
@@ -135,6 +72,9 @@ class MazeDataset:
     duplicates_removed: int
     cache_file: str | None = None  # where load_or_build found or wrote it
 
+    name = "maze21"
+    held_out = "test"  # the split that final evaluation, energy and export verification use
+
     @property
     def state_dim(self) -> int:
         return self.config.state_dim
@@ -142,27 +82,16 @@ class MazeDataset:
     def info(self) -> dict:
         """The checkpoint's `dataset` entry."""
         return {
-            "name": "maze21",
+            "name": self.name,
             "cache_file": self.cache_file,
             "sizes": {k: int(len(v)) for k, v in self.splits.items()},
             "duplicates_removed": int(self.duplicates_removed),
             "reached_goal_fraction": float((self.trajectories.path_length <= self.config.t_max).mean()),
         }
 
-    def evaluate(self, model: "torch.nn.Module", ckpt: Any, target_return: float | None = None) -> dict:
-        """Test-split metrics and closed-loop rollouts on test mazes under the checkpoint's settings."""
-        from strl.evaluate import default_target_return, evaluate_split, rollout
-
-        tc, mc = ckpt.train_config, ckpt.model_config
-        test = evaluate_split(model, self.split("test"), ckpt.normalization, mc.n_actions, tc.eval_batch_size)
-        mazes = [self.maze(i) for i in self.split("test").maze_index[: tc.rollouts]]
-        target = default_target_return(self.split("train")) if target_return is None else target_return
-        closed = rollout(model, mazes, ckpt.normalization, self.config, target, tc.rollout_t_max, mc.max_len)
-        return {"test": test, "closed_loop": closed.to_dict()}
-
     def split(self, name: str) -> Trajectories:
         if name not in self.splits:
-            raise ValueError(f"unknown split {name!r}; choose one of {', '.join(self.splits)}")
+            raise DataError(f"unknown split {name!r}; choose one of {', '.join(self.splits)}")
         return self.trajectories.subset(self.splits[name])
 
     def normalization(self) -> Normalization:
@@ -179,16 +108,7 @@ def _one(args: tuple[DataConfig, int]) -> tuple[bytes, dict[str, np.ndarray]]:
 
 
 def _pad(items: list[dict[str, np.ndarray]], cfg: DataConfig) -> Trajectories:
-    n, t = len(items), cfg.t_max
-    out = Trajectories(
-        states=np.zeros((n, t, cfg.state_dim), np.float32),
-        actions=np.zeros((n, t), np.int64),
-        rewards=np.zeros((n, t), np.float32),
-        rtg=np.zeros((n, t), np.float32),
-        mask=np.zeros((n, t), bool),
-        maze_index=np.zeros(n, np.int64),
-        path_length=np.zeros(n, np.int64),
-    )
+    out = Trajectories.empty(len(items), cfg.t_max, cfg.state_dim)
     for i, it in enumerate(items):
         k = len(it["actions"])
         for name in ("states", "actions", "rewards", "rtg"):
@@ -219,7 +139,7 @@ def build_dataset(cfg: DataConfig, workers: int | None = None, progress: bool = 
     n_train = int(round(cfg.split[0] * len(keep)))
     n_val = int(round(cfg.split[1] * len(keep)))
     if min(n_train, n_val, len(keep) - n_train - n_val) < 1:
-        raise ValueError(f"{len(keep)} unique mazes are too few for the split {cfg.split}")
+        raise DataError(f"{len(keep)} unique mazes are too few for the split {cfg.split}")
     splits = {
         "train": np.sort(order[:n_train]),
         "val": np.sort(order[n_train : n_train + n_val]),
@@ -247,60 +167,37 @@ def cache_key(cfg: DataConfig) -> str:
 
 
 def save_dataset(ds: MazeDataset, path: Path) -> None:
-    """Write atomically (temp file in the same folder, then rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write the dataset as one `.npz` (atomically, `strl.files`)."""
     arrays = {f"traj_{k}": v for k, v in ds.trajectories.__dict__.items()}
     arrays.update({f"split_{k}": v for k, v in ds.splits.items()})
     meta = json.dumps({"format": DATASET_FORMAT, "config": to_dict(ds.config), "duplicates_removed": ds.duplicates_removed})
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, meta=np.array(meta), **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda fh: np.savez(fh, meta=np.array(meta), **arrays))
 
 
 def load_dataset(path: Path) -> MazeDataset:
-    from strl.config import config_from_dict
-
+    """Read a dataset file written by `save_dataset` (ValueError/KeyError/OSError if it is not one)."""
     with np.load(path, allow_pickle=False) as z:
         meta = json.loads(str(z["meta"]))
         if meta.get("format") != DATASET_FORMAT:
-            raise ValueError(f"{path}: dataset format {meta.get('format')} is not {DATASET_FORMAT}")
+            raise DataError(f"{path}: dataset format {meta.get('format')} is not {DATASET_FORMAT}")
         traj = Trajectories(**{k: z[f"traj_{k}"] for k in Trajectories.__dataclass_fields__})
         splits = {k: z[f"split_{k}"] for k in ("train", "val", "test")}
-    return MazeDataset(config_from_dict(DataConfig, meta["config"]), traj, splits, meta["duplicates_removed"])
+    return MazeDataset(config_from_dict(DataConfig, meta["config"]), traj, splits, meta["duplicates_removed"], str(path))
+
+
+def cache_path(cfg: DataConfig, cache_dir: Path | None = None) -> Path:
+    """Where the dataset of cfg is cached: `cache_dir`, else $STRL_CACHE, else ~/.cache/strl."""
+    return (cache_dir or default_cache_dir()) / f"maze-{cache_key(cfg)}.npz"
 
 
 def load_or_build(cfg: DataConfig, cache_dir: Path | None = None, progress: bool = False) -> tuple[MazeDataset, Path]:
     """The cached dataset for cfg, generated and written on first use."""
-    path = (cache_dir or default_cache_dir()) / f"maze-{cache_key(cfg)}.npz"
+    path = cache_path(cfg, cache_dir)
     if path.exists():
         try:
-            return replace(load_dataset(path), cache_file=str(path)), path
+            return load_dataset(path), path
         except (OSError, ValueError, KeyError):
             path.unlink(missing_ok=True)  # a corrupt cache entry is rebuilt
     ds = build_dataset(cfg, progress=progress)
     save_dataset(ds, path)
     return replace(ds, cache_file=str(path)), path
-
-
-def to_batch(traj: Trajectories, norm: Normalization, n_actions: int) -> dict[str, torch.Tensor]:
-    """Model inputs for a set of trajectories: normalised states, previous actions (a_0 is the
-    dummy index n_actions), scaled returns-to-go, timesteps, mask, and the target actions."""
-    actions = torch.from_numpy(traj.actions)
-    prev = torch.full_like(actions, n_actions)
-    prev[:, 1:] = actions[:, :-1]
-    mask = torch.from_numpy(traj.mask)
-    prev = torch.where(mask, prev, torch.full_like(prev, n_actions))
-    n, t = actions.shape
-    return {
-        "states": torch.from_numpy(norm.apply(traj.states)),
-        "prev_actions": prev,
-        "rtg": torch.from_numpy(norm.apply_rtg(traj.rtg)),
-        "timesteps": torch.arange(t).expand(n, t).clone(),
-        "mask": mask,
-        "actions": actions,
-    }

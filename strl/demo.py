@@ -6,14 +6,15 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
-from strl.cli import _summary_row, render_table
-from strl.config import get_preset
+from strl.cli import summary_row
+from strl.cliutil import render_table
+from strl.config import get_preset, run_config
 from strl.data import load_or_build
-from strl.train import train, write_json
+from strl.files import write_json
+from strl.train import train
 
 __all__ = ["main", "MODELS"]
 
@@ -35,9 +36,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"dataset: {path} ({len(dataset.trajectories)} mazes)", file=sys.stderr)
     rows = []
     for name, over in MODELS.items():
-        cfg = replace(preset.model, **over, dropout=0.1 if over["kind"] == "dt" else 0.0)
-        result = train(cfg, preset.data, preset.train, args.out / name, dataset=dataset)
-        rows.append({**_summary_row(name, result.test), "checkpoint": str(result.best)})
+        run = run_config(args.preset, **over)
+        result = train(run.model, run.data, run.train, args.out / name, dataset=dataset)
+        rows.append({**summary_row(name, result.test), "checkpoint": str(result.best)})
     write_json(args.out / "summary.json", rows)
     print(render_table(f"{args.preset} preset: test split and closed loop", rows))
     print(f"everything is under {args.out}/ (summary.json, <model>/best.pt, metrics.csv); {time.perf_counter() - t0:.0f} s")

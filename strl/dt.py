@@ -15,6 +15,7 @@ import torch
 from torch import Tensor, nn
 
 from strl.config import ModelConfig
+from strl.errors import ConfigError
 from strl.model import attention_mask
 
 __all__ = ["DecisionTransformer"]
@@ -62,7 +63,7 @@ class DecisionTransformer(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         if cfg.kind != "dt":
-            raise ValueError(f"DecisionTransformer needs a config of kind 'dt', got {cfg.kind!r}")
+            raise ConfigError(f"DecisionTransformer needs a config of kind 'dt', got {cfg.kind!r}")
         self.cfg = cfg
         d = cfg.d_model
         self.embed_timestep = nn.Embedding(cfg.max_timestep, d)
@@ -78,7 +79,7 @@ class DecisionTransformer(nn.Module):
     def forward(self, states: Tensor, prev_actions: Tensor, rtg: Tensor, timesteps: Tensor, mask: Tensor) -> Tensor:
         b, s, _ = states.shape
         if s > self.cfg.max_len:
-            raise ValueError(f"sequence length {s} exceeds max_len {self.cfg.max_len}")
+            raise ConfigError(f"sequence length {s} exceeds max_len {self.cfg.max_len}")
         # a_t is the next step's previous action; the last a_t is never seen by an s token causally.
         nxt = torch.cat([prev_actions[:, 1:], torch.full_like(prev_actions[:, :1], self.cfg.n_actions)], dim=1)
         nxt_valid = torch.cat([mask[:, 1:], torch.zeros_like(mask[:, :1])], dim=1)

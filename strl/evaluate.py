@@ -1,18 +1,26 @@
-"""Evaluation: per-step accuracy, confusion matrix, path fidelity, and closed-loop rollouts.
+"""Evaluation: per-step accuracy, confusion matrix, path fidelity, closed-loop rollouts, and the
+one registry that says how each kind of dataset is evaluated.
 
 Open loop (teacher forcing on expert trajectories): accuracy over valid tokens, the 4x4
 confusion matrix (rows = expert action, columns = predicted), and path fidelity, the fraction
 of trajectories whose every valid action is predicted right.
-Closed loop: the policy drives the maze itself from the start for up to `t_max` steps
-(default 200), conditioned on a target return that is stated in the output; success rate, SPL
-(success weighted by A* length / max(taken, A* length), Anderson et al. 2018) and the ratio of
-taken to A* path length on successes. Histories longer than the model's window keep the last
-`max_len` steps (timesteps stay absolute), as the Decision Transformer does.
+Closed loop on grid mazes: the policy drives `strl.maze.MazeEnv` from the start for up to
+`t_max` steps (default 200), conditioned on a target return that is stated in the output;
+success rate, SPL (success weighted by A* length / max(taken, A* length), Anderson et al. 2018)
+and the ratio of taken to A* path length on successes. Histories longer than the model's
+window keep the last `max_len` steps (`strl.trajectories.PolicyWindow`).
+
+`EVALUATORS` maps a dataset's `name` to its evaluation: grid mazes (`maze21`: test split and
+grid rollouts), maze2d (`maze2d`: validation split and MuJoCo closed loop, `strl.maze2d.env`)
+and both mixed (`maze+maze2d`: each source on its own). `evaluate(dataset, model, ckpt)` runs
+the right one under the checkpoint's settings.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -20,10 +28,22 @@ from torch import nn
 from torch.nn import functional as F
 
 from strl.config import DataConfig
-from strl.data import Normalization, Trajectories, observe, to_batch
-from strl.maze import ACTIONS, Maze, astar
+from strl.data import MazeDataset, observe
+from strl.errors import DataError
+from strl.maze import ACTIONS, Maze, MazeEnv, astar
+from strl.maze2d.env import closed_loop
+from strl.maze2d.reader import Maze2dDataset
+from strl.trajectories import Normalization, PolicyWindow, Trajectories, iter_batches, model_inputs
 
-__all__ = ["masked_loss_and_correct", "evaluate_split", "RolloutResult", "rollout", "default_target_return"]
+__all__ = [
+    "masked_loss_and_correct",
+    "evaluate_split",
+    "RolloutResult",
+    "rollout",
+    "default_target_return",
+    "EVALUATORS",
+    "evaluate",
+]
 
 
 def masked_loss_and_correct(logits: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -33,21 +53,14 @@ def masked_loss_and_correct(logits: torch.Tensor, actions: torch.Tensor, mask: t
     return loss, correct
 
 
-def _trim(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """Drop trailing positions that are padding in every row (masked anyway; saves compute)."""
-    s = int(batch["mask"].sum(1).max())
-    return {k: v[:, :s] for k, v in batch.items()}
-
-
 @torch.no_grad()
 def evaluate_split(model: nn.Module, traj: Trajectories, norm: Normalization, n_actions: int = 4, batch_size: int = 256) -> dict:
     """Loss, accuracy, confusion matrix and path fidelity over a split."""
     model.eval()
     confusion = torch.zeros(n_actions, n_actions, dtype=torch.long)
     loss_sum, tokens, perfect = 0.0, 0, 0
-    for start in range(0, len(traj), batch_size):
-        b = _trim(to_batch(traj.subset(np.arange(start, min(start + batch_size, len(traj)))), norm, n_actions))
-        logits = model(b["states"], b["prev_actions"], b["rtg"], b["timesteps"], b["mask"])
+    for b in iter_batches(traj, norm, n_actions, batch_size):
+        logits = model(*model_inputs(b))
         m, a, p = b["mask"], b["actions"], logits.argmax(-1)
         loss_sum += float(F.cross_entropy(logits[m], a[m], reduction="sum"))
         tokens += int(m.sum())
@@ -83,39 +96,23 @@ class RolloutResult:
 
 @torch.no_grad()
 def rollout(model: nn.Module, mazes: list[Maze], norm: Normalization, data_cfg: DataConfig, target_return: float, t_max: int = 200, max_len: int = 100) -> RolloutResult:
-    """Run the policy greedily on each maze in lockstep; rewards as in MazeEnv."""
+    """Run the policy greedily on each maze's MazeEnv in lockstep; G_{t+1} = G_t - r_t."""
     model.eval()
-    n, n_actions = len(mazes), len(ACTIONS)
-    pos = [m.start for m in mazes]
-    states = np.zeros((n, t_max, data_cfg.state_dim), np.float32)
-    prev = np.full((n, t_max), n_actions, np.int64)
-    rtg = np.zeros((n, t_max), np.float32)
+    n = len(mazes)
+    envs = [MazeEnv(m, data_cfg.step_reward, data_cfg.goal_reward) for m in mazes]
+    window = PolicyWindow(n, t_max, data_cfg.state_dim, len(ACTIONS))
     done_at = np.full(n, -1)
     g = np.full(n, target_return, np.float32)
     for t in range(t_max):
-        for i, m in enumerate(mazes):
-            states[i, t] = observe(m.grid, *pos[i], data_cfg.obs)
-        rtg[:, t] = g
-        lo = max(0, t + 1 - max_len)
+        window.observe(t, np.array([observe(e.maze.grid, *e.pos, data_cfg.obs) for e in envs], np.float32).reshape(n, -1), g)
         active = np.flatnonzero(done_at < 0)  # finished episodes are not run again
-        logits = model(
-            torch.from_numpy(norm.apply(states[active, lo : t + 1])),
-            torch.from_numpy(prev[active, lo : t + 1]),
-            torch.from_numpy(norm.apply_rtg(rtg[active, lo : t + 1])),
-            torch.arange(lo, t + 1).expand(len(active), t + 1 - lo),
-            torch.ones(len(active), t + 1 - lo, dtype=torch.bool),
-        )
-        for i, a in zip(active.tolist(), logits[:, -1].argmax(-1).tolist()):
-            m = mazes[i]
-            dx, dy = ACTIONS[a]
-            if m.is_free(pos[i][0] + dx, pos[i][1] + dy):
-                pos[i] = (pos[i][0] + dx, pos[i][1] + dy)
-            g[i] -= data_cfg.step_reward  # G_{t+1} = G_t - r_t
-            if pos[i] == m.goal:
-                g[i] -= data_cfg.goal_reward
+        actions = model(*window.inputs(t, active, norm, max_len))[:, -1].argmax(-1).numpy()
+        for i, a in zip(active.tolist(), actions.tolist()):
+            _, reward, done = envs[i].step(a)
+            g[i] -= reward
+            if done:
                 done_at[i] = t + 1
-            if t + 1 < t_max:
-                prev[i, t + 1] = a
+        window.act(t, active, actions)
         if (done_at >= 0).all():
             break
     optimal = np.array([len(astar(m)) - 1 for m in mazes], dtype=np.float64)
@@ -124,3 +121,45 @@ def rollout(model: nn.Module, mazes: list[Maze], norm: Normalization, data_cfg: 
     spl = float(np.mean(np.where(success, optimal / np.maximum(taken, optimal), 0.0))) if n else 0.0
     ratio = float(np.mean(taken[success] / optimal[success])) if success.any() else None
     return RolloutResult(float(success.mean()) if n else 0.0, spl, ratio, n, t_max, float(target_return))
+
+
+def _grid(ds: MazeDataset, model: nn.Module, ckpt: Any, target_return: float | None, split: str | None) -> dict[str, Any]:
+    """A split (default test) and closed-loop rollouts on its first `rollouts` mazes."""
+    tc, mc = ckpt.train_config, ckpt.model_config
+    traj = ds.split(split or "test")
+    test = evaluate_split(model, traj, ckpt.normalization, mc.n_actions, tc.eval_batch_size)
+    mazes = [ds.maze(i) for i in traj.maze_index[: tc.rollouts]]
+    target = default_target_return(ds.split("train")) if target_return is None else target_return
+    closed = rollout(model, mazes, ckpt.normalization, ds.config, target, tc.rollout_t_max, mc.max_len)
+    return {"test": test, "closed_loop": closed.to_dict()}
+
+
+def _maze2d(ds: Maze2dDataset, model: nn.Module, ckpt: Any, target_return: float | None, split: str | None) -> dict[str, Any]:
+    """A split (default val: maze2d has no test split) and MuJoCo closed loop (needs mujoco)."""
+    tc, mc = ckpt.train_config, ckpt.model_config
+    split = split or "val"
+    val = evaluate_split(model, ds.split(split), ckpt.normalization, mc.n_actions, tc.eval_batch_size)
+    target = default_target_return(ds.split("train")) if target_return is None else target_return
+    closed = closed_loop(model, ckpt.normalization, ds.config, target, episodes=tc.rollouts, seed=tc.seed,
+                         t_max=ds.config.eval_t_max, max_len=mc.max_len)
+    return {"test": {**val, "split": split}, "closed_loop": closed.to_dict()}
+
+
+def _mixed(ds: Any, model: nn.Module, ckpt: Any, target_return: float | None, split: str | None) -> dict[str, Any]:
+    """Each source on its own: the grid part as grid mazes, the maze2d part (its val split) under "maze2d"."""
+    return {**_grid(ds.grid, model, ckpt, None, split), "maze2d": _maze2d(ds.maze2d, model, ckpt, target_return, None)}
+
+
+Evaluator = Callable[[Any, nn.Module, Any, "float | None", "str | None"], dict[str, Any]]
+EVALUATORS: dict[str, Evaluator] = {"maze21": _grid, "maze2d": _maze2d, "maze+maze2d": _mixed}
+
+
+def evaluate(dataset: Any, model: nn.Module, ckpt: Any, target_return: float | None = None, split: str | None = None) -> dict[str, Any]:
+    """The dataset's evaluation (by `dataset.name`) of model under ckpt's train and model configs,
+    on `split` (default: the dataset's held-out split)."""
+    try:
+        evaluator = EVALUATORS[dataset.name]
+    except (KeyError, AttributeError):
+        raise DataError(f"no evaluator for dataset {getattr(dataset, 'name', type(dataset).__name__)!r}; "
+                        f"known: {', '.join(EVALUATORS)}") from None
+    return evaluator(dataset, model, ckpt, target_return, split)

@@ -16,6 +16,7 @@ from collections.abc import Callable
 
 import torch
 from torch import Tensor, nn
+from strl.errors import ConfigError
 
 __all__ = ["LIF", "spike", "SURROGATES"]
 
@@ -55,7 +56,7 @@ def spike(x: Tensor, surrogate: str = "sigmoid", slope: float = 4.0) -> Tensor:
     try:
         grad_fn = SURROGATES[surrogate]
     except KeyError:
-        raise ValueError(f"unknown surrogate {surrogate!r}; choose one of {', '.join(SURROGATES)}") from None
+        raise ConfigError(f"unknown surrogate {surrogate!r}; choose one of {', '.join(SURROGATES)}") from None
     return _Spike.apply(x, slope, grad_fn)
 
 
@@ -73,9 +74,9 @@ class LIF(nn.Module):
     def __init__(self, alpha: float = 0.5, theta: float = 1.0, surrogate: str = "sigmoid", slope: float = 4.0) -> None:
         super().__init__()
         if not 0.0 <= alpha < 1.0:
-            raise ValueError(f"alpha must lie in [0, 1), got {alpha}")
+            raise ConfigError(f"alpha must lie in [0, 1), got {alpha}")
         if surrogate not in SURROGATES:
-            raise ValueError(f"unknown surrogate {surrogate!r}; choose one of {', '.join(SURROGATES)}")
+            raise ConfigError(f"unknown surrogate {surrogate!r}; choose one of {', '.join(SURROGATES)}")
         self.alpha = float(alpha)
         self.theta = float(theta)
         self.surrogate = surrogate

@@ -13,6 +13,7 @@ import heapq
 from dataclasses import dataclass
 
 import numpy as np
+from strl.errors import ConfigError, DataError
 
 __all__ = [
     "ACTIONS",
@@ -57,7 +58,7 @@ def generate_maze(size: int = 21, seed: int = 0, index: int = 0) -> Maze:
     drives every choice, which keeps 50,000 mazes fast in pure Python.
     """
     if size < 5 or size % 2 == 0:
-        raise ValueError(f"maze size must be odd and >= 5, got {size}")
+        raise ConfigError(f"maze size must be odd and >= 5, got {size}")
     rng = np.random.default_rng([seed, index])
     n = (size - 1) // 2  # cells per side
     uniforms = rng.random(n * n).tolist()
@@ -123,7 +124,7 @@ def astar(maze: Maze) -> list[tuple[int, int]]:
                 cost[nb] = ng
                 came[nb] = node
                 heapq.heappush(frontier, (ng + abs(nb[0] - gx) + abs(nb[1] - gy), ng, nb))
-    raise ValueError(f"maze (seed={maze.seed}, index={maze.index}) has no path from start to goal")
+    raise DataError(f"maze (seed={maze.seed}, index={maze.index}) has no path from start to goal")
 
 
 def bfs_distance(maze: Maze) -> int:
@@ -140,7 +141,7 @@ def bfs_distance(maze: Maze) -> int:
             if nb not in seen:
                 seen[nb] = seen[node] + 1
                 queue.append(nb)
-    raise ValueError("no path from start to goal")
+    raise DataError("no path from start to goal")
 
 
 def path_actions(path: list[tuple[int, int]]) -> list[int]:
@@ -175,7 +176,7 @@ class MazeEnv:
 
     def step(self, action: int) -> tuple[tuple[int, int], float, bool]:
         if not 0 <= action < len(ACTIONS):
-            raise ValueError(f"action must be in 0..3, got {action}")
+            raise ConfigError(f"action must be in 0..3, got {action}")
         dx, dy = ACTIONS[action]
         nx, ny = self.pos[0] + dx, self.pos[1] + dy
         if self.maze.is_free(nx, ny):

@@ -20,6 +20,7 @@ import torch
 from torch import Tensor, nn
 
 from strl.config import ModelConfig
+from strl.errors import ConfigError
 from strl.lif import LIF
 
 __all__ = ["STRL", "TokenEmbedding", "AttentionCore", "ResidualAdd", "attention_mask", "make_lif"]
@@ -144,7 +145,7 @@ class STRL(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         if cfg.kind != "strl":
-            raise ValueError(f"STRL needs a config of kind 'strl', got {cfg.kind!r}")
+            raise ConfigError(f"STRL needs a config of kind 'strl', got {cfg.kind!r}")
         self.cfg = cfg
         self.embed = TokenEmbedding(cfg)
         self.encode = make_lif(cfg)
@@ -154,7 +155,7 @@ class STRL(nn.Module):
     def forward(self, states: Tensor, prev_actions: Tensor, rtg: Tensor, timesteps: Tensor, mask: Tensor) -> Tensor:
         """states (B, S, d_s) normalised; prev_actions, timesteps (B, S) long; rtg (B, S); mask (B, S) bool."""
         if states.shape[1] > self.cfg.max_len:
-            raise ValueError(f"sequence length {states.shape[1]} exceeds max_len {self.cfg.max_len}")
+            raise ConfigError(f"sequence length {states.shape[1]} exceeds max_len {self.cfg.max_len}")
         e = self.embed(states, prev_actions, rtg, timesteps)  # (B, S, d)
         x = self.encode(e.unsqueeze(0).expand(self.cfg.t_steps, *e.shape))  # (T_s, B, S, d) spikes
         allowed = attention_mask(mask, self.cfg.attention == "causal")

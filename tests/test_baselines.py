@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from strl.baselines import blind_baselines
-from strl.data import MazeDataset, Trajectories
+from strl.data import MazeDataset
+from strl.trajectories import Trajectories
 
 
 def _traj(paths: list[list[tuple[int, int, int]]], t: int = 4) -> Trajectories:

@@ -7,22 +7,9 @@ import numpy as np
 import pytest
 
 from strl.config import DataConfig
-from strl.data import (
-    MazeDataset,
-    Normalization,
-    build_dataset,
-    cache_key,
-    expert_trajectory,
-    load_or_build,
-    returns_to_go,
-    to_batch,
-)
+from strl.data import MazeDataset, build_dataset, cache_key, expert_trajectory, load_or_build
+from strl.trajectories import Normalization
 from strl.maze import Maze, astar, generate_maze
-
-
-def test_returns_to_go_hand_worked() -> None:
-    r = np.array([-0.1, -0.1, -0.1 + 1.0], dtype=np.float32)
-    assert np.allclose(returns_to_go(r), [0.7, 0.8, 0.9])
 
 
 def test_expert_trajectory_rewards_reach_goal() -> None:
@@ -73,16 +60,6 @@ def test_normalization_uses_training_split_only(dataset: MazeDataset) -> None:
     assert Normalization.from_dict(norm.to_dict()) == norm and norm.rtg_scale == dataset.config.rtg_scale
     with pytest.raises(ValueError):
         Normalization((0.0,), (0.0,))
-
-
-def test_batch_prev_actions_and_mask(dataset: MazeDataset) -> None:
-    traj = dataset.split("test")
-    b = to_batch(traj, dataset.normalization(), 4)
-    assert (b["prev_actions"][:, 0] == 4).all()  # dummy a_0
-    assert (b["prev_actions"][:, 1:][b["mask"][:, 1:]] == b["actions"][:, :-1][b["mask"][:, 1:]]).all()
-    assert b["states"].dtype == b["rtg"].dtype
-    assert np.allclose(b["rtg"].numpy(), traj.rtg / dataset.config.rtg_scale)  # G / rtg_scale before W_r
-    assert b["mask"].sum() == int(traj.mask.sum())
 
 
 def test_cache_roundtrip_and_key(tmp_path: Path) -> None:

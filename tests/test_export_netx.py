@@ -20,7 +20,7 @@ from export.cli import main  # noqa: E402
 from export.fixed_point import LayerParams  # noqa: E402
 from export.loihi import NETX_BIAS_EXP  # noqa: E402
 from strl.checkpoint import load_checkpoint  # noqa: E402
-from strl.data import to_batch  # noqa: E402
+from strl.trajectories import to_batch  # noqa: E402
 from strl.model import attention_mask  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

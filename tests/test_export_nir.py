@@ -18,7 +18,7 @@ nir = pytest.importorskip("nir")
 from export import nir as enir  # noqa: E402
 from export.cli import main  # noqa: E402
 from strl.checkpoint import load_checkpoint  # noqa: E402
-from strl.data import to_batch  # noqa: E402
+from strl.trajectories import to_batch  # noqa: E402
 from strl.lif import LIF  # noqa: E402
 
 

@@ -8,9 +8,9 @@ import h5py
 import numpy as np
 import pytest
 
-from strl.datasets import MixedDataset, load_training_data, parse_data_spec
+from strl.sources import MixedDataset, load_training_data, parse_data_spec
 from strl.config import DataConfig
-from strl.maze2d import (
+from strl.maze2d.reader import (
     REF_MAX_SCORE,
     REF_MIN_SCORE,
     SCHEMA,
@@ -154,13 +154,14 @@ def test_normalized_score_reference_points() -> None:
     assert normalized_score(92.855) == pytest.approx(50.0)
 
 
-def test_data_specs(d4rl_file: Path, dataset) -> None:
+def test_data_specs(d4rl_file: Path, dataset, tmp_path: Path) -> None:
     assert parse_data_spec("maze") == (True, None) and parse_data_spec("maze2d:a.h5") == (False, "a.h5")
     assert parse_data_spec("maze, maze2d:a.h5") == (True, "a.h5")
     for bad in ("maze2d:", "maze,maze", "grid", "maze2d:a,maze2d:b"):
         with pytest.raises(ValueError, match="bad --data"):
             parse_data_spec(bad)
-    assert load_training_data("maze", DataConfig(n_mazes=60, seed=3)) is None
+    grid = load_training_data("maze", DataConfig(n_mazes=60, seed=3), tmp_path)
+    assert grid.name == "maze21" and grid.config.n_mazes == 60 and grid.cache_file.startswith(str(tmp_path))
     m2d = build_maze2d(Maze2dConfig(path=str(d4rl_file), split=(0.5, 0.5)))
     mixed = MixedDataset.combine(dataset, m2d)
     n_grid = len(dataset.trajectories)

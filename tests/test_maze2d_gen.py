@@ -1,4 +1,4 @@
-"""strl.maze2d_gen and strl.maze2d_env: the MuJoCo generator, the controller, closed-loop evaluation,
+"""strl.maze2d.generator and strl.maze2d.env: the MuJoCo generator, the controller, closed-loop evaluation,
 training on maze2d (alone and mixed with the grid mazes) and the `strl-data maze2d` command."""
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ import torch
 pytest.importorskip("mujoco", reason="the maze2d extra (pip install '.[maze2d]') is not installed")
 
 from strl.config import TrainConfig  # noqa: E402
-from strl.datasets import MixedDataset  # noqa: E402
-from strl.maze2d import Maze2dConfig, build_maze2d, read_d4rl  # noqa: E402
-from strl.maze2d_env import closed_loop, expert_closed_loop, start_states  # noqa: E402
-from strl.maze2d_gen import (  # noqa: E402
+from strl.sources import MixedDataset  # noqa: E402
+from strl.maze2d.reader import Maze2dConfig, build_maze2d, read_d4rl  # noqa: E402
+from strl.maze2d.env import closed_loop, expert_closed_loop, start_states  # noqa: E402
+from strl.maze2d.generator import (  # noqa: E402
     GRID_MOVES,
     PointMass,
     WaypointController,

@@ -10,7 +10,8 @@ Success: within 0.5 of the goal at some step of the 300.
 The policy sees the states of its own episode, previous actions and a return-to-go that starts
 at `target_return` and drops by each step's reward in the data's convention (`rewards="goal"`:
 -0.1 per step, +1 more on the first step within reach of the goal; `rewards="dataset"`: the
-sparse reward). Histories longer than the model's window keep the last `max_len` steps.
+sparse reward), divided by the checkpoint's `rtg_scale` like the training data. Histories
+longer than the model's window keep the last `max_len` steps (`strl.trajectories.PolicyWindow`).
 `expert_closed_loop` runs D4RL's own waypoint controller (continuous, or with its actions
 discretised the way the data are) through the same episodes, as a check on the score scale.
 """
@@ -24,10 +25,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from strl.data import Normalization
 from strl.maze import ACTIONS
-from strl.maze2d import Maze2dConfig, discretise_actions, normalized_score
-from strl.maze2d_gen import MAX_EPISODE_STEPS, SPARSE_RADIUS, U_MAZE, PointMass, WaypointController, free_cells, goal_cell
+from strl.maze2d.generator import MAX_EPISODE_STEPS, SPARSE_RADIUS, U_MAZE, PointMass, WaypointController, free_cells, goal_cell
+from strl.maze2d.reader import Maze2dConfig, discretise_actions, normalized_score
+from strl.trajectories import Normalization, PolicyWindow
 
 __all__ = ["Maze2dRollout", "start_states", "closed_loop", "expert_closed_loop"]
 
@@ -94,28 +95,18 @@ def closed_loop(model: nn.Module, norm: Normalization, cfg: Maze2dConfig, target
                 t_max: int = MAX_EPISODE_STEPS, max_len: int = 100, spec: str = U_MAZE) -> Maze2dRollout:
     """Greedy STRL/DT policy in the MuJoCo maze (discrete action -> unit force)."""
     model.eval()
-    n_actions = len(ACTIONS)
     goal = np.array(goal_cell(spec), np.float32)
-    states = np.zeros((episodes, t_max, cfg.state_dim), np.float32)
-    prev = np.full((episodes, t_max), n_actions, np.int64)
-    rtg = np.zeros((episodes, t_max), np.float32)
+    window = PolicyWindow(episodes, t_max, cfg.state_dim, len(ACTIONS))
+    everyone = np.arange(episodes)
     g = np.full(episodes, target_return, np.float32)
     force = np.array(ACTIONS, np.float64)  # (dx, dy) of left, right, up, down = unit control
 
     def policy(t: int, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
-        states[:, t, :2] = pos
-        if cfg.obs == "xy+goal":
-            states[:, t, 2:] = goal
-        rtg[:, t] = g
-        lo = max(0, t + 1 - max_len)
-        logits = model(
-            torch.from_numpy(norm.apply(states[:, lo : t + 1])), torch.from_numpy(prev[:, lo : t + 1]),
-            torch.from_numpy(rtg[:, lo : t + 1]), torch.arange(lo, t + 1).expand(episodes, t + 1 - lo),
-            torch.ones(episodes, t + 1 - lo, dtype=torch.bool),
-        )
+        state = pos if cfg.obs == "xy" else np.concatenate([pos, np.broadcast_to(goal, pos.shape)], axis=1)
+        window.observe(t, state, g)
+        logits = model(*window.inputs(t, everyone, norm, max_len))
         a = logits[:, -1].argmax(-1).numpy()
-        if t + 1 < t_max:
-            prev[:, t + 1] = a
+        window.act(t, everyone, a)
         return force[a]
 
     def on_reward(near: np.ndarray, newly: np.ndarray) -> None:

@@ -1,6 +1,6 @@
 """D4RL maze2d (paper section 5, DESIGN section 5): read the HDF5 file, make STRL trajectories.
 
-The file (real D4RL `maze2d-umaze-v1`, or one written by `strl.maze2d_gen`) is one continuous
+The file (real D4RL `maze2d-umaze-v1`, or one written by `strl.maze2d.generator`) is one continuous
 stream: `observations` (N, 4) = x, y, vx, vy; `actions` (N, 2) in [-1, 1]; `rewards` (N,);
 `terminals` (N,) (all false in D4RL); `timeouts` (N,) (true on the last step of an episode: the
 goal was reached, or 300 steps passed); `infos/goal`, `infos/qpos`, `infos/qvel` (N, 2).
@@ -19,7 +19,8 @@ goal was reached, or 300 steps passed); `infos/goal`, `infos/qpos`, `infos/qvel`
   G_t sums the rewards from t to the end of the logged episode, before truncation at t_max.
 - State: (x, y) as the paper does (`obs="xy"`), or (x, y, goal_x, goal_y) (`obs="xy+goal"`).
 - Split 80/20 train/val by episode (a seeded permutation); there is no test split, so the
-  final evaluation reports the validation split. Normalisation is eq. 18 over train.
+  final evaluation reports the validation split (`held_out`). Normalisation is eq. 18 over
+  train, and returns-to-go are divided by `rtg_scale` (10 by default, as for the grid mazes).
 """
 
 from __future__ import annotations
@@ -28,9 +29,11 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+import h5py
 import numpy as np
 
-from strl.data import Normalization, Trajectories, returns_to_go
+from strl.errors import ConfigError, DataError
+from strl.trajectories import Normalization, Trajectories, returns_to_go
 
 __all__ = [
     "Maze2dConfig",
@@ -81,16 +84,19 @@ class Maze2dConfig:
     goal_reward: float = 1.0
     goal_radius: float = 0.5  # D4RL maze2d sparse reward radius
     eval_t_max: int = 300  # closed-loop horizon: maze2d-umaze-v1's episode length (the score assumes 300)
+    rtg_scale: float = 10.0  # G_t is divided by this before W_r (as DataConfig.rtg_scale; the paper is silent)
 
     def __post_init__(self) -> None:
         if self.t_max < 1:
-            raise ValueError(f"t_max must be >= 1, got {self.t_max}")
+            raise ConfigError(f"t_max must be >= 1, got {self.t_max}")
         if abs(sum(self.split) - 1.0) > 1e-9 or min(self.split) <= 0 or len(self.split) != 2:
-            raise ValueError(f"split must be two positive fractions summing to 1, got {self.split}")
+            raise ConfigError(f"split must be two positive fractions summing to 1, got {self.split}")
         if self.obs not in ("xy", "xy+goal"):
-            raise ValueError(f"obs must be 'xy' or 'xy+goal', got {self.obs!r}")
+            raise ConfigError(f"obs must be 'xy' or 'xy+goal', got {self.obs!r}")
         if self.rewards not in ("goal", "dataset"):
-            raise ValueError(f"rewards must be 'goal' or 'dataset', got {self.rewards!r}")
+            raise ConfigError(f"rewards must be 'goal' or 'dataset', got {self.rewards!r}")
+        if not self.rtg_scale > 0:
+            raise ConfigError(f"rtg_scale must be > 0, got {self.rtg_scale}")
 
     @property
     def state_dim(self) -> int:
@@ -102,36 +108,33 @@ class Maze2dConfig:
 
 def read_d4rl(path: str | Path) -> dict[str, np.ndarray]:
     """Read and check a maze2d HDF5 file; a missing key, a wrong shape or a NaN is refused
-    with a ValueError that names the key."""
-    from strl.maze2d_gen import _require_h5py
-
-    h5py = _require_h5py()
+    with a DataError that names the key."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
-        raise ValueError(f"{path}: not an HDF5 file ({str(exc).splitlines()[0][:120]})") from None
+        raise DataError(f"{path}: not an HDF5 file ({str(exc).splitlines()[0][:120]})") from None
     with f:
         out: dict[str, np.ndarray] = {}
         for key, tail in SCHEMA.items():
             if key not in f or not isinstance(f[key], h5py.Dataset):
-                raise ValueError(f"{path}: missing key {key!r}")
+                raise DataError(f"{path}: missing key {key!r}")
             arr = f[key][()]
             if arr.ndim != 1 + len(tail) or tuple(arr.shape[1:]) != tail:
-                raise ValueError(f"{path}: key {key!r} has shape {arr.shape}, expected (N, {', '.join(map(str, tail))})".replace(", )", ")"))
+                raise DataError(f"{path}: key {key!r} has shape {arr.shape}, expected (N, {', '.join(map(str, tail))})".replace(", )", ")"))
             out[key] = arr
     n = len(out["observations"])
     for key, arr in out.items():
         if len(arr) != n:
-            raise ValueError(f"{path}: key {key!r} has {len(arr)} rows, 'observations' has {n}")
+            raise DataError(f"{path}: key {key!r} has {len(arr)} rows, 'observations' has {n}")
         if arr.dtype.kind == "f" and not np.isfinite(arr).all():
-            raise ValueError(f"{path}: key {key!r} has NaN or infinite values")
+            raise DataError(f"{path}: key {key!r} has NaN or infinite values")
         if arr.dtype.kind not in "biuf":
-            raise ValueError(f"{path}: key {key!r} has dtype {arr.dtype}, expected numbers")
+            raise DataError(f"{path}: key {key!r} has dtype {arr.dtype}, expected numbers")
     if n == 0:
-        raise ValueError(f"{path}: key 'observations' is empty")
+        raise DataError(f"{path}: key 'observations' is empty")
     return out
 
 
@@ -169,7 +172,8 @@ class Maze2dDataset:
     reached: np.ndarray  # (N,) bool, the episode ended within goal_radius of its goal
     stream_steps: int
 
-    name = "maze2d"  # no test split: the paper splits maze2d 80/20 into train and validation
+    name = "maze2d"
+    held_out = "val"  # no test split: the paper splits maze2d 80/20 into train and validation
 
     @property
     def state_dim(self) -> int:
@@ -177,24 +181,11 @@ class Maze2dDataset:
 
     def split(self, name: str) -> Trajectories:
         if name not in self.splits:
-            raise ValueError(f"unknown maze2d split {name!r}; choose one of {', '.join(self.splits)}")
+            raise DataError(f"unknown maze2d split {name!r}; choose one of {', '.join(self.splits)}")
         return self.trajectories.subset(self.splits[name])
 
     def normalization(self) -> Normalization:
-        return Normalization.fit(self.split("train"))
-
-    def evaluate(self, model: Any, ckpt: Any, target_return: float | None = None) -> dict[str, Any]:
-        """The validation split (there is no test split) and MuJoCo closed loop (needs mujoco),
-        conditioned on target_return (default: the median G_1 of the training split)."""
-        from strl.evaluate import default_target_return, evaluate_split
-        from strl.maze2d_env import closed_loop
-
-        tc, mc = ckpt.train_config, ckpt.model_config
-        val = evaluate_split(model, self.split("val"), ckpt.normalization, mc.n_actions, tc.eval_batch_size)
-        target = default_target_return(self.split("train")) if target_return is None else target_return
-        closed = closed_loop(model, ckpt.normalization, self.config, target, episodes=tc.rollouts, seed=tc.seed,
-                             t_max=self.config.eval_t_max, max_len=mc.max_len)
-        return {"test": {**val, "split": "val"}, "closed_loop": closed.to_dict()}
+        return Normalization.fit(self.split("train"), self.config.rtg_scale)
 
     def info(self) -> dict[str, Any]:
         return {
@@ -221,11 +212,8 @@ def build_maze2d(cfg: Maze2dConfig) -> Maze2dDataset:
     labels = discretise_actions(raw["actions"], obs[:, 2:4])
     bounds = episode_bounds(raw["timeouts"], raw["terminals"])
     n, t = len(bounds), cfg.t_max
-    traj = Trajectories(
-        states=np.zeros((n, t, cfg.state_dim), np.float32), actions=np.zeros((n, t), np.int64),
-        rewards=np.zeros((n, t), np.float32), rtg=np.zeros((n, t), np.float32), mask=np.zeros((n, t), bool),
-        maze_index=np.arange(n, dtype=np.int64), path_length=np.zeros(n, np.int64),
-    )
+    traj = Trajectories.empty(n, t, cfg.state_dim)
+    traj.maze_index[:] = np.arange(n)
     goals, reached = np.zeros((n, 2), np.float32), np.zeros(n, bool)
     for i, (a, b) in enumerate(bounds):
         goals[i] = goal[b - 1]
@@ -239,7 +227,7 @@ def build_maze2d(cfg: Maze2dConfig) -> Maze2dDataset:
         traj.path_length[i] = b - a
     n_train = int(round(cfg.split[0] * n))
     if min(n_train, n - n_train) < 1:
-        raise ValueError(f"{cfg.path}: {n} episodes are too few for the split {cfg.split}")
+        raise DataError(f"{cfg.path}: {n} episodes are too few for the split {cfg.split}")
     order = np.random.default_rng([cfg.seed, 1]).permutation(n)
     splits = {"train": np.sort(order[:n_train]), "val": np.sort(order[n_train:])}
     return Maze2dDataset(cfg, traj, splits, goals, reached, len(obs))

@@ -15,16 +15,15 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from strl.cliutil import UserError, emit, make_parser, run_main, to_json
+from strl.cliutil import UserError, emit, make_parser, render_table, run_main, to_json
+from strl.maze import ACTION_NAMES
+from strl.maze2d.reader import Maze2dConfig, build_maze2d, read_d4rl
 
 __all__ = ["maze2d_data_main", "summarize"]
 
 
 def summarize(path: Path) -> dict[str, Any]:
     """What the reader makes of a maze2d file."""
-    from strl.maze import ACTION_NAMES
-    from strl.maze2d import Maze2dConfig, build_maze2d, read_d4rl
-
     raw = read_d4rl(path)
     ds = build_maze2d(Maze2dConfig(path=str(path)))
     lengths = ds.trajectories.path_length
@@ -42,13 +41,11 @@ def summarize(path: Path) -> dict[str, Any]:
 
 
 def maze2d_data_main(argv: Sequence[str] | None = None) -> int:
-    p = make_parser("strl-data maze2d", "Regenerate D4RL maze2d-umaze-v1 with MuJoCo (the D4RL recipe), or check a maze2d file.")
+    p = make_parser("strl-data maze2d", "Regenerate D4RL maze2d-umaze-v1 with MuJoCo (the D4RL recipe), or check a maze2d file.",
+                    output_help="the maze2d HDF5 file to write (the summary goes to stdout)")
     p.add_argument("--steps", type=int, default=1_000_000, help="env steps to generate (D4RL: 1e6)")
     p.add_argument("--seed", type=int, default=0, help="generator seed (same seed, same file)")
     p.add_argument("--check", type=Path, default=None, help="only read and summarise this maze2d HDF5 file")
-    for action in p._actions:  # here -o names the HDF5 file to write; the summary goes to stdout
-        if action.dest == "output":
-            action.help = "the maze2d HDF5 file to write (the summary goes to stdout)"
     args = p.parse_args(argv)
 
     def body() -> int:
@@ -57,7 +54,7 @@ def maze2d_data_main(argv: Sequence[str] | None = None) -> int:
             return 0
         if args.output is None:
             raise UserError("give the HDF5 file to write with -o PATH (or --check PATH to read one)")
-        from strl.maze2d_gen import MAX_EPISODE_STEPS, generate, write_d4rl
+        from strl.maze2d.generator import MAX_EPISODE_STEPS, generate, write_d4rl
 
         try:
             t0 = time.perf_counter()
@@ -65,7 +62,7 @@ def maze2d_data_main(argv: Sequence[str] | None = None) -> int:
             seconds = time.perf_counter() - t0
         except ImportError as exc:
             raise UserError(str(exc)) from None
-        write_d4rl(args.output, data, {"generator": "strl.maze2d_gen", "seed": args.seed, "max_episode_steps": MAX_EPISODE_STEPS})
+        write_d4rl(args.output, data, {"generator": "strl.maze2d.generator", "seed": args.seed, "max_episode_steps": MAX_EPISODE_STEPS})
         out = {**summarize(args.output), "seed": args.seed, "generate_seconds": round(seconds, 2),
                "steps_per_second": round(args.steps / seconds, 1)}
         emit(_render(out, args.format), None)
@@ -77,6 +74,4 @@ def maze2d_data_main(argv: Sequence[str] | None = None) -> int:
 def _render(out: dict[str, Any], fmt: str) -> str:
     if fmt == "json":
         return to_json(out)
-    from strl.cli import render_table
-
     return render_table("maze2d dataset", [{"field": k, "value": v if isinstance(v, (int, float)) else str(v)} for k, v in out.items()])

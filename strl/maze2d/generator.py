@@ -26,13 +26,15 @@ action was computed from, so `observations[:, :2] == infos/qpos` always holds.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import h5py
 import numpy as np
+
+from strl.files import atomic_path
+from strl.errors import ConfigError
 
 __all__ = [
     "U_MAZE",
@@ -67,11 +69,11 @@ def parse_maze(spec: str = U_MAZE) -> np.ndarray:
     """Maze string -> (rows, cols) array of characters '#', 'O', 'G'."""
     rows = spec.strip().replace("\\", "/").split("/")
     if len({len(r) for r in rows}) != 1:
-        raise ValueError(f"maze rows differ in length: {spec!r}")
+        raise ConfigError(f"maze rows differ in length: {spec!r}")
     arr = np.array([list(r) for r in rows])
     bad = set(arr.ravel()) - {"#", "O", "G"}
     if bad:
-        raise ValueError(f"unknown maze tiles {sorted(bad)} in {spec!r}")
+        raise ConfigError(f"unknown maze tiles {sorted(bad)} in {spec!r}")
     return arr
 
 
@@ -86,7 +88,7 @@ def free_cells(spec: str = U_MAZE) -> list[tuple[int, int]]:
 def goal_cell(spec: str = U_MAZE) -> tuple[int, int]:
     goals = list(zip(*np.where(parse_maze(spec) == "G")))
     if len(goals) != 1:
-        raise ValueError(f"maze needs exactly one goal 'G', has {len(goals)}")
+        raise ConfigError(f"maze needs exactly one goal 'G', has {len(goals)}")
     return int(goals[0][0]), int(goals[0][1])
 
 
@@ -249,7 +251,7 @@ class _Draw:
 def generate(steps: int, seed: int = 0, spec: str = U_MAZE, progress: bool = False) -> dict[str, np.ndarray]:
     """Run the recipe for `steps` env steps; arrays in the D4RL maze2d schema (keys as in the file)."""
     if steps < 1:
-        raise ValueError(f"steps must be >= 1, got {steps}")
+        raise ConfigError(f"steps must be >= 1, got {steps}")
     rng = np.random.default_rng(seed)
     draw = _Draw(rng, free_cells(spec))
     sim = PointMass(spec)
@@ -295,27 +297,9 @@ def _bar(total: int, enabled: bool):
 
 
 def write_d4rl(path: Path, data: dict[str, np.ndarray], attrs: dict[str, Any] | None = None) -> None:
-    """Write arrays as a D4RL HDF5 file (gzip, as D4RL does), atomically."""
-    h5py = _require_h5py()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            for key, value in data.items():
-                f.create_dataset(key, data=value, compression="gzip")
-            for key, value in (attrs or {}).items():
-                f.attrs[key] = value
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _require_h5py() -> Any:
-    try:
-        import h5py
-    except ImportError:
-        raise ImportError("reading and writing maze2d HDF5 files needs h5py: pip install 'strl[maze2d]'") from None
-    return h5py
+    """Write arrays as a D4RL HDF5 file (gzip, as D4RL does), atomically (`strl.files`)."""
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        for key, value in data.items():
+            f.create_dataset(key, data=value, compression="gzip")
+        for key, value in (attrs or {}).items():
+            f.attrs[key] = value

@@ -1,0 +1,67 @@
+"""The one atomic write: a temp file in the target's folder, fsync, `os.replace`, the usual mode.
+
+A reader never sees a half-written file: the data go to a hidden temp file beside the target
+(same file system, so the rename is atomic), are flushed to disk, get the mode a plain `open()`
+would give (0666 minus the umask; `mkstemp` alone leaves 0600), and only then replace the target.
+On any error the temp file is removed and the target is untouched.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import IO, Any
+
+__all__ = ["atomic_path", "atomic_write", "write_text", "write_json"]
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _fsync(path: str) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a temp path beside `path` for a writer that wants a file name (h5py, savefig);
+    it replaces `path` only when the body returns."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        _fsync(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], Any]) -> None:
+    """Call write(binary file object) on a temp file, then rename it into place."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        write(fh)
+
+
+def write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Write text (UTF-8) atomically."""
+    atomic_write(path, lambda fh: fh.write(text.encode()))
+
+
+def write_json(path: str | os.PathLike[str], obj: object) -> None:
+    """Write obj as indented JSON atomically."""
+    write_text(path, json.dumps(obj, indent=2) + "\n")

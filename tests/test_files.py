@@ -1,0 +1,64 @@
+"""strl.files: the one atomic write (temp file beside the target, fsync, rename, usual mode)."""
+
+from __future__ import annotations
+
+import os
+import stat
+from pathlib import Path
+
+import pytest
+
+from strl.files import atomic_path, atomic_write, write_json, write_text
+
+
+def _mode(path: Path) -> int:
+    return stat.S_IMODE(path.stat().st_mode)
+
+
+def test_writes_with_the_mode_open_would_give(tmp_path: Path) -> None:
+    old = os.umask(0o022)
+    try:
+        write_text(tmp_path / "a.txt", "hello")
+        (tmp_path / "b.txt").write_text("hello")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.txt").read_text() == "hello"
+    assert _mode(tmp_path / "a.txt") == _mode(tmp_path / "b.txt") == 0o644  # not mkstemp's 0600
+
+
+def test_failed_write_leaves_the_target_and_no_temp_file(tmp_path: Path) -> None:
+    target = tmp_path / "x.json"
+    write_json(target, {"a": 1})
+
+    def boom(fh) -> None:
+        fh.write(b"half")
+        raise RuntimeError("killed mid-write")
+
+    with pytest.raises(RuntimeError):
+        atomic_write(target, boom)
+    assert target.read_text() == '{\n  "a": 1\n}\n' and sorted(p.name for p in tmp_path.iterdir()) == ["x.json"]
+
+
+def test_atomic_path_renames_only_on_success(tmp_path: Path) -> None:
+    target = tmp_path / "sub" / "f.bin"
+    with atomic_path(target) as tmp:
+        assert tmp.parent == target.parent and tmp.name.startswith(".f.bin.")
+        tmp.write_bytes(b"data")
+        assert not target.exists()
+    assert target.read_bytes() == b"data"
+    with pytest.raises(KeyError), atomic_path(target) as tmp:
+        tmp.write_bytes(b"other")
+        raise KeyError("no")
+    assert target.read_bytes() == b"data" and len(list(target.parent.iterdir())) == 1
+
+
+def test_every_writer_uses_the_one_atomic_write() -> None:
+    """No module outside strl/files.py makes its own temp file or renames one into place."""
+    root = Path(__file__).resolve().parents[1]
+    offenders = []
+    for pkg in ("strl", "energy", "export", "reports", "benchmarks"):
+        for path in (root / pkg).rglob("*.py"):
+            text = path.read_text()
+            if path.name != "files.py" and any(s in text for s in ("mkstemp", "os.replace(", ".replace(path)", "NamedTemporaryFile(")):
+                offenders.append(str(path.relative_to(root)))
+    assert not offenders, offenders
