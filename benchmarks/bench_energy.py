@@ -1,13 +1,13 @@
 """Cost of counting: energy.hooks.count_ops against plain inference, and against NeuroBench 2.3.0's
 hooks doing its (smaller) share of the same work, on the same model and batches.
 
-    .venv/bin/python benchmarks/bench_energy.py [--preset tiny] [--kind strl dt] [--batches 4] [--batch 64] [--repeats 5]
-        [--threads N] [--json PATH | --no-json]
+    .venv/bin/python benchmarks/bench_energy.py [--preset tiny] [--kind strl dt] [--batches 2] [--batch 64] [--repeats 7]
+        [--threads 1] [--json PATH | --no-json]
     (or `make bench`)
 
 The results (machine facts, every repeat's seconds, the best, the ratios) go to
 benchmarks/results/energy.json unless --json names another file or --no-json is given; the
-README's counting-overhead figures are that file's (measured with --batches 2 --repeats 7 --threads 1).
+README's counting-overhead figures are that file's (the defaults: --batches 2 --repeats 7 --threads 1).
 
 The model is the preset's STRL (or DT) with random weights scaled so that the LIF layers fire;
 the batches are `--batches` x `--batch` sequences of length max_len with random valid lengths
@@ -125,10 +125,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="tiny")
     p.add_argument("--kind", nargs="+", choices=["strl", "dt"], default=["strl", "dt"], help="one run per model kind")
-    p.add_argument("--batches", type=int, default=4)
+    p.add_argument("--batches", type=int, default=2)
     p.add_argument("--batch", type=int, default=64)
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--repeats", type=int, default=7)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default)")
     p.add_argument("--json", type=Path, default=default_path("energy"), help="write the results here (default: %(default)s)")
     p.add_argument("--no-json", action="store_true", help="print only")
     args = p.parse_args(argv)

@@ -1,6 +1,6 @@
 """Export times and file sizes of `strl-export` for `tiny`- and `paper`-sized STRL models.
 
-    .venv/bin/python benchmarks/bench_export.py [--presets tiny paper] [--repeats 1] [--format table|json]
+    .venv/bin/python benchmarks/bench_export.py [--presets tiny paper] [--repeats 3] [--format table|json]
         [--json PATH | --no-json]
 
 Per preset, an STRL with the preset's architecture and random initial weights (export cost
@@ -14,7 +14,7 @@ One run, one machine: each number is what this run measured, not a distribution.
 
 The results (machine facts, every repeat's seconds, the best, sizes, ratios, partition) go to
 benchmarks/results/export.json unless --json names another file or --no-json is given; the
-README's export table is that file's (measured with --presets tiny paper --repeats 3).
+README's export table is that file's (the defaults: --presets tiny paper --repeats 3).
 """
 
 from __future__ import annotations
@@ -125,7 +125,7 @@ def render(results: list[dict[str, Any]]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--presets", nargs="+", default=["tiny", "paper"])
-    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--format", choices=["table", "json"], default="table")
     ap.add_argument("--json", type=Path, default=default_path("export"), help="write the results here (default: %(default)s)")
     ap.add_argument("--no-json", action="store_true", help="print only")
