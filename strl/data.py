@@ -23,7 +23,7 @@ from strl.config import DataConfig, config_from_dict, to_dict
 from strl.errors import DataError
 from strl.files import atomic_write
 from strl.maze import Maze, astar, generate_maze, path_actions, wall_bits
-from strl.trajectories import Normalization, Trajectories, returns_to_go
+from strl.trajectories import SplitDataset, Trajectories, returns_to_go
 
 __all__ = [
     "MazeDataset",
@@ -63,7 +63,7 @@ def expert_trajectory(maze: Maze, cfg: DataConfig) -> dict[str, np.ndarray]:
 
 
 @dataclass(frozen=True)
-class MazeDataset:
+class MazeDataset(SplitDataset):
     """All trajectories plus the split (indices into them) and the generating config."""
 
     config: DataConfig
@@ -89,13 +89,10 @@ class MazeDataset:
             "reached_goal_fraction": float((self.trajectories.path_length <= self.config.t_max).mean()),
         }
 
-    def split(self, name: str) -> Trajectories:
-        if name not in self.splits:
-            raise DataError(f"unknown split {name!r}; choose one of {', '.join(self.splits)}")
-        return self.trajectories.subset(self.splits[name])
 
-    def normalization(self) -> Normalization:
-        return Normalization.fit(self.split("train"), self.config.rtg_scale)
+    @property
+    def rtg_scale(self) -> float:
+        return self.config.rtg_scale
 
     def maze(self, index: int) -> Maze:
         return generate_maze(self.config.size, self.config.seed, int(index))

@@ -27,7 +27,7 @@ from strl.config import DataConfig, config_from_dict, to_dict
 from strl.data import MazeDataset, load_dataset, load_or_build
 from strl.errors import DataError
 from strl.maze2d.reader import Maze2dConfig, Maze2dDataset, build_maze2d
-from strl.trajectories import Normalization, Trajectories, concat
+from strl.trajectories import SplitDataset, Trajectories, concat
 
 __all__ = ["Dataset", "MixedDataset", "parse_data_spec", "load_training_data", "dataset_for"]
 
@@ -46,7 +46,7 @@ def parse_data_spec(spec: str) -> tuple[bool, str | None]:
 
 
 @dataclass(frozen=True)
-class MixedDataset:
+class MixedDataset(SplitDataset):
     """The grid mazes and maze2d in one set of splits; `source` says which each trajectory is."""
 
     grid: MazeDataset
@@ -73,13 +73,10 @@ class MixedDataset:
     def state_dim(self) -> int:
         return self.maze2d.state_dim
 
-    def split(self, name: str) -> Trajectories:
-        if name not in self.splits:
-            raise DataError(f"unknown split {name!r}; choose one of {', '.join(self.splits)}")
-        return self.trajectories.subset(self.splits[name])
 
-    def normalization(self) -> Normalization:
-        return Normalization.fit(self.split("train"), self.grid.config.rtg_scale)
+    @property
+    def rtg_scale(self) -> float:
+        return self.grid.config.rtg_scale
 
     def info(self) -> dict[str, Any]:
         return {"name": self.name, "sizes": {k: int(len(v)) for k, v in self.splits.items()},

@@ -29,6 +29,7 @@ __all__ = [
     "Normalization",
     "returns_to_go",
     "concat",
+    "SplitDataset",
     "to_batch",
     "iter_batches",
     "model_inputs",
@@ -116,6 +117,24 @@ class Normalization:
     @classmethod
     def from_dict(cls, d: dict) -> "Normalization":
         return cls(tuple(float(v) for v in d["state_mean"]), tuple(float(v) for v in d["state_std"]), float(d.get("rtg_scale", 1.0)))
+
+
+class SplitDataset:
+    """What every dataset class shares: named splits (index arrays into `trajectories`) and eq. 18
+    fitted on the training split with the dataset's `rtg_scale`. Subclasses are frozen
+    dataclasses with `trajectories`, `splits` and an `rtg_scale` property."""
+
+    trajectories: Trajectories
+    splits: dict[str, np.ndarray]
+    rtg_scale: float
+
+    def split(self, name: str) -> Trajectories:
+        if name not in self.splits:
+            raise DataError(f"unknown split {name!r}; choose one of {', '.join(self.splits)}")
+        return self.trajectories.subset(self.splits[name])
+
+    def normalization(self) -> Normalization:
+        return Normalization.fit(self.split("train"), self.rtg_scale)
 
 
 def _trim(batch: Batch) -> Batch:

@@ -33,7 +33,7 @@ import h5py
 import numpy as np
 
 from strl.errors import ConfigError, DataError
-from strl.trajectories import Normalization, Trajectories, returns_to_go
+from strl.trajectories import SplitDataset, Trajectories, returns_to_go
 
 __all__ = [
     "Maze2dConfig",
@@ -162,7 +162,7 @@ def discretise_actions(actions: np.ndarray, velocities: np.ndarray) -> np.ndarra
 
 
 @dataclass(frozen=True)
-class Maze2dDataset:
+class Maze2dDataset(SplitDataset):
     """maze2d episodes as padded trajectories, split 80/20 by episode."""
 
     config: Maze2dConfig
@@ -179,13 +179,10 @@ class Maze2dDataset:
     def state_dim(self) -> int:
         return self.config.state_dim
 
-    def split(self, name: str) -> Trajectories:
-        if name not in self.splits:
-            raise DataError(f"unknown maze2d split {name!r}; choose one of {', '.join(self.splits)}")
-        return self.trajectories.subset(self.splits[name])
 
-    def normalization(self) -> Normalization:
-        return Normalization.fit(self.split("train"), self.config.rtg_scale)
+    @property
+    def rtg_scale(self) -> float:
+        return self.config.rtg_scale
 
     def info(self) -> dict[str, Any]:
         return {
