@@ -26,6 +26,7 @@ from torch import Tensor, nn
 from export.fixed_point import Backend, FixedPointOverflowError, dense_current, lif_steps, resolve_backend
 from export.loihi import A_IN_LIMIT
 from export.quantize import QuantizedSTRL, QuantLayer
+from strl.errors import ConfigError
 from strl.lif import LIF
 from strl.model import attention_mask
 
@@ -175,14 +176,14 @@ def export_fixed_point(ckpt: Any, out_dir: Path, *, force: bool = False, verify:
                        backend: Backend = "auto") -> dict[str, Any]:
     """Quantise an STRL checkpoint, write out_dir/fixed_point.{npz,json}; with verify also run
     fixed point against float on `split` and write out_dir/verify.json. Returns the summary."""
-    from export.output import atomic_output, check_targets
+    from export.output import OutputError, atomic_output, check_targets
     from export.quantize import quantize_model
 
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
-        raise ValueError(f"{out_dir}: exists and is not a folder (--to fixed-point writes a folder)")
+        raise OutputError(f"{out_dir}: exists and is not a folder (--to fixed-point writes a folder)")
     if limit is not None and limit < 1 or batch_size < 1:
-        raise ValueError("--limit and --batch-size must be >= 1")
+        raise ConfigError("--limit and --batch-size must be >= 1")
     resolve_backend(backend)  # refuse a bad backend before anything is written
     check_targets([out_dir / "fixed_point.npz", out_dir / "fixed_point.json"] + ([out_dir / "verify.json"] if verify else []), force)
     model = ckpt.build_model()

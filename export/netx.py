@@ -217,18 +217,18 @@ def run_fixed(segment: NetxSegment, x: np.ndarray, *, backend: Backend = "auto")
 
 def export_netx(ckpt: Any, out: Path, force: bool = False) -> dict[str, Any]:
     """`strl-export --to netx CKPT -o DIR`: one `<segment>.net` file per segment plus netx.json."""
-    from export.output import atomic_output, check_targets
+    from export.output import OutputError, atomic_output, check_targets
 
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise ValueError(f"{out}: exists and is not a folder (netx writes one file per segment into a folder)")
+        raise OutputError(f"{out}: exists and is not a folder (netx writes one file per segment into a folder)")
     model = ckpt.build_model()
     segs = netx_segments(model)
     files = [out / f"{s.name}.net" for s in segs]
     manifest = out / "netx.json"
     for p in [*files, manifest]:
         if p.exists() and not force:
-            raise ValueError(f"{p}: exists (use --force to overwrite)")
+            raise OutputError(f"{p}: exists (use --force to overwrite)")
     check_targets([*files, manifest], force)
     written: list[Path] = []
     try:
