@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from strl.cliutil import UserError, emit, make_parser, run_main, to_json
+from strl.cliutil import UserError, add_batch_size, add_cache_dir, add_split, emit, make_parser, render_table, run_main, to_json
 
 __all__ = ["Target", "TARGETS", "main"]
 
@@ -86,8 +86,6 @@ TARGETS: dict[str, Target] = {
 def _render(summary: dict[str, Any], fmt: str) -> str:
     if fmt == "json":
         return to_json(summary)
-    from strl.cli import render_table
-
     rows = [{"field": k, "value": v if isinstance(v, (int, float, str)) else json.dumps(v)}
             for k, v in summary.items()]
     return render_table(f"strl-export --to {summary.get('target', '?')}", rows)
@@ -95,21 +93,19 @@ def _render(summary: dict[str, Any], fmt: str) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     targets = "\n".join(f"  {k}: {t.help}" for k, t in TARGETS.items())
-    p = make_parser("strl-export", f"Export a trained STRL checkpoint. Targets:\n{targets}")
+    p = make_parser("strl-export", f"Export a trained STRL checkpoint. Targets:\n{targets}",
+                    output_help="the file to write (nir, onnx: one file; netx, fixed-point: a folder); the summary goes to stdout")
     p.formatter_class = argparse.RawDescriptionHelpFormatter
-    for action in p._actions:
-        if action.dest == "output":
-            action.help = "the file to write (nir, onnx: one file; netx, fixed-point: a folder)"
     p.add_argument("checkpoint", type=Path, help="checkpoint file (best.pt of a strl-train run)")
     p.add_argument("--to", required=True, choices=list(TARGETS), help="export target")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--segments", action="store_true", help="nir: also write each NIR-expressible segment as its own graph")
     p.add_argument("--quantized", action="store_true", help="nir: write the fixed-point integer parameters instead of floats")
-    p.add_argument("--verify", action="store_true", help="check the written file against the model on the test split")
-    p.add_argument("--cache-dir", type=Path, default=None, help="dataset cache folder for --verify")
-    p.add_argument("--split", default="test", choices=["train", "val", "test"], help="fixed-point: split used by --verify")
+    p.add_argument("--verify", action="store_true", help="check the written file against the model on its held-out split (test; val for maze2d)")
+    add_cache_dir(p)
+    add_split(p, "fixed-point: the split --verify runs on")
     p.add_argument("--limit", type=int, default=None, help="fixed-point: verify on at most this many trajectories")
-    p.add_argument("--batch-size", type=int, default=64, help="fixed-point: trajectories per --verify batch")
+    add_batch_size(p, 64, "fixed-point: trajectories per --verify batch")
     return p
 
 

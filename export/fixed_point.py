@@ -47,6 +47,7 @@ from typing import Literal, Sequence, get_args
 
 import numpy as np
 
+from strl.errors import ConfigError, StrlError
 from export.loihi import (
     A_IN_LIMIT,
     ACT_SHIFT,
@@ -101,7 +102,7 @@ class SignMode(IntEnum):
     INHIBITORY = 3
 
 
-class FixedPointOverflowError(ValueError):
+class FixedPointOverflowError(StrlError, ValueError):
     """A run left the range in which lava-nc's fixed-point models are a 24-bit machine."""
 
 
@@ -338,11 +339,11 @@ def resolve_backend(backend: Backend = "auto") -> Literal["numba", "ufunc"]:
     (asking for the compiled kernel explicitly should not silently time the ufunc loop).
     """
     if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}: expected one of {', '.join(map(repr, BACKENDS))}")
+        raise ConfigError(f"unknown backend {backend!r}: expected one of {', '.join(map(repr, BACKENDS))}")
     if backend == "auto":
         return "numba" if njit is not None else "ufunc"
     if backend == "numba" and njit is None:
-        raise ValueError("backend 'numba' needs numba, which is not installed (pip install 'strl[fast]'), "
+        raise ConfigError("backend 'numba' needs numba, which is not installed (pip install 'strl[fast]'), "
                          "or use backend 'ufunc' or 'auto'")
     return backend
 

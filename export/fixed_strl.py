@@ -28,6 +28,8 @@ from export.loihi import A_IN_LIMIT
 from export.quantize import QuantizedSTRL, QuantLayer
 from strl.errors import ConfigError
 from strl.lif import LIF
+from strl.sources import dataset_for
+from strl.trajectories import iter_batches
 from strl.model import attention_mask
 
 __all__ = ["FixedPointSTRL", "AgreementReport", "compare", "export_fixed_point", "render_table", "verify_batches"]
@@ -156,22 +158,16 @@ def compare(model: nn.Module, quantized: QuantizedSTRL, batches: Iterable[dict[s
     return AgreementReport(layers, tokens, same / n, correct_f / n, correct_q / n, clipped)
 
 
-def verify_batches(ckpt: Any, split: str = "test", limit: int | None = None, batch_size: int = 64,
-                   cache_dir: Path | None = None) -> Iterator[dict[str, Tensor]]:
-    """Batches of a split of the checkpoint's dataset (trailing all-padding positions dropped)."""
-    from strl.data import load_or_build, to_batch
-
-    ds, _ = load_or_build(ckpt.data_config, cache_dir)
-    traj = ds.split(split)
-    n = len(traj) if limit is None else min(limit, len(traj))
-    for start in range(0, n, batch_size):
-        b = to_batch(traj.subset(np.arange(start, min(start + batch_size, n))), ckpt.normalization,
-                     ckpt.model_config.n_actions)
-        s = int(b["mask"].sum(1).max())
-        yield {k: v[:, :s] for k, v in b.items()}
+def verify_batches(ckpt: Any, split: str | None = None, limit: int | None = None, batch_size: int = 64,
+                   cache_dir: Path | None = None) -> tuple[str, str, Iterator[dict[str, Tensor]]]:
+    """(dataset name, split, batches) of a split of the checkpoint's own data (default: its
+    held-out split), at most `limit` trajectories (`strl.sources.dataset_for`)."""
+    ds = dataset_for(ckpt, cache_dir)
+    split = split or ds.held_out
+    return ds.name, split, iter_batches(ds.split(split), ckpt.normalization, ckpt.model_config.n_actions, batch_size, limit=limit)
 
 
-def export_fixed_point(ckpt: Any, out_dir: Path, *, force: bool = False, verify: bool = False, split: str = "test",
+def export_fixed_point(ckpt: Any, out_dir: Path, *, force: bool = False, verify: bool = False, split: str | None = None,
                        limit: int | None = None, batch_size: int = 64, cache_dir: Path | None = None,
                        backend: Backend = "auto") -> dict[str, Any]:
     """Quantise an STRL checkpoint, write out_dir/fixed_point.{npz,json}; with verify also run
@@ -191,8 +187,9 @@ def export_fixed_point(ckpt: Any, out_dir: Path, *, force: bool = False, verify:
     files = quantized.save(out_dir, force=force)
     summary: dict[str, Any] = {"folder": str(out_dir), "files": [str(f) for f in files], "layers": quantized.report_rows()}
     if verify:
-        report = compare(model, quantized, verify_batches(ckpt, split, limit, batch_size, cache_dir), backend=backend)
-        summary["verify"] = {"split": split, **report.to_dict()}
+        name, split, batches = verify_batches(ckpt, split, limit, batch_size, cache_dir)
+        report = compare(model, quantized, batches, backend=backend)
+        summary["verify"] = {"dataset": name, "split": split, **report.to_dict()}
         with atomic_output(out_dir / "verify.json", force) as tmp:
             tmp.write_text(json.dumps(summary["verify"], indent=2) + "\n")
         summary["files"].append(str(out_dir / "verify.json"))

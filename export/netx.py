@@ -95,12 +95,12 @@ class NetxSegment:
 
 def netx_dense(weight: np.ndarray, bias: np.ndarray | None, theta: float, alpha: float) -> tuple[LayerParams, dict[str, Any]]:
     """A dense layer on the grid netx holds (weight_exp 0, bias_exp 6); see the module docstring."""
-    from export.quantize import checked_dense, leak_to_dv
+    from export.quantize import QuantizationError, checked_dense, leak_to_dv
 
     w, m = checked_dense(weight, theta)
     vth = VTH_MAX if m == 0 else math.floor(MIXED_WEIGHT_MAX_EVEN * theta / m)
     if vth < 1:
-        raise ValueError(f"max|W| / theta = {m / theta:.3g} exceeds 254: not representable with netx's weight_exp 0")
+        raise QuantizationError(f"max|W| / theta = {m / theta:.3g} exceeds 254: not representable with netx's weight_exp 0")
     vth = min(vth, VTH_MAX)
     unit = theta / vth
     mant = np.clip(2 * np.rint(w / (2 * unit)), WEIGHT_RANGE_MIXED[0], MIXED_WEIGHT_MAX_EVEN).astype(np.int64)

@@ -53,9 +53,11 @@ from export.loihi import (
     WEIGHT_RANGE_MIXED,
 )
 from strl.config import ModelConfig, to_dict
+from strl.errors import StrlError
 from strl.lif import LIF
 
 __all__ = [
+    "QuantizationError",
     "GRADED_VTH",
     "TARGET_VTH",
     "SpikingLayer",
@@ -69,6 +71,12 @@ __all__ = [
     "quantize_model",
     "FORMAT_VERSION",
 ]
+
+
+class QuantizationError(StrlError, ValueError):
+    """A model (or layer) that has no Loihi fixed-point form: an unknown layer, a threshold or
+    weights that the 8-bit mantissas, exponents and thresholds cannot hold."""
+
 
 FORMAT_VERSION = 1
 GRADED_VTH = 4096  # threshold mantissa of host-fed LIFs: current step theta/4096, range +-32 theta
@@ -105,29 +113,29 @@ def spiking_layers(model: nn.Module) -> list[SpikingLayer]:
     known = {layer.lif for layer in table}
     for name, module in modules.items():
         if isinstance(module, LIF) and name not in known:
-            raise ValueError(f"no fixed-point mapping for the LIF {name!r}; add it to export.quantize.spiking_layers")
+            raise QuantizationError(f"no fixed-point mapping for the LIF {name!r}; add it to export.quantize.spiking_layers")
     for layer in table:
         if not isinstance(modules.get(layer.lif), LIF):
-            raise ValueError(f"expected a LIF at {layer.lif!r} in the model")
+            raise QuantizationError(f"expected a LIF at {layer.lif!r} in the model")
         if layer.spike_fed and not isinstance(modules.get(layer.linear), nn.Linear):
-            raise ValueError(f"expected a Linear at {layer.linear!r} in the model")
+            raise QuantizationError(f"expected a Linear at {layer.linear!r} in the model")
     return table
 
 
 def leak_to_dv(alpha: float) -> int:
     """dv = round(4096 (1 - alpha)), clipped to the 12-bit field (alpha = 0 cannot be exact)."""
     if not 0.0 <= alpha < 1.0:
-        raise ValueError(f"alpha must lie in [0, 1), got {alpha}")
+        raise QuantizationError(f"alpha must lie in [0, 1), got {alpha}")
     return min(round(DECAY_UNITY * (1.0 - alpha)), DECAY_MAX)
 
 
 def checked_dense(weight: np.ndarray, theta: float) -> tuple[np.ndarray, float]:
     """(W as float64, max|W|) after refusing a threshold or weights Loihi cannot map."""
     if theta <= 0:
-        raise ValueError(f"theta must be > 0 to map onto a Loihi threshold, got {theta}")
+        raise QuantizationError(f"theta must be > 0 to map onto a Loihi threshold, got {theta}")
     w = np.asarray(weight, dtype=np.float64)
     if not np.all(np.isfinite(w)):
-        raise ValueError("weights must be finite")
+        raise QuantizationError("weights must be finite")
     return w, float(np.abs(w).max())
 
 
@@ -144,7 +152,7 @@ def quantize_dense(weight: np.ndarray, theta: float) -> tuple[np.ndarray, int, i
             if best is None or dist < best[0]:
                 best = (dist, exp, vth)
     if best is None:
-        raise ValueError(f"max|W| / theta = {m / theta:.3g} cannot be held with 8-bit weights, weight_exp -8..7 and vth < 2^17")
+        raise QuantizationError(f"max|W| / theta = {m / theta:.3g} cannot be held with 8-bit weights, weight_exp -8..7 and vth < 2^17")
     _, exp, vth = best
     unit = 2.0**exp * theta / vth  # float value of one mantissa unit
     mant = 2 * np.rint(w / (2 * unit))  # nearest even: the mixed-mode 8-bit grid
@@ -175,11 +183,11 @@ class QuantLayer:
 
     def __post_init__(self) -> None:
         if self.kind not in ("dense", "graded"):
-            raise ValueError(f"{self.lif}: kind must be 'dense' or 'graded', got {self.kind!r}")
+            raise QuantizationError(f"{self.lif}: kind must be 'dense' or 'graded', got {self.kind!r}")
         if not self.theta > 0:
-            raise ValueError(f"{self.lif}: theta must be > 0, got {self.theta}")
+            raise QuantizationError(f"{self.lif}: theta must be > 0, got {self.theta}")
         if self.kind == "graded" and not self.params.graded:
-            raise ValueError(f"{self.lif}: a graded layer needs graded=True parameters")
+            raise QuantizationError(f"{self.lif}: a graded layer needs graded=True parameters")
 
     @property
     def current_scale(self) -> float:
@@ -214,7 +222,7 @@ def _dense_layer(spec: SpikingLayer, linear: nn.Linear, lif: LIF) -> QuantLayer:
 
 def _graded_layer(spec: SpikingLayer, lif: LIF, n: int) -> QuantLayer:
     if lif.theta <= 0:
-        raise ValueError(f"{spec.lif}: theta must be > 0 to map onto a Loihi threshold, got {lif.theta}")
+        raise QuantizationError(f"{spec.lif}: theta must be > 0 to map onto a Loihi threshold, got {lif.theta}")
     params = LayerParams(weights=np.eye(n, dtype=np.int64), vth=GRADED_VTH, sign_mode=SignMode.EXCITATORY,
                          du=DU_NO_MEMORY, dv=leak_to_dv(lif.alpha), graded=True)
     report = {"current_step": lif.theta / GRADED_VTH, "current_range": A_IN_LIMIT * lif.theta / GRADED_VTH}
@@ -237,7 +245,7 @@ class QuantizedSTRL:
     def __post_init__(self) -> None:
         names = [layer.lif for layer in self.layers]
         if len(set(names)) != len(names):
-            raise ValueError("duplicate layer names")
+            raise QuantizationError("duplicate layer names")
 
     def layer(self, lif: str) -> QuantLayer:
         for layer in self.layers:

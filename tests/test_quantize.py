@@ -26,7 +26,7 @@ from export.quantize import (
     spiking_layers,
 )
 from strl.checkpoint import load_checkpoint
-from strl.data import to_batch
+from strl.trajectories import to_batch
 from strl.lif import LIF
 from strl.model import STRL
 

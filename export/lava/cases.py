@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from export.fixed_point import clip_weights, truncate_weights
+from strl.files import atomic_write
 from export.loihi import (
     A_IN_LIMIT,
     BIAS_EXP_MAX,
@@ -203,10 +204,7 @@ def save_cases(cases: list[Case], path: Path | str) -> None:
             arrays[f"c{k}/l{i}/u"] = res["u"].astype(np.int32)
             arrays[f"c{k}/l{i}/v"] = res["v"].astype(np.int32)
             arrays[f"c{k}/l{i}/s"] = res["s"].astype(np.uint8)
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, **arrays)
-    tmp.replace(path)
+    atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
 
 
 def load_cases(path: Path | str) -> list[Case]:
