@@ -138,5 +138,6 @@ def render(report: EnergyReport, fmt: str) -> str:
         parts = [f"<h1>Energy report: {html.escape(report.checkpoint)}</h1><ul>"]
         parts += [f"<li>{html.escape(h)}</li>" for h in header] + ["</ul>"]
         parts += [f"<h2>{html.escape(t)}</h2>{_html_table(r)}" for t, r in sections]
-        return "<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>strl energy report</title></head><body>" + "".join(parts) + "</body></html>\n"
+        head = "<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>strl energy report</title></head><body>"
+        return head + "".join(parts) + "</body></html>\n"
     raise ConfigError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")

@@ -103,7 +103,8 @@ def ann_op_counts(ann: dict[str, int]) -> dict[str, int]:
     return {"mac": ann["mac"], "add": ann["add"], "nonlinear": ann["nonlinear"], "weight_read": ann["mac"] - ann["mac_attention"]}
 
 
-def energy_entry(counts: dict[str, int], profile: CostProfile, profiles: dict[str, CostProfile], tokens: int, trajectories: int) -> dict[str, Any]:
+def energy_entry(counts: dict[str, int], profile: CostProfile, profiles: dict[str, CostProfile], tokens: int,
+                 trajectories: int) -> dict[str, Any]:
     priced = price(counts, profile, profiles)
     return {
         "profile": profile.name,

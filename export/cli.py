@@ -101,7 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--segments", action="store_true", help="nir: also write each NIR-expressible segment as its own graph")
     p.add_argument("--quantized", action="store_true", help="nir: write the fixed-point integer parameters instead of floats")
-    p.add_argument("--verify", action="store_true", help="check the written file against the model on its held-out split (test; val for maze2d)")
+    p.add_argument("--verify", action="store_true",
+                   help="check the written file against the model on its held-out split (test; val for maze2d)")
     add_cache_dir(p)
     add_split(p, "fixed-point: the split --verify runs on")
     p.add_argument("--limit", type=int, default=None, help="fixed-point: verify on at most this many trajectories")

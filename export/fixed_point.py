@@ -47,7 +47,6 @@ from typing import Literal, Sequence, get_args
 
 import numpy as np
 
-from strl.errors import ConfigError, StrlError
 from export.loihi import (
     A_IN_LIMIT,
     ACT_SHIFT,
@@ -75,6 +74,7 @@ from export.loihi import (
     WEIGHT_RANGE_INHIBITORY,
     WEIGHT_RANGE_MIXED,
 )
+from strl.errors import ConfigError, StrlError
 
 __all__ = [
     "SignMode",
@@ -419,7 +419,7 @@ def _lif_compiled(layer: LayerParams, acc: np.ndarray, weight_exp: int, delay: b
 
 def _lif_steps_compiled(layer: LayerParams, a: np.ndarray, record: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`lif_steps` through the compiled kernel (same arithmetic, one pass over time and neurons)."""
-    steps, shape = a.shape[0], a.shape[1:]
+    steps = a.shape[0]
     u_all, v_all, s_all, _ = _lif_compiled(layer, a.reshape(steps, -1, layer.n_out), 0, False)
     u_all, v_all, s_all = (x.reshape(a.shape) for x in (u_all, v_all, s_all))
     if not record:

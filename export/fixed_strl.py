@@ -28,9 +28,9 @@ from export.loihi import A_IN_LIMIT
 from export.quantize import QuantizedSTRL, QuantLayer
 from strl.errors import ConfigError
 from strl.lif import LIF
+from strl.model import attention_mask
 from strl.sources import dataset_for
 from strl.trajectories import iter_batches
-from strl.model import attention_mask
 
 __all__ = ["FixedPointSTRL", "AgreementReport", "compare", "export_fixed_point", "render_table", "verify_batches"]
 
@@ -204,12 +204,14 @@ def render_table(summary: dict[str, Any]) -> str:
     for row in summary["layers"]:
         v = verify.get(row["layer"], {})
         err = f"{row['weight_rel_rms_error']:.2e}" if "weight_rel_rms_error" in row else "-"
-        cells = [f"{v[k]:.5f}" if k == "spike_agreement" else f"{v[k]:.4f}" for k in ("spike_agreement", "float_rate", "fixed_rate")] if v else ["-"] * 3
+        keys = ("spike_agreement", "float_rate", "fixed_rate")
+        cells = [f"{v[k]:.5f}" if k == "spike_agreement" else f"{v[k]:.4f}" for k in keys] if v else ["-"] * 3
         lines.append(f"{row['layer']:22} {row['kind']:6} {row['vth']:>6} {row['weight_exp']:>5} {err:>9} "
                      f"{cells[0]:>9} {cells[1]:>7} {cells[2]:>7}")
     if "verify" in summary:
         r = summary["verify"]
         lines += ["", f"{r['split']} split, {r['tokens']} tokens: action agreement {r['action_agreement']:.4f}; accuracy "
-                      f"float {r['float_accuracy']:.4f}, fixed point {r['fixed_accuracy']:.4f}; graded inputs clipped {r['graded_clipped']}"]
+                      f"float {r['float_accuracy']:.4f}, fixed point {r['fixed_accuracy']:.4f}; "
+                      f"graded inputs clipped {r['graded_clipped']}"]
     lines += ["", "wrote " + ", ".join(summary["files"])]
     return "\n".join(lines)

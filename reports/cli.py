@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-from strl.cliutil import Parser, emit, run_main, to_json
 from strl import __version__
+from strl.cliutil import Parser, emit, run_main, to_json
 
 __all__ = ["main"]
 

@@ -63,13 +63,15 @@ def interpretation(results: Results) -> str:
         "label is visible in the input: under that protocol a near-perfect score, like the paper's 99.64%, can come from "
         "copying the future rather than from a policy. The paper's policy pi(a_t | s_1:t, a_1:t-1, G_1:t, t_1:t) is causal.",
         "- Under the causal protocol a model sees only the past. The paper's DT figure of 79.82% is "
-        + (f"{100 * (0.7982 - base['table']):.1f} points above the blind table baseline measured here" if "table" in base else "to be read against the blind baselines")
+        + (f"{100 * (0.7982 - base['table']):.1f} points above the blind table baseline measured here" if "table" in base
+           else "to be read against the blind baselines")
         + ": it is a causal number, and it is the one to compare a causal STRL with.",
     ]
     if causal is not None and bidir is not None:
         spread = max(_acc_std(results, "strl-causal"), _acc_std(results, "strl-bidirectional"))
         if abs(bidir - causal) <= spread:
-            verdict = "within the seed spread of the causal one: at this size and training budget it has not learned to read a_t from token t+1"
+            verdict = ("within the seed spread of the causal one: at this size and training budget it has not learned to read a_t "
+                       "from token t+1")
         else:
             verdict = "above the causal one" if bidir > causal else "below the causal one"
         lines.append(f"- Here the bidirectional STRL ({pct(bidir)}) is {verdict} ({pct(causal)}, std over seeds up to {pct(spread)}).")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+
 from strl.errors import DataError
 
 __all__ = ["RunResult", "Results", "load_results"]

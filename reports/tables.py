@@ -9,7 +9,8 @@ import pandas as pd
 from reports.paper import TABLE1_STRL_EPOCHS, TABLE2_TEST, TABLE3_MAZE2D_EPOCHS
 from reports.results import Results
 
-__all__ = ["epoch_table", "test_table", "closed_loop_table", "baselines_table", "energy_table", "dense_ann_energy", "maze2d_table", "mean_std"]
+__all__ = ["epoch_table", "test_table", "closed_loop_table", "baselines_table", "energy_table", "dense_ann_energy", "maze2d_table",
+           "mean_std"]
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:

@@ -74,7 +74,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--rollout-t-max", type=int, default=None, help="closed-loop horizon")
     p.add_argument("--out", type=Path, default=Path("runs/train"), help="run folder (resumes from its last.pt)")
     p.add_argument("--no-resume", action="store_true", help="start over even if OUT/last.pt exists")
-    p.add_argument("--data", default="maze", help="maze (21x21 grids), maze2d:PATH (a D4RL maze2d HDF5 file) or maze,maze2d:PATH (both mixed)")
+    p.add_argument("--data", default="maze",
+                   help="maze (21x21 grids), maze2d:PATH (a D4RL maze2d HDF5 file) or maze,maze2d:PATH (both mixed)")
     p.add_argument("--maze2d-obs", choices=["xy", "xy+goal"], default="xy", help="maze2d state: (x, y) as the paper, or plus the goal")
     p.add_argument("--maze2d-rewards", choices=["goal", "dataset"], default="goal",
                    help="maze2d rewards: -0.1 per step and +1 at the goal, or the file's own rewards")

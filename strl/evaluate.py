@@ -95,7 +95,8 @@ class RolloutResult:
 
 
 @torch.no_grad()
-def rollout(model: nn.Module, mazes: list[Maze], norm: Normalization, data_cfg: DataConfig, target_return: float, t_max: int = 200, max_len: int = 100) -> RolloutResult:
+def rollout(model: nn.Module, mazes: list[Maze], norm: Normalization, data_cfg: DataConfig, target_return: float,
+            t_max: int = 200, max_len: int = 100) -> RolloutResult:
     """Run the policy greedily on each maze's MazeEnv in lockstep; G_{t+1} = G_t - r_t."""
     model.eval()
     n = len(mazes)

@@ -16,6 +16,7 @@ from collections.abc import Callable
 
 import torch
 from torch import Tensor, nn
+
 from strl.errors import ConfigError
 
 __all__ = ["LIF", "spike", "SURROGATES"]

@@ -13,6 +13,7 @@ import heapq
 from dataclasses import dataclass
 
 import numpy as np
+
 from strl.errors import ConfigError, DataError
 
 __all__ = [

@@ -102,7 +102,8 @@ def load_training_data(spec: str, data_cfg: DataConfig, cache_dir: Path | None =
     if not grid:
         return m2d
     if m2d.state_dim != data_cfg.state_dim:
-        raise DataError(f"mixing needs the same state: grid obs {data_cfg.obs!r} has {data_cfg.state_dim} dims, maze2d obs {obs!r} has {m2d.state_dim}")
+        raise DataError(f"mixing needs the same state: grid obs {data_cfg.obs!r} has {data_cfg.state_dim} dims, "
+                        f"maze2d obs {obs!r} has {m2d.state_dim}")
     return MixedDataset.combine(load_or_build(data_cfg, cache_dir, progress=progress)[0], m2d)
 
 

@@ -184,5 +184,6 @@ def final_evaluation(best: Path, dataset: Dataset) -> dict:
     ckpt = load_checkpoint(best)
     model = ckpt.build_model()
     result = {**evaluate(dataset, model, ckpt), "best_epoch": ckpt.metrics.get("best_epoch")}
-    save_checkpoint(best, model, ckpt.model_config, ckpt.train_config, ckpt.data_config, ckpt.normalization, {**ckpt.metrics, **result}, ckpt.dataset)
+    save_checkpoint(best, model, ckpt.model_config, ckpt.train_config, ckpt.data_config, ckpt.normalization,
+                    {**ckpt.metrics, **result}, ckpt.dataset)
     return result

@@ -8,8 +8,8 @@ import pytest
 
 from strl.config import DataConfig
 from strl.data import MazeDataset, build_dataset, cache_key, expert_trajectory, load_or_build
-from strl.trajectories import Normalization
 from strl.maze import Maze, astar, generate_maze
+from strl.trajectories import Normalization
 
 
 def test_expert_trajectory_rewards_reach_goal() -> None:

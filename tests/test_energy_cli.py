@@ -48,7 +48,8 @@ def report_json(ckpts: dict[str, Path], tmp_path_factory: pytest.TempPathFactory
 
 
 def test_json_has_the_issue_fields_and_round_trips(report_json: dict) -> None:
-    for key in ("schema_version", "checkpoint", "split", "tokens", "trajectories", "layers", "totals", "energy", "ann_baseline", "uncounted"):
+    keys = ("schema_version", "checkpoint", "split", "tokens", "trajectories", "layers", "totals", "energy", "ann_baseline", "uncounted")
+    for key in keys:
         assert key in report_json, key
     assert report_json["split"] == "test" and report_json["trajectories"] == 5 and report_json["uncounted"] == []
     for layer in report_json["layers"]:
@@ -88,7 +89,8 @@ def test_energy_is_counts_times_costs_recomputed_independently(report_json: dict
         on = e["priced_on"]
         assert profiles[on]["kind"] == "cmos"
         c = ann["counts"]
-        joules = (c["mac"] * _pj(profiles, on, "mac") + c["add"] * _pj(profiles, on, "add") + c["nonlinear"] * _pj(profiles, on, "nonlinear")
+        joules = (c["mac"] * _pj(profiles, on, "mac") + c["add"] * _pj(profiles, on, "add")
+                  + c["nonlinear"] * _pj(profiles, on, "nonlinear")
                   + (c["mac"] - c["mac_attention"]) * _pj(profiles, on, "weight_read")) / 1e12
         assert e["joules_total"] == pytest.approx(joules, rel=1e-12)
         assert e["model_over_ann"] == pytest.approx(report_json["energy"][name]["joules_per_decision"] / e["joules_per_decision"])
@@ -96,7 +98,8 @@ def test_energy_is_counts_times_costs_recomputed_independently(report_json: dict
 
 def test_every_format_parses_and_plots_are_pngs(ckpts: dict[str, Path], report_json: dict, tmp_path: Path) -> None:
     out = tmp_path / "r.txt"
-    args = _run(ckpts, "--format", "table", "-o", str(out), "--profile", "loihi", "--profile", "cmos45-fp32", "--plots", str(tmp_path / "plots"))
+    args = _run(ckpts, "--format", "table", "-o", str(out), "--profile", "loihi", "--profile", "cmos45-fp32",
+                "--plots", str(tmp_path / "plots"))
     assert main(args) == 0
     table = out.read_text()
     assert "total" in table and "loihi" in table and "host (cmos45-fp32)" in table and "truenorth" not in table
@@ -141,6 +144,7 @@ def test_bad_inputs_exit_2_with_one_line(ckpts: dict[str, Path], tmp_path: Path,
 
 def test_installed_command_end_to_end(ckpts: dict[str, Path]) -> None:
     exe = Path(sys.executable).with_name("strl-energy")
-    done = subprocess.run([str(exe), *_run(ckpts, "--format", "json", "--profile", "truenorth")], capture_output=True, text=True, timeout=120)
+    done = subprocess.run([str(exe), *_run(ckpts, "--format", "json", "--profile", "truenorth")], capture_output=True, text=True,
+                          timeout=120)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["energy"]["truenorth"]["joules_per_decision"] > 0

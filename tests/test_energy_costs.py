@@ -36,7 +36,8 @@ def test_builtin_profiles_match_design_section_6() -> None:
     assert (pj["cmos45-fp32"]["ac"], pj["cmos45-fp32"]["mac"]) == (0.9, 4.6)
     assert pj["cmos45-fp32"]["neuron_update_active"] == pytest.approx(4.6 + 2 * 0.9)  # 1 MAC + 2 AC
     assert (pj["cmos45-int8"]["ac"], pj["cmos45-int8"]["mac"], pj["cmos45-int8"]["weight_read"]) == (0.03, 0.23, 5.0 / 4)
-    assert (pj["loihi"]["ac"], pj["loihi"]["neuron_update_active"], pj["loihi"]["neuron_update_inactive"], pj["loihi"]["spike"]) == (23.6, 81.0, 52.0, 1.7)
+    loihi = pj["loihi"]
+    assert (loihi["ac"], loihi["neuron_update_active"], loihi["neuron_update_inactive"], loihi["spike"]) == (23.6, 81.0, 52.0, 1.7)
     assert (pj["truenorth"]["ac"], pj["truenorth"]["spike"]) == (26.0, 2.3)
     for name in ("loihi", "truenorth"):  # MAC work is host work, never free
         assert p[name].host == "cmos45-fp32" and p[name].ops["mac"].host and p[name].ops["nonlinear"].host

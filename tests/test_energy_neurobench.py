@@ -7,16 +7,16 @@ from __future__ import annotations
 
 import pytest
 import torch
-from torch import nn
-from torch.utils.data import DataLoader, TensorDataset
-
-from energy.hooks import count_ops
-from strl.lif import LIF
 
 # NeuroBench 2.3.0 comes from `make venv` (pip --no-deps neurobench==2.3.0 snntorch==1.0.0)
 from neurobench.benchmarks import Benchmark
 from neurobench.metrics.workload import ActivationSparsity, SynapticOperations
 from neurobench.models import TorchModel
+from torch import nn
+from torch.utils.data import DataLoader, TensorDataset
+
+from energy.hooks import count_ops
+from strl.lif import LIF
 
 
 class LinearLIF(nn.Module):

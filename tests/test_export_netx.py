@@ -4,7 +4,6 @@ fixed-point simulator bit for bit (u, v and spikes of every layer at every step)
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 from pathlib import Path
@@ -21,7 +20,6 @@ from export.fixed_point import LayerParams  # noqa: E402
 from export.loihi import NETX_BIAS_EXP  # noqa: E402
 from strl.checkpoint import load_checkpoint  # noqa: E402
 from strl.trajectories import to_batch  # noqa: E402
-from strl.model import attention_mask  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 LAVA_PY = ROOT / ".venv-lava" / "bin" / "python"

@@ -18,8 +18,8 @@ nir = pytest.importorskip("nir")
 from export import nir as enir  # noqa: E402
 from export.cli import main  # noqa: E402
 from strl.checkpoint import load_checkpoint  # noqa: E402
-from strl.trajectories import to_batch  # noqa: E402
 from strl.lif import LIF  # noqa: E402
+from strl.trajectories import to_batch  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +75,7 @@ def test_lif_mapping_and_host_boundaries(ckpt, written: Path) -> None:
     lifs = {k: n for k, n in g.nodes.items() if isinstance(n, nir.LIF)}
     model = ckpt.build_model()
     assert set(lifs) == {k for k, m in model.named_modules() if isinstance(m, LIF)}
-    for name, n in lifs.items():
+    for n in lifs.values():
         assert n.tau.dtype == np.float64 and n.tau.ndim == 1
         np.testing.assert_array_equal(n.tau, np.full(n.tau.shape, enir.DT_S / (1 - cfg.alpha)))
         np.testing.assert_array_equal(n.r, n.tau / enir.DT_S)

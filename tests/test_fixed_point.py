@@ -299,7 +299,8 @@ def test_wrap_at_the_input_limit_matches_lava_semantics(backend: str) -> None:
 
 def test_lava_side_modules_import_without_torch() -> None:
     """export.lava runs in .venv-lava (no torch): its modules and export/__init__ must not need it."""
-    code = "import sys, export.lava.reference, export.lava.cases, export.lava.netx_run, export.fixed_point; assert 'torch' not in sys.modules"
+    code = ("import sys, export.lava.reference, export.lava.cases, export.lava.netx_run, export.fixed_point; "
+            "assert 'torch' not in sys.modules")
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
 

@@ -8,7 +8,6 @@ import h5py
 import numpy as np
 import pytest
 
-from strl.sources import MixedDataset, load_training_data, parse_data_spec
 from strl.config import DataConfig
 from strl.maze2d.reader import (
     REF_MAX_SCORE,
@@ -21,6 +20,7 @@ from strl.maze2d.reader import (
     normalized_score,
     read_d4rl,
 )
+from strl.sources import MixedDataset, load_training_data, parse_data_spec
 
 LEFT, RIGHT, UP, DOWN = 0, 1, 2, 3
 
@@ -129,7 +129,8 @@ def test_split_by_episode_and_normalisation(tmp_path: Path) -> None:
         (lambda d: d.update(observations=np.zeros((6, 4), np.float32)), "key 'actions' has 7 rows, 'observations' has 6"),
         (lambda d: d["infos/goal"].__setitem__((2, 0), np.nan), "key 'infos/goal' has NaN"),
         (lambda d: d.update(observations=np.zeros((0, 4), np.float32), actions=np.zeros((0, 2)), rewards=np.zeros(0),
-                            terminals=np.zeros(0, bool), timeouts=np.zeros(0, bool), **{k: np.zeros((0, 2)) for k in ("infos/goal", "infos/qpos", "infos/qvel")}),
+                            terminals=np.zeros(0, bool), timeouts=np.zeros(0, bool),
+                            **{k: np.zeros((0, 2)) for k in ("infos/goal", "infos/qpos", "infos/qvel")}),
          "'observations' is empty"),
     ],
 )

@@ -16,8 +16,6 @@ import torch
 pytest.importorskip("mujoco", reason="the maze2d extra (pip install '.[maze2d]') is not installed")
 
 from strl.config import TrainConfig  # noqa: E402
-from strl.sources import MixedDataset  # noqa: E402
-from strl.maze2d.reader import Maze2dConfig, build_maze2d, read_d4rl  # noqa: E402
 from strl.maze2d.env import closed_loop, expert_closed_loop, start_states  # noqa: E402
 from strl.maze2d.generator import (  # noqa: E402
     GRID_MOVES,
@@ -29,6 +27,8 @@ from strl.maze2d.generator import (  # noqa: E402
     require_mujoco,
     write_d4rl,
 )
+from strl.maze2d.reader import Maze2dConfig, build_maze2d, read_d4rl  # noqa: E402
+from strl.sources import MixedDataset  # noqa: E402
 
 BIN = Path(sys.executable).parent
 
@@ -177,5 +177,6 @@ def test_strl_data_maze2d_command(tmp_path: Path) -> None:
     check = subprocess.run([str(BIN / "strl-data"), "maze2d", "--check", str(tmp_path / "g.hdf5"), "--format", "json"],
                            capture_output=True, text=True, timeout=300)
     assert check.returncode == 0 and json.loads(check.stdout)["episodes"] == info["episodes"]
-    bad = subprocess.run([str(BIN / "strl-train"), "--data", f"maze2d:{tmp_path / 'absent.hdf5'}"], capture_output=True, text=True, timeout=300)
+    bad = subprocess.run([str(BIN / "strl-train"), "--data", f"maze2d:{tmp_path / 'absent.hdf5'}"], capture_output=True, text=True,
+                         timeout=300)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "no such file" in bad.stderr

@@ -109,7 +109,8 @@ def test_gradients_reach_every_parameter(model_cfg: ModelConfig, kind: str) -> N
     inputs = _inputs(b=4, s=12)
     inputs["prev_actions"][:, -1] = torch.arange(4)  # every action embedding row is used
     model(**inputs).pow(2).sum().backward()
-    used = {n for n, _ in model.named_parameters() if not n.startswith(("embed.timestep", "embed_timestep", "embed.prev_action", "embed_action"))}
+    unused = ("embed.timestep", "embed_timestep", "embed.prev_action", "embed_action")
+    used = {n for n, _ in model.named_parameters() if not n.startswith(unused)}
     for name, p in model.named_parameters():
         if name in used:
             assert p.grad is not None and p.grad.abs().sum() > 0, name

@@ -15,8 +15,8 @@ import pytest
 import torch
 
 from export.cli import main
-from export.fixed_strl import AgreementReport, FixedPointSTRL, compare
 from export.fixed_point import LayerParams, SignMode, run_chain
+from export.fixed_strl import AgreementReport, FixedPointSTRL, compare
 from export.quantize import (
     GRADED_VTH,
     leak_to_dv,
@@ -26,9 +26,9 @@ from export.quantize import (
     spiking_layers,
 )
 from strl.checkpoint import load_checkpoint
-from strl.trajectories import to_batch
 from strl.lif import LIF
 from strl.model import STRL
+from strl.trajectories import to_batch
 
 # Bounds for a trained checkpoint (see test_trained_checkpoint_agreement_is_bounded for why).
 MIN_FIRST_LAYER_AGREEMENT = 0.99  # encode and block 0's q/k/v: only their own quantisation error

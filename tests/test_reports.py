@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
+from reports import tables
 from reports.grid import GridSpec, run_grid
 from reports.render import render
 from reports.results import load_results
-from reports import tables
 
 PROFILES = ("cmos45-fp32", "loihi")
 

@@ -27,7 +27,8 @@ def test_run_writes_metrics_and_checkpoints(trained_run: Path) -> None:
     assert test["closed_loop"]["t_max"] == 20 and "target_return" in test["closed_loop"]
 
 
-def test_resume_continues_from_saved_step(tmp_path: Path, short_dataset: MazeDataset, model_cfg: ModelConfig, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_resume_continues_from_saved_step(tmp_path: Path, short_dataset: MazeDataset, model_cfg: ModelConfig,
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
     import strl.train as train_module
 
     dataset = short_dataset
@@ -37,7 +38,7 @@ def test_resume_continues_from_saved_step(tmp_path: Path, short_dataset: MazeDat
         full = train(mcfg, dataset.config, cfg, tmp_path / f"full-{kind}", dataset=dataset, progress=False, evaluate_at_end=False)
         real, calls = train_module.masked_loss_and_correct, {"n": 0}
 
-        def crash_at_step_10(*args):  # noqa: ANN002
+        def crash_at_step_10(*args, calls=calls, real=real):  # noqa: ANN002
             calls["n"] += 1
             if calls["n"] == 10:
                 raise KeyboardInterrupt  # the interruption, mid epoch 2
@@ -58,7 +59,8 @@ def test_resume_continues_from_saved_step(tmp_path: Path, short_dataset: MazeDat
 
 def test_best_checkpoint_is_best_val_epoch(tmp_path: Path, short_dataset: MazeDataset, model_cfg: ModelConfig) -> None:
     dataset = short_dataset
-    run = train(replace(model_cfg, max_len=30), dataset.config, TrainConfig(epochs=3, batch_size=8, rollouts=2, rollout_t_max=10), tmp_path, dataset=dataset, progress=False)
+    cfg = TrainConfig(epochs=3, batch_size=8, rollouts=2, rollout_t_max=10)
+    run = train(replace(model_cfg, max_len=30), dataset.config, cfg, tmp_path, dataset=dataset, progress=False)
     best_epoch = max(run.history, key=lambda h: h["val_accuracy"])["epoch"]
     ckpt = load_checkpoint(run.best)
     assert ckpt.metrics["best_epoch"] == best_epoch
@@ -72,7 +74,8 @@ def test_evaluate_split_metrics_consistent(trained_run: Path, dataset: MazeDatas
     conf = torch.tensor(m["confusion"])
     assert int(conf.sum()) == m["tokens"] == int(dataset.split("test").mask.sum())
     assert m["accuracy"] == pytest.approx(float(conf.trace()) / m["tokens"])
-    assert m == evaluate_split(ckpt.build_model(), dataset.split("test"), ckpt.normalization, batch_size=64) | {"loss": pytest.approx(m["loss"])}
+    again = evaluate_split(ckpt.build_model(), dataset.split("test"), ckpt.normalization, batch_size=64)
+    assert m == again | {"loss": pytest.approx(m["loss"])}
 
 
 class _Oracle(torch.nn.Module):

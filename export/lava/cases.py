@@ -14,10 +14,11 @@ Regenerate the committed golden vectors (tests/golden/lava_fixed_pt.npz) with:
     .venv-lava/bin/python -m export.lava.reference /tmp/strl_cases.npz tests/golden/lava_fixed_pt.npz
 
 The file holds 24 `random_cases` followed by the 5 `edge_cases`. Random case flavours cycle so
-every set of 4 consecutive cases holds one of each: plain random chains, current wrap (du near 0, sustained drive of one sign), voltage saturation (dv = 0, strong drive,
-vth at its 17-bit maximum), and dense spiking with biases (one du and dv for all layers, so
-`run_chain` takes its skewed schedule). Over 15 cases the first layer's
-weight_exp runs through -7..7; sign modes cycle over the layers.
+every set of 4 consecutive cases holds one of each: plain random chains, current wrap (du near 0,
+sustained drive of one sign), voltage saturation (dv = 0, strong drive, vth at its 17-bit
+maximum), and dense spiking with biases (one du and dv for all layers, so `run_chain` takes its
+skewed schedule). Over 15 cases the first layer's weight_exp runs through -7..7; sign modes
+cycle over the layers.
 """
 
 from __future__ import annotations
@@ -29,7 +30,6 @@ from pathlib import Path
 import numpy as np
 
 from export.fixed_point import clip_weights, truncate_weights
-from strl.files import atomic_write
 from export.loihi import (
     A_IN_LIMIT,
     BIAS_EXP_MAX,
@@ -43,6 +43,7 @@ from export.loihi import (
     WEIGHT_EXP_MAX,
     WEIGHT_EXP_MIN,
 )
+from strl.files import atomic_write
 
 __all__ = ["LayerSpec", "Case", "random_cases", "edge_cases", "save_cases", "load_cases", "main"]
 

@@ -66,12 +66,11 @@ def run_lava(net_path: Path, x: np.ndarray) -> list[dict[str, np.ndarray]]:
     """Load a netx file with `netx.hdf5.Network`, run it on x (T, n_in) in fixed_pt; per layer {u, v, s}."""
     import tempfile
 
+    import h5py
     from lava.magma.core.run_conditions import RunSteps
     from lava.magma.core.run_configs import Loihi2SimCfg
     from lava.proc.io.source import RingBuffer
     from lava.proc.lif.process import LIF
-
-    import h5py
 
     from export.lava.reference import recording_lif_model
 

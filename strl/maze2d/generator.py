@@ -33,8 +33,8 @@ from typing import Any
 import h5py
 import numpy as np
 
-from strl.files import atomic_path
 from strl.errors import ConfigError
+from strl.files import atomic_path
 
 __all__ = [
     "U_MAZE",
