@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from export.loihi import GRADED_MESSAGE_BITS
+from strl.files import atomic_write
 
 __all__ = ["run_lava", "main"]
 
@@ -117,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
         with np.load(src) as d:
             x = d["x"]
         layers = run_lava(net, x)
-        np.savez(dst, **{f"l{i}_{k}": v for i, layer in enumerate(layers) for k, v in layer.items()})
+        arrays = {f"l{i}_{k}": v for i, layer in enumerate(layers) for k, v in layer.items()}
+        atomic_write(dst, lambda fh, arrays=arrays: np.savez(fh, **arrays))
         print(f"ran {net.name} for {x.shape[0]} steps in lava-nc fixed_pt via lava-dl netx; wrote {dst}")
     return 0
 
