@@ -120,7 +120,7 @@ class AgreementReport:
 @torch.no_grad()
 def compare(model: nn.Module, quantized: QuantizedSTRL, batches: Iterable[dict[str, Tensor]], *,
             backend: Backend = "auto") -> AgreementReport:
-    """Run float and fixed-point models on the batches (dicts as `strl.data.to_batch` makes)."""
+    """Run float and fixed-point models on the batches (dicts as `strl.trajectories.iter_batches` yields)."""
     fixed = FixedPointSTRL(model, quantized, backend=backend)
     float_spikes: dict[str, Tensor] = {}
     hooks = [mod.register_forward_hook(lambda _m, _i, out, name=name: float_spikes.__setitem__(name, out))
