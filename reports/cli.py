@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Sequence
 
 from strl import __version__
-from strl.cliutil import Parser, emit, run_main, to_json
+from strl.cliutil import Parser, add_cache_dir, add_common, emit, run_main, to_json
 
 __all__ = ["main"]
 
@@ -28,12 +28,12 @@ def _parser() -> Parser:
     r.add_argument("--energy-trajectories", type=int, default=200, help="test trajectories counted per energy report")
     r.add_argument("--no-energy", action="store_true", help="skip the energy reports (a later run fills them in)")
     r.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
-    r.add_argument("--cache-dir", type=Path, default=None)
+    add_cache_dir(r)
     r.add_argument("--out", type=Path, default=Path("runs/reproduce"))
     d = sub.add_parser("render", help="render reproduction.md/.html and figures from a results folder")
     d.add_argument("results", type=Path)
     for q in (r, d):
-        q.add_argument("--format", choices=["table", "json"], default="table")
+        add_common(q, output_help="write the summary (where the report went) here instead of stdout")
     return p
 
 
@@ -57,7 +57,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             root = args.results
         md = render(root)
-        emit(to_json({"report": str(md), "html": str(md.with_suffix(".html"))}) if args.format == "json" else f"report: {md}", None)
+        summary = {"report": str(md), "html": str(md.with_suffix(".html"))}
+        emit(to_json(summary) if args.format == "json" else f"report: {md}", args.output)
         return 0
 
     return run_main("strl-reproduce", body)

@@ -29,6 +29,7 @@ __all__ = [
     "UserError",
     "Parser",
     "make_parser",
+    "add_common",
     "add_cache_dir",
     "add_split",
     "add_batch_size",
@@ -56,10 +57,16 @@ def make_parser(prog: str, description: str, formats: Sequence[str] = ("table", 
                 output_help: str = "write the output here instead of stdout") -> Parser:
     """The parser with --version, --format and -o (whose help says what this command writes)."""
     p = Parser(prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_common(p, formats, output_help)
+    return p
+
+
+def add_common(p: argparse.ArgumentParser, formats: Sequence[str] = ("table", "json"),
+               output_help: str = "write the output here instead of stdout") -> None:
+    """--version, --format and -o on a parser (or a subcommand's parser)."""
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     p.add_argument("--format", choices=list(formats), default=formats[0], help="output format")
     p.add_argument("-o", "--output", type=Path, default=None, help=output_help)
-    return p
 
 
 def add_cache_dir(p: argparse.ArgumentParser) -> None:
