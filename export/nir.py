@@ -45,13 +45,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
-from torch import Tensor, nn
+from torch import nn
 
 from export.loihi import ACT_SHIFT, DECAY_UNITY
 from export.output import atomic_output, check_targets
 from strl.lif import LIF
-from strl.model import STRL, attention_mask
+from strl.model import STRL
 
 __all__ = [
     "DT_S",
@@ -67,9 +66,6 @@ __all__ = [
     "quantized_graph",
     "write_nir",
     "export_nir",
-    "HostRunner",
-    "run_partitioned",
-    "reference_segment_runner",
 ]
 
 DT_S = 1e-4  # seconds per LIF micro-step; snnTorch 1.0.0 import_nir.py hard-codes dt = 1e-4
@@ -450,103 +446,3 @@ def quantized_graph(model: STRL) -> ExportedGraph:
         return nir.Affine(weight=w, bias=(linear.bias.detach().double().numpy() * scale).astype(np.float32), metadata=meta)
 
     return build_graph(model, weights=weights, lif_node=lif_node, quantized=True)
-
-
-# ------------------------------------------------------------- running: host ops + NIR segments
-
-
-class HostRunner:
-    """The host ops of an exported STRL, run with the model's own torch modules."""
-
-    def __init__(self, model: STRL) -> None:
-        self.model = model.eval()
-
-    def __call__(self, op: dict[str, Any], inputs: list[Tensor], batch: dict[str, Tensor]) -> Tensor:
-        m, t_s = self.model, self.model.cfg.t_steps
-        if op["kind"] == "token_embedding":
-            e = m.embed(batch["states"], batch["prev_actions"], batch["rtg"], batch["timesteps"])
-            return e.unsqueeze(0).expand(t_s, *e.shape)
-        if op["kind"] == "spiking_attention_core":
-            allowed = attention_mask(batch["mask"], m.cfg.attention == "causal")
-            return m.get_submodule(op["name"])(*inputs, allowed)
-        if op["kind"] == "layer_norm":
-            return m.get_submodule(op["name"])(inputs[0])
-        if op["kind"] == "mean_over_micro_steps":
-            return inputs[0].mean(0, keepdim=True)  # one step: the head reads it once
-        raise ValueError(f"unknown host op kind {op['kind']!r}")
-
-
-SegmentRunner = Callable[[Segment, Tensor], Tensor]  # (segment, input (T, ..., n)) -> output (T, ..., m)
-
-
-def reference_segment_runner(segment: Segment, x: Tensor) -> Tensor:
-    """Run a float segment from its NIR parameters alone (forward Euler with the recorded dt)."""
-    import nir
-
-    for name in segment.nodes:
-        node = segment.graph.nodes[name]
-        if isinstance(node, (nir.Linear, nir.Affine)):
-            bias = torch.from_numpy(node.bias) if isinstance(node, nir.Affine) else None
-            x = torch.nn.functional.linear(x, torch.from_numpy(node.weight), bias)
-        elif isinstance(node, nir.LIF):
-            dt = float(segment.graph.metadata["dt"])
-            alpha = torch.from_numpy(1.0 - dt / node.tau).float()
-            gain = torch.from_numpy(node.r * dt / node.tau).float()
-            theta, v_reset = torch.from_numpy(node.v_threshold).float(), torch.from_numpy(node.v_reset).float()
-            u, out = torch.zeros_like(x[0]), []
-            for i_t in x:
-                u = alpha * u + gain * i_t
-                s = (u > theta).to(x.dtype)
-                out.append(s)
-                u = torch.where(s > 0, v_reset, u)
-            x = torch.stack(out)
-        else:
-            raise ValueError(f"segment {segment.name}: cannot run node {name} of type {type(node).__name__}")
-    return x
-
-
-def run_partitioned(exported: ExportedGraph, batch: dict[str, Tensor], host: HostRunner,
-                    run_segment: SegmentRunner = reference_segment_runner) -> tuple[Tensor, dict[str, Tensor]]:
-    """Run the whole model as host ops + NIR segments; return logits (B, S, |A|) and the value of
-    every graph node. Each segment and host op runs over all T_s micro-steps in turn (no value
-    crosses back to an earlier micro-step, so this equals stepping the whole graph per micro-step)."""
-    g = exported.graph
-    preds: dict[str, list[str]] = {n: [] for n in g.nodes}
-    for s, t in g.edges:
-        preds[t].append(s)
-    values: dict[str, Tensor] = {}
-
-    def summed(names: list[str]) -> Tensor:
-        total = values[names[0]]
-        for n in names[1:]:
-            total = total + values[n]
-        return total
-
-    segments = {s.nodes[0]: s for s in graph_segments(exported)}
-    host_by_output = {o: op for op in host_ops_from_metadata(g) for o in op["outputs"]}
-    pending = [n for n in g.nodes if n in segments or n in host_by_output or n == "logits"]
-    while pending:  # every producer appears before its consumers after a few passes
-        progressed = False
-        for n in list(pending):
-            if n in host_by_output:
-                op = host_by_output[n]
-                ins = [p for p in op["inputs"] if p in g.nodes]
-                if not all(all(p in values for p in preds[i]) for i in ins):
-                    continue
-                values[n] = host(op, [summed(preds[i]) for i in ins], batch)
-            elif n == "logits":
-                if not all(p in values for p in preds[n]):
-                    continue
-                values[n] = summed(preds[n])
-            else:
-                seg = segments[n]
-                if not all(p in values for p in seg.sources):
-                    continue
-                out = run_segment(seg, summed(list(seg.sources)))
-                values[seg.nodes[-1]] = out
-            pending.remove(n)
-            progressed = True
-        if not progressed:
-            raise ValueError(f"graph cannot be scheduled; stuck at {pending[:3]}")
-    return values["logits"][0], values
-

@@ -16,6 +16,7 @@ import torch
 nir = pytest.importorskip("nir")
 
 from export import nir as enir  # noqa: E402
+from export import nir_run  # noqa: E402
 from export.cli import main  # noqa: E402
 from strl.checkpoint import load_checkpoint  # noqa: E402
 from strl.lif import LIF  # noqa: E402
@@ -129,7 +130,7 @@ def test_snntorch_segments_reproduce_spikes_and_host_ops_reproduce_logits(ckpt, 
     enir.write_nir(exported, tmp_path / "model.nir", segments=True)
     theirs: dict[str, torch.Tensor] = {}
     runner = _snntorch_runner(tmp_path / "model.segments", theirs)
-    out, _ = enir.run_partitioned(exported, batch, enir.HostRunner(model), runner)
+    out, _ = nir_run.run_partitioned(exported, batch, nir_run.HostRunner(model), runner)
     assert set(theirs) == set(ours)
     for name in ours:
         assert torch.equal(theirs[name], ours[name]), f"{name}: snnTorch spikes differ"
@@ -142,7 +143,7 @@ def test_snntorch_segments_reproduce_spikes_and_host_ops_reproduce_logits(ckpt, 
 def test_reference_runner_reproduces_logits(ckpt, batch) -> None:
     model = ckpt.build_model()
     logits = model(batch["states"], batch["prev_actions"], batch["rtg"], batch["timesteps"], batch["mask"])
-    out, _ = enir.run_partitioned(enir.build_graph(model), batch, enir.HostRunner(model))
+    out, _ = nir_run.run_partitioned(enir.build_graph(model), batch, nir_run.HostRunner(model))
     assert torch.equal(out, logits)
 
 
@@ -272,7 +273,7 @@ def test_snntorch_mapping_holds_for_other_alpha_and_theta(model_cfg, alpha: floa
     exported = enir.build_graph(model)
     enir.write_nir(exported, tmp_path / "m.nir", segments=True)
     theirs: dict[str, torch.Tensor] = {}
-    out, _ = enir.run_partitioned(exported, batch, enir.HostRunner(model), _snntorch_runner(tmp_path / "m.segments", theirs))
+    out, _ = nir_run.run_partitioned(exported, batch, nir_run.HostRunner(model), _snntorch_runner(tmp_path / "m.segments", theirs))
     for name in ours:
         assert torch.equal(theirs[name], ours[name]), name
     assert sum(float(v.sum()) for v in ours.values()) > 100
