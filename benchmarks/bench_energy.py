@@ -37,6 +37,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))  # _results
 
 from _results import default_path, machine, write_json  # noqa: E402
+
 from energy.hooks import count_ops  # noqa: E402
 from strl.checkpoint import build_model  # noqa: E402
 from strl.config import get_preset  # noqa: E402
@@ -50,7 +51,8 @@ def make_batches(cfg, n: int, b: int, seed: int = 0) -> list[dict[str, torch.Ten
     for _ in range(n):
         lengths = torch.randint(10, s + 1, (b, 1), generator=g)
         out.append({
-            "states": torch.randn(b, s, cfg.state_dim, generator=g), "prev_actions": torch.randint(0, cfg.n_actions + 1, (b, s), generator=g),
+            "states": torch.randn(b, s, cfg.state_dim, generator=g),
+            "prev_actions": torch.randint(0, cfg.n_actions + 1, (b, s), generator=g),
             "rtg": torch.randn(b, s, generator=g), "timesteps": torch.arange(s).expand(b, s).clone(),
             "mask": torch.arange(s)[None, :] < lengths,
         })

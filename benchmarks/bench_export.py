@@ -35,13 +35,14 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))  # _results
 
 from _results import default_path, machine, write_json  # noqa: E402
+
 from export.netx import export_netx  # noqa: E402
 from export.nir import build_graph, export_nir, partition_summary  # noqa: E402
 from export.onnx import INPUT_NAMES, _session, export_onnx, to_onnx_bytes  # noqa: E402
 from strl.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from strl.config import get_preset  # noqa: E402
-from strl.trajectories import Normalization  # noqa: E402
 from strl.model import STRL  # noqa: E402
+from strl.trajectories import Normalization  # noqa: E402
 
 
 def make_checkpoint(preset: str, out: Path) -> Path:
@@ -78,7 +79,7 @@ def bench_preset(preset: str, repeats: int, work: Path) -> dict[str, Any]:
         "netx": lambda d: export_netx(ckpt, d / "netx", force=True),
     }
     for name, job in jobs.items():
-        seconds, summary, times = timed(lambda: job(work / preset), repeats)
+        seconds, summary, times = timed(lambda job=job: job(work / preset), repeats)
         rows.append({"preset": preset, "target": name, "seconds": round(seconds, 3), "seconds_all": [round(t, 3) for t in times],
                      "bytes": summary["bytes"], "files": summary.get("files", 1)})
     model = ckpt.build_model()

@@ -48,6 +48,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))  # _results
 
 from _results import default_path, machine, write_json  # noqa: E402
+
 from export.fixed_point import LayerParams, SignMode, resolve_backend, run_chain  # noqa: E402
 from export.lava.cases import TIMING_FIELDS, Case, LayerSpec, load_cases, save_cases  # noqa: E402
 
@@ -122,7 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch", type=int, default=16, help="sequences in the batched row (0: skip it)")
     parser.add_argument("--ufunc", action="store_true", help="time the numpy ufunc loop, not the numba kernel")
     parser.add_argument("--json", type=Path, default=None,
-                        help="write the results here (default: benchmarks/results/fixed_point.json, or fixed_point_ufunc.json with --ufunc)")
+                        help="write the results here (default: benchmarks/results/fixed_point.json, or fixed_point_ufunc.json"
+                             " with --ufunc)")
     parser.add_argument("--no-json", action="store_true", help="print only")
     args = parser.parse_args(argv)
     if args.json is None:
