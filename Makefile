@@ -1,6 +1,6 @@
 # Two commands do all set-up on a fresh machine:
 #   make run    create .venv, install, train tiny STRL + DT, evaluate, print a table (runs/demo/)
-#   make test   create .venv, install, run the test suite
+#   make test   create .venv, install, run ruff (pyproject [tool.ruff]) and the test suite
 #   make lava-env  build .venv-lava (Python 3.10, lava-nc 0.10.0, numpy<2, no torch) for the live
 #                  bit-exactness tests of export/fixed_point.py; skipped (exit 0) without Python 3.10
 PY ?= python3
@@ -41,6 +41,7 @@ run: $(STAMP)
 	$(BIN)/strl-export --to fixed-point $(RUN_DIR)/strl-causal/best.pt -o $(RUN_DIR)/export/fixed-point --force --verify --cache-dir $(RUN_DIR)/cache
 
 test: $(STAMP)
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q -m "not slow"
 
 test-slow: $(STAMP)

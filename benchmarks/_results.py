@@ -1,23 +1,23 @@
 """What every benchmark writes beside its numbers: the machine it ran on, and one atomic JSON write.
 
 `machine()` records the facts a reader needs to judge a timing (cores, threads, load, versions,
-date, commit); `write_json(path, obj)` writes through a temporary file in the same folder and
-`os.replace`, so a reader never sees half a file. Results go to `benchmarks/results/<name>.json`
+date, commit); `write_json(path, obj)` writes through `strl.files` (the project's one atomic
+write), so a reader never sees half a file. Results go to `benchmarks/results/<name>.json`
 by default (`default_path`), the files the README's benchmark tables cite.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import os
 import platform
 import subprocess
 import sys
-import tempfile
 from importlib import metadata
 from pathlib import Path
 from typing import Any
+
+from strl import files
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
@@ -75,19 +75,6 @@ def default_path(name: str) -> Path:
 
 
 def write_json(path: str | Path, obj: Any) -> Path:
-    """Write `obj` as indented JSON, atomically (temporary file in the same folder, then os.replace)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.chmod(tmp, 0o644)  # mkstemp makes it 0600; a results file is for everyone to read
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    """Write `obj` as indented JSON, atomically (`strl.files.write_json`); returns the path."""
+    files.write_json(path, obj)
+    return Path(path)
