@@ -170,7 +170,8 @@ def test_trained_checkpoint_agreement_is_bounded(trained_run: Path, dataset) -> 
     Deeper layers add every upstream flip, which changes their currents by a whole weight; this
     compounds with depth and varies between checkpoints (measured on tiny STRLs over the whole
     test split: at 69% accuracy 0.975 at the last lif2 and 0.9895 of actions; at 71.7% 0.966
-    and 0.9640; on this barely trained fixture >= 0.999). The 0.95 bounds sit below the lowest
+    and 0.9640, reports/results/demo/verify-strl-causal.json; on this barely trained fixture
+    >= 0.999). The 0.95 bounds sit below the lowest
     of these measurements (a margin of 1.4x the largest measured disagreement)."""
     ckpt = load_checkpoint(trained_run / "best.pt")
     model = ckpt.build_model()
