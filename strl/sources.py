@@ -121,13 +121,14 @@ def _grid_for(cfg: DataConfig, recorded: str | None, cache_dir: Path | None) -> 
 
 
 def _maze2d_for(info: dict[str, Any], owner: Path) -> Maze2dDataset:
-    cfg = Maze2dConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in info["config"].items()})
+    cfg = config_from_dict(Maze2dConfig, info["config"])
     if not Path(cfg.path).is_file():
         raise DataError(f"{owner}: its maze2d data file {cfg.path} is missing (the checkpoint was trained on it)")
     ds = build_maze2d(cfg)
-    if ds.info()["sizes"] != info.get("sizes", ds.info()["sizes"]) or ds.stream_steps != info.get("stream_steps", ds.stream_steps):
+    got = ds.info()
+    if any(got[k] != info.get(k, got[k]) for k in ("sizes", "stream_steps")):
         raise DataError(f"{owner}: {cfg.path} no longer holds the maze2d data the checkpoint was trained on "
-                        f"(splits {ds.info()['sizes']}, recorded {info.get('sizes')})")
+                        f"(splits {got['sizes']}, recorded {info.get('sizes')})")
     return ds
 
 

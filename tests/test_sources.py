@@ -103,6 +103,13 @@ def test_checkpoint_whose_data_is_gone_is_refused_in_one_line(maze2d_run: tuple[
                                    "config": {**ckpt.dataset["config"], "path": str(tmp_path / "gone.hdf5")}})
     with pytest.raises(DataError, match="gone.hdf5 is missing"):
         dataset_for(moved)
+    from strl.maze2d.generator import generate, write_d4rl
+
+    other = tmp_path / "other.hdf5"
+    write_d4rl(other, generate(600, seed=5))
+    swapped = replace(ckpt, dataset={**ckpt.dataset, "config": {**ckpt.dataset["config"], "path": str(other)}})
+    with pytest.raises(DataError, match="no longer holds the maze2d data"):
+        dataset_for(swapped)
     for cmd in (["strl-energy", "report", str(best)], ["strl-eval", str(best)]):
         path.rename(tmp_path / "away.hdf5")
         try:
