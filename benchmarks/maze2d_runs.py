@@ -20,10 +20,10 @@ What it runs, in order (the commands are the README's; the JSON records each as 
 A finished step is not run again (its output under WORK is reused) unless `--fresh`.
 
 Cost at the committed settings, measured 2026-12-16 on the shared 2-core machine (load average
-3-7 from other jobs; `wall_seconds` in reports/results/maze2d.json): 1,646 s (27 min) in all --
-the 1M-step file 23 s, the four runs 346, 385, 258 and 625 s (epochs of 340 batches took 81-130 s
-each, one torch thread; an earlier, busier run took up to 535 s an epoch), each run's final
-evaluation (2,719 validation episodes and 100 MuJoCo episodes) included; the rest under 10 s.
+about 1 at the end; `wall_seconds` in reports/results/maze2d.json): 1,457 s (24 min) in all --
+the 1M-step file 28 s, the four runs 279, 283, 270 and 589 s (one torch thread each), each
+run's final evaluation (the validation split and 100 MuJoCo episodes) included; the rest under
+10 s. An earlier run on a busier machine took 1,646 s.
 A smoke run to a temporary folder:
     .venv/bin/python benchmarks/maze2d_runs.py --work /tmp/m2d --out /tmp/m2d/maze2d.json \\
         --steps 20000 --epochs 1 --long-epochs 0 --max-steps 20 --rollouts 4 --expert-episodes 4 --speed-steps 2000
@@ -32,7 +32,6 @@ A smoke run to a temporary folder:
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import os
 import shutil
@@ -40,7 +39,6 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -56,17 +54,6 @@ PAPER_TABLE3 = {
     "final_text": {"train_accuracy": 0.9955, "val_accuracy": 0.9959},
 }
 TASK = "maze2d-umaze-v1, regenerated with strl's maze2d generator (D4RL recipe, MuJoCo); the real D4RL file was not available"
-
-
-def _lib(name: str, *modules: str) -> Any:
-    """`name` from the first of `modules` that has it (the maze2d modules are being regrouped
-    into the package strl/maze2d/; this script runs against either layout)."""
-    for mod in modules:
-        try:
-            return getattr(importlib.import_module(mod), name)
-        except (ImportError, AttributeError):
-            continue
-    raise ImportError(f"none of {modules} defines {name}")
 
 
 def _command(name: str) -> str:
@@ -131,7 +118,8 @@ def generate_file(args: argparse.Namespace, work: Path) -> tuple[Path, dict]:
 
 
 def generator_speed(steps: int, seed: int) -> dict:
-    generate = _lib("generate", "strl.maze2d.generator", "strl.maze2d_gen")
+    from strl.maze2d.generator import generate
+
     t0 = time.perf_counter()
     generate(steps, seed=seed)
     seconds = time.perf_counter() - t0
@@ -141,20 +129,20 @@ def generator_speed(steps: int, seed: int) -> dict:
 
 
 def expert_reference(episodes: int, seed: int) -> dict:
-    expert = _lib("expert_closed_loop", "strl.maze2d.env", "strl.maze2d_env")
-    ref_min = _lib("REF_MIN_SCORE", "strl.maze2d.reader", "strl.maze2d")
-    ref_max = _lib("REF_MAX_SCORE", "strl.maze2d.reader", "strl.maze2d")
-    return {"ref_min_score": ref_min, "ref_max_score": ref_max,
-            "expert_continuous": expert(episodes=episodes, seed=seed).to_dict(),
-            "expert_discretised_unit_force": expert(episodes=episodes, seed=seed, discrete=True).to_dict()}
+    from strl.maze2d.env import expert_closed_loop
+    from strl.maze2d.reader import REF_MAX_SCORE, REF_MIN_SCORE
+
+    return {"ref_min_score": REF_MIN_SCORE, "ref_max_score": REF_MAX_SCORE,
+            "expert_continuous": expert_closed_loop(episodes=episodes, seed=seed).to_dict(),
+            "expert_discretised_unit_force": expert_closed_loop(episodes=episodes, seed=seed, discrete=True).to_dict()}
 
 
 def blind_baselines_val(path: Path) -> dict:
-    config = _lib("Maze2dConfig", "strl.maze2d.reader", "strl.maze2d")
-    build = _lib("build_maze2d", "strl.maze2d.reader", "strl.maze2d")
-    blind = _lib("blind_baselines", "strl.baselines")
-    ds = build(config(path=str(path)))
-    b = blind(ds.split("train"), ds.split("val"))
+    from strl.baselines import blind_baselines
+    from strl.maze2d.reader import Maze2dConfig, build_maze2d
+
+    ds = build_maze2d(Maze2dConfig(path=str(path)))
+    b = blind_baselines(ds.split("train"), ds.split("val"))
     return {"repeat_previous_action (majority at t=0)": b["repeat"], "majority_action": b["majority"]}
 
 
