@@ -72,6 +72,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=None, help="training seed")
     p.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes on test mazes")
     p.add_argument("--rollout-t-max", type=int, default=None, help="closed-loop horizon")
+    p.add_argument("--lif-kernel", choices=["eager", "compiled"], default=None,
+                   help="LIF kernel while training: compiled (TorchInductor) gives the same result faster (default: eager)")
     p.add_argument("--out", type=Path, default=Path("runs/train"), help="run folder (resumes from its last.pt)")
     p.add_argument("--no-resume", action="store_true", help="start over even if OUT/last.pt exists")
     p.add_argument("--data", default="maze",
@@ -92,7 +94,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         run = run_config(args.preset, kind=args.model, attention=args.attention, data=data_cfg, state_dim=dataset.state_dim,
                          maze2d_only=bool(maze2d_path) and not grid, epochs=args.epochs, max_steps=args.max_steps,
                          batch_size=args.batch_size, lr=args.lr, seed=args.seed, rollouts=args.rollouts,
-                         rollout_t_max=args.rollout_t_max)
+                         rollout_t_max=args.rollout_t_max, lif_kernel=args.lif_kernel)
         model_cfg, train_cfg = run.model, run.train
         result = train(model_cfg, data_cfg, train_cfg, args.out, dataset=dataset, cache_dir=args.cache_dir, resume=not args.no_resume)
         print(f"strl-train: best checkpoint {result.best}", file=sys.stderr)

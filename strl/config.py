@@ -122,8 +122,13 @@ class TrainConfig:
     rollouts: int = 100  # closed-loop episodes on held-out test mazes
     rollout_t_max: int = 200  # closed-loop horizon (>= 200, DESIGN section 3)
     save_every: int = 100  # optimiser steps between rolling last.pt saves (resume points)
+    # How the LIFs compute while training (strl.lif): "eager" or "compiled" (TorchInductor; the
+    # same spikes and, at our layer widths, the same gradients bit for bit; faster once compiled).
+    lif_kernel: Literal["eager", "compiled"] = "eager"
 
     def __post_init__(self) -> None:
+        if self.lif_kernel not in ("eager", "compiled"):
+            raise ConfigError(f"lif_kernel must be 'eager' or 'compiled', got {self.lif_kernel!r}")
         if self.lr <= 0 or self.batch_size < 1 or self.epochs < 1 or self.grad_clip <= 0:
             raise ConfigError("lr, grad_clip must be > 0 and batch_size, epochs >= 1")
         if self.max_steps is not None and self.max_steps < 1:

@@ -7,19 +7,38 @@ T_s micro-steps. H has a surrogate derivative in backward:
     sigmoid: k * sig(k x) * (1 - sig(k x))           (slope k, default 4)
     arctan:  (k / 2) / (1 + (pi / 2 * k * x)^2)      (SpikingJelly's ATan, default k = 2)
 Every spiking layer in strl is an instance of `LIF`, so hooks and exporters find them by type.
+
+Two kernels compute the same numbers (`LIF.kernel`, set per model by `set_lif_kernel`):
+- "eager" (the default, and the reference the tests compare with): the loop below, one autograd
+  graph of elementwise ops per micro-step.
+- "compiled": `_MultiStepLIF`, one autograd node over all T_s micro-steps whose forward and
+  backward are each one `torch.compile`d loop (fused elementwise kernels; shapes dynamic).
+  Forward keeps only the potentials h_t before reset; backward runs the recursion by hand,
+      dL/dh_t = dL/dU_t (1 - S_t) + (dL/dS_t - dL/dU_t h_t) sg'(h_t - theta),
+      dL/dI_t = dL/dh_t,   dL/dU_{t-1} = alpha dL/dh_t      (h_t = alpha U_{t-1} + I_t),
+  with the products and sums autograd forms through the eager loop, in its order. Spikes equal
+  the eager kernel's exactly; gradients too wherever a micro-step holds a multiple of 16 values
+  (every layer of our models), else within an ulp of the sigmoid surrogate (ATen's scalar tail
+  and Inductor's vector code round apart; tests/test_lif.py). Needs a C++ compiler for
+  TorchInductor; the first call of a process compiles (seconds, then cached on disk).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
+from typing import Literal
 
 import torch
 from torch import Tensor, nn
 
 from strl.errors import ConfigError
 
-__all__ = ["LIF", "spike", "SURROGATES"]
+__all__ = ["LIF", "spike", "SURROGATES", "KERNELS", "set_lif_kernel"]
+
+Kernel = Literal["eager", "compiled"]
+KERNELS: tuple[str, ...] = ("eager", "compiled")
 
 
 def _sigmoid_grad(x: Tensor, k: float) -> Tensor:
@@ -61,6 +80,55 @@ def spike(x: Tensor, surrogate: str = "sigmoid", slope: float = 4.0) -> Tensor:
     return _Spike.apply(x, slope, grad_fn)
 
 
+def _forward_steps(current: Tensor, alpha: float, theta: float) -> tuple[Tensor, Tensor]:
+    """Spikes and the potentials h_t before reset, (T, ...) each: the eager loop's arithmetic."""
+    u = torch.zeros_like(current[0])
+    spikes, hs = [], []
+    for t in range(current.shape[0]):
+        u = alpha * u + current[t]
+        hs.append(u)
+        s = (u - theta > 0).to(current.dtype)
+        spikes.append(s)
+        u = u * (1.0 - s)
+    return torch.stack(spikes), torch.stack(hs)
+
+
+def _backward_steps(grad_spikes: Tensor, h: Tensor, alpha: float, theta: float, slope: float, surrogate: str) -> Tensor:
+    """dL/dI from dL/dS and h, formed as autograd forms it through the eager loop."""
+    sg = SURROGATES[surrogate]
+    last = h.shape[0] - 1
+    grads = [grad_spikes[last] * sg(h[last] - theta, slope)]  # U after the last reset feeds nothing
+    for t in range(last - 1, -1, -1):
+        grad_v = grads[-1] * alpha  # dL/dU_t after reset, from h_{t+1} = alpha U_t + I
+        keep = 1.0 - (h[t] - theta > 0).to(h.dtype)
+        grad_s = grad_spikes[t] - grad_v * h[t]  # S_t feeds the output and the reset U_t = h_t (1 - S_t)
+        grads.append(grad_v * keep + grad_s * sg(h[t] - theta, slope))
+    return torch.stack(grads[::-1])
+
+
+@functools.cache
+def _compiled() -> tuple[Callable[..., tuple[Tensor, Tensor]], Callable[..., Tensor]]:
+    """The two loops compiled by TorchInductor (once per process; shapes dynamic)."""
+    return torch.compile(_forward_steps, dynamic=True), torch.compile(_backward_steps, dynamic=True)
+
+
+class _MultiStepLIF(torch.autograd.Function):
+    """All T_s micro-steps in one autograd node, forward and backward compiled."""
+
+    @staticmethod
+    def forward(ctx, current: Tensor, alpha: float, theta: float, slope: float, surrogate: str) -> Tensor:  # type: ignore[override]
+        spikes, h = _compiled()[0](current, alpha, theta)
+        ctx.save_for_backward(h)
+        ctx.alpha, ctx.theta, ctx.slope, ctx.surrogate = alpha, theta, slope, surrogate
+        return spikes
+
+    @staticmethod
+    def backward(ctx, grad_spikes: Tensor) -> tuple[Tensor | None, ...]:  # type: ignore[override]
+        (h,) = ctx.saved_tensors
+        grad = _compiled()[1](grad_spikes.contiguous(), h, ctx.alpha, ctx.theta, ctx.slope, ctx.surrogate)
+        return grad, None, None, None, None
+
+
 class LIF(nn.Module):
     """Multi-step leaky integrate-and-fire layer with hard reset to zero (paper eq. 3-4).
 
@@ -82,8 +150,13 @@ class LIF(nn.Module):
         self.theta = float(theta)
         self.surrogate = surrogate
         self.slope = float(slope)
+        self.kernel: Kernel = "eager"  # how forward computes (module docstring); never the result
 
     def forward(self, current: Tensor) -> Tensor:
+        if self.kernel == "compiled" and not torch.jit.is_tracing():
+            if torch.is_grad_enabled() and current.requires_grad:
+                return _MultiStepLIF.apply(current, self.alpha, self.theta, self.slope, self.surrogate)
+            return _compiled()[0](current, self.alpha, self.theta)[0]
         u = torch.zeros_like(current[0])
         out = []
         for i_t in current:  # micro-steps
@@ -95,3 +168,13 @@ class LIF(nn.Module):
 
     def extra_repr(self) -> str:
         return f"alpha={self.alpha}, theta={self.theta}, surrogate={self.surrogate}, slope={self.slope}"
+
+
+def set_lif_kernel(model: nn.Module, kernel: str) -> nn.Module:
+    """Run every LIF of model with the named kernel ("eager" or "compiled"); returns model."""
+    if kernel not in KERNELS:
+        raise ConfigError(f"unknown LIF kernel {kernel!r}; choose one of {', '.join(KERNELS)}")
+    for mod in model.modules():
+        if isinstance(mod, LIF):
+            mod.kernel = kernel  # type: ignore[assignment]
+    return model

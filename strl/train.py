@@ -28,6 +28,7 @@ from strl.data import load_or_build
 from strl.errors import ConfigError
 from strl.evaluate import evaluate, evaluate_split, masked_loss_and_correct
 from strl.files import write_json, write_text
+from strl.lif import set_lif_kernel
 from strl.sources import Dataset
 from strl.trajectories import iter_batches, model_inputs
 
@@ -118,7 +119,7 @@ def train(
     info = dataset.info()
 
     torch.manual_seed(train_cfg.seed)
-    model = build_model(model_cfg)
+    model = set_lif_kernel(build_model(model_cfg), train_cfg.lif_kernel)
     opt = torch.optim.AdamW(model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
     steps_per_epoch = math.ceil(len(train_set) / train_cfg.batch_size)
     total = steps_per_epoch * train_cfg.epochs

@@ -1,0 +1,192 @@
+"""Training-step speed and memory of STRL, as ratios against two peers in the same run (issue 12).
+
+    .venv/bin/python benchmarks/bench_train.py [--presets tiny small] [--batch 32] [--seq 100]
+        [--steps 5] [--repeats 3] [--threads 2] [--json benchmarks/results/train.json]
+
+One optimiser step = forward, masked cross-entropy, backward, gradient clipping, AdamW, on a
+random batch of B sequences of length S (all positions valid). Three builds of the same network,
+each run in its own fresh process so that its peak memory is its own:
+  strl          the project's LIF with the compiled kernel (`set_lif_kernel(model, "compiled")`:
+                one autograd node over the T_s micro-steps, forward and backward compiled)
+  eager         the eager kernel (a Python loop of autograd ops per micro-step: the reference
+                the tests compare with, and all the project had before)
+  spikingjelly  every LIF replaced by SpikingJelly's multi-step `LIFNode` (step_mode="m",
+                torch backend, decay_input=False, tau = 1 / (1 - alpha), hard reset to 0,
+                Sigmoid surrogate of the same slope, detach_reset=False): the same neuron
+Before timing, each build's first-step loss and gradients are checked equal to the project's
+(bit for bit for the eager kernel; SpikingJelly's to float rounding), so the ratios compare the
+same arithmetic. Time: the best of `--repeats` rounds of `--steps` steps after one warm-up step.
+Memory: the process's peak RSS (for `strl` it includes TorchInductor's compilation, which the
+first step pays), and its growth during the timed steps.
+Needs `spikingjelly` (install with --no-deps, plus loguru); without it that row is skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torch import nn
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))  # _results
+
+from _results import default_path, machine, write_json  # noqa: E402
+
+from strl.checkpoint import build_model  # noqa: E402
+from strl.config import run_config  # noqa: E402
+from strl.evaluate import masked_loss_and_correct  # noqa: E402
+from strl.lif import LIF, set_lif_kernel  # noqa: E402
+
+VARIANTS = ("strl", "eager", "spikingjelly")
+
+
+class _SpikingJellyLIF(nn.Module):
+    """SpikingJelly's multi-step LIFNode in place of one of our LIFs (state reset every call)."""
+
+    def __init__(self, lif: LIF) -> None:
+        super().__init__()
+        from spikingjelly.activation_based import neuron, surrogate
+
+        if lif.surrogate != "sigmoid":
+            raise ValueError("the SpikingJelly build maps the sigmoid surrogate only")
+        self.node = neuron.LIFNode(tau=1.0 / (1.0 - lif.alpha), decay_input=False, v_threshold=lif.theta, v_reset=0.0,
+                                   surrogate_function=surrogate.Sigmoid(alpha=lif.slope), detach_reset=False, step_mode="m")
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        self.node.reset()
+        return self.node(x)
+
+
+def build(preset: str, variant: str) -> nn.Module:
+    """The preset's causal STRL with its LIFs as the variant implements them (seed 0)."""
+    torch.manual_seed(0)
+    model = build_model(run_config(preset).model)
+    if variant == "strl":
+        set_lif_kernel(model, "compiled")
+    for name, mod in list(model.named_modules()):
+        if isinstance(mod, LIF) and variant == "spikingjelly":
+            parent, _, child = name.rpartition(".")
+            setattr(model.get_submodule(parent) if parent else model, child, _SpikingJellyLIF(mod))
+    return model
+
+
+def batch(cfg, b: int, s: int) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(1)
+    return {"states": torch.randn(b, s, cfg.state_dim, generator=g),
+            "prev_actions": torch.randint(0, cfg.n_actions + 1, (b, s), generator=g),
+            "rtg": torch.randn(b, s, generator=g), "timesteps": torch.arange(s).expand(b, s).clone(),
+            "mask": torch.ones(b, s, dtype=torch.bool), "actions": torch.randint(0, cfg.n_actions, (b, s), generator=g)}
+
+
+def step(model: nn.Module, opt: torch.optim.Optimizer, bt: dict[str, torch.Tensor]) -> float:
+    loss, _ = masked_loss_and_correct(model(bt["states"], bt["prev_actions"], bt["rtg"], bt["timesteps"], bt["mask"]),
+                                      bt["actions"], bt["mask"])
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+    opt.step()
+    return float(loss.detach())
+
+
+def _grads(preset: str, variant: str, bt: dict[str, torch.Tensor]) -> tuple[float, list[torch.Tensor]]:
+    model = build(preset, variant)
+    loss, _ = masked_loss_and_correct(model(bt["states"], bt["prev_actions"], bt["rtg"], bt["timesteps"], bt["mask"]),
+                                      bt["actions"], bt["mask"])
+    loss.backward()
+    return float(loss.detach()), [p.grad.clone() for p in model.parameters() if p.grad is not None]
+
+
+def check_same(preset: str, variant: str, b: int, s: int) -> dict:
+    """The variant's first loss and gradients against the project's LIF."""
+    bt = batch(run_config(preset).model, b, s)
+    l0, g0 = _grads(preset, "strl", bt)
+    l1, g1 = _grads(preset, variant, bt)
+    diff = max(float((a - c).abs().max()) for a, c in zip(g0, g1))
+    exact = l0 == l1 and all(torch.equal(a, c) for a, c in zip(g0, g1))
+    if variant == "eager" and not exact:
+        raise AssertionError(f"{preset}: the eager LIF's gradients differ from the compiled one's (max {diff:.3g})")
+    if diff > 1e-4 * max(float(a.abs().max()) for a in g0):
+        raise AssertionError(f"{preset}: {variant}'s gradients differ from strl's by {diff:.3g}")
+    return {"loss_equal": l0 == l1, "grads_bit_identical": exact, "max_abs_grad_diff": diff}
+
+
+def worker(preset: str, variant: str, b: int, s: int, steps: int, repeats: int, threads: int) -> dict:
+    """Run in a fresh process: time `repeats` rounds of `steps` steps; peak RSS above the start."""
+    torch.set_num_threads(threads)
+    model = build(preset, variant)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
+    bt = batch(run_config(preset).model, b, s)
+    t0 = time.perf_counter()
+    step(model, opt, bt)  # warm-up (allocator, AdamW state, compilation)
+    first = time.perf_counter() - t0
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    rounds = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            step(model, opt, bt)
+        rounds.append((time.perf_counter() - t0) / steps)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {"seconds_per_step": min(rounds), "rounds": rounds, "first_step_seconds": first, "peak_rss_mb": peak / 1024,
+            "rss_growth_mb": (peak - rss0) / 1024}
+
+
+def _spawn(preset: str, variant: str, args: argparse.Namespace) -> dict:
+    cmd = [sys.executable, __file__, "--worker", preset, variant, "--batch", str(args.batch), "--seq", str(args.seq),
+           "--steps", str(args.steps), "--repeats", str(args.repeats), "--threads", str(args.threads)]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
+    if out.returncode != 0:
+        raise RuntimeError(f"{preset}/{variant} failed: {out.stderr.strip().splitlines()[-1:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _have_spikingjelly() -> bool:
+    try:
+        import spikingjelly.activation_based.neuron  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--presets", nargs="+", default=["tiny", "small"])
+    p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--seq", type=int, default=100)
+    p.add_argument("--steps", type=int, default=5)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--json", type=Path, default=default_path("train"))
+    p.add_argument("--worker", nargs=2, metavar=("PRESET", "VARIANT"), help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.worker:
+        print(json.dumps(worker(*args.worker, args.batch, args.seq, args.steps, args.repeats, args.threads)))
+        return 0
+    variants = [v for v in VARIANTS if v != "spikingjelly" or _have_spikingjelly()]
+    rows = {}
+    for preset in args.presets:
+        row = {v: _spawn(preset, v, args) for v in variants}
+        for v in variants[1:]:
+            row[v]["same_as_strl"] = check_same(preset, v, min(args.batch, 8), min(args.seq, 50))
+            row[f"train_step_speedup_vs_{v}"] = row[v]["seconds_per_step"] / row["strl"]["seconds_per_step"]
+            row[f"peak_rss_ratio_vs_{v}"] = row["strl"]["peak_rss_mb"] / row[v]["peak_rss_mb"]
+        rows[preset] = row
+        ratios = ", ".join(f"{k} {v:.2f}x" for k, v in row.items() if k.startswith("train_step"))
+        print(f"{preset}: strl {row['strl']['seconds_per_step'] * 1e3:.1f} ms/step; {ratios}")
+    out = {"schema_version": 1, "benchmark": "bench_train", "machine": machine(("torch", "numpy", "spikingjelly")),
+           "settings": {"batch": args.batch, "seq": args.seq, "steps": args.steps, "repeats": args.repeats, "threads": args.threads},
+           "presets": rows}
+    print(f"wrote {write_json(args.json, out)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,73 @@
+"""strl.lif kernels: the compiled multi-step LIF gives the eager loop's spikes bit for bit, and its
+gradients bit for bit where a micro-step holds a multiple of 16 values (every layer of our
+models: widths are multiples of 16), else within a few ulp (random inputs, both surrogates,
+several leaks, thresholds and T_s); a whole training run is the same run."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from strl.checkpoint import load_checkpoint
+from strl.config import ModelConfig, TrainConfig
+from strl.data import MazeDataset
+from strl.errors import ConfigError
+from strl.lif import LIF, set_lif_kernel
+from strl.train import train
+
+
+@pytest.fixture(scope="module")
+def compiler() -> None:
+    """Skip where TorchInductor cannot compile here (no C++ compiler)."""
+    try:
+        torch.compile(lambda x: x * 2.0 + 1.0, dynamic=True)(torch.ones(3))
+    except Exception as exc:  # noqa: BLE001 - any failure means: no compiled kernel on this machine
+        pytest.skip(f"torch.compile does not work here: {type(exc).__name__}")
+
+
+def _run(lif: LIF, x: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    x = x.clone().requires_grad_()
+    y = lif(x)
+    (y * w).sum().backward()
+    return y.detach(), x.grad
+
+
+@pytest.mark.parametrize("surrogate,slope", [("sigmoid", 4.0), ("arctan", 2.0)])
+def test_compiled_kernel_equals_eager_bit_for_bit(compiler: None, surrogate: str, slope: float) -> None:
+    g = torch.Generator().manual_seed(0)
+    for alpha, theta, t in [(0.5, 1.0, 4), (0.0, 0.3, 1), (0.93, 0.61, 2), (0.73, -0.2, 7)]:
+        for shape, exact in (((6, 20, 32), True), ((6, 17, 9), False)):
+            x = torch.randn(t, *shape, generator=g) * 1.5
+            w = torch.randn(x.shape, generator=g)
+            eager, fast = LIF(alpha, theta, surrogate, slope), LIF(alpha, theta, surrogate, slope)
+            fast.kernel = "compiled"
+            (y0, g0), (y1, g1) = _run(eager, x, w), _run(fast, x, w)
+            assert torch.equal(y0, y1), (alpha, theta, t, shape)
+            if exact:
+                assert torch.equal(g0, g1), (alpha, theta, t, shape)
+            else:  # ATen's scalar tail of sigmoid and Inductor's vector code round apart by an ulp
+                torch.testing.assert_close(g1, g0)  # float32 tolerances
+            assert y1.sum() > 0 and (g1 != 0).any()  # the cases spike and carry gradient
+            with torch.no_grad():
+                assert torch.equal(fast(x), y0)
+
+
+def test_training_with_the_compiled_kernel_is_the_same_run(compiler: None, tmp_path: Path, short_dataset: MazeDataset,
+                                                          model_cfg: ModelConfig) -> None:
+    cfg = TrainConfig(epochs=1, batch_size=8, max_steps=3, rollouts=1, rollout_t_max=5)
+    mcfg = replace(model_cfg, max_len=30)
+    runs = {k: train(mcfg, short_dataset.config, replace(cfg, lif_kernel=k), tmp_path / k, dataset=short_dataset, progress=False,
+                     evaluate_at_end=False) for k in ("eager", "compiled")}
+    a, b = (load_checkpoint(runs[k].last) for k in ("eager", "compiled"))
+    assert all(torch.equal(a.state_dict[n], b.state_dict[n]) for n in a.state_dict)
+    assert runs["eager"].history[0]["train_loss"] == runs["compiled"].history[0]["train_loss"]
+
+
+def test_unknown_kernel_is_refused() -> None:
+    with pytest.raises(ConfigError, match="unknown LIF kernel"):
+        set_lif_kernel(torch.nn.Sequential(LIF()), "cuda")
+    with pytest.raises(ConfigError, match="lif_kernel"):
+        TrainConfig(lif_kernel="fast")  # type: ignore[arg-type]
