@@ -67,6 +67,9 @@ lava-env:
 	touch $(LAVA_STAMP)
 
 bench: $(STAMP)
+	# SpikingJelly 2.0.0, the training-step peer: --no-deps (it pulls torchvision and torchaudio, which the LIFNode does not use)
+	$(BIN)/python -m pip install -q --no-deps "spikingjelly==2.0.0" "loguru>=0.7"
+	$(BIN)/python benchmarks/bench_train.py
 	$(BIN)/python benchmarks/bench_fixed_point.py
 	$(BIN)/python benchmarks/bench_energy.py
 

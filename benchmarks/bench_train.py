@@ -136,7 +136,25 @@ def worker(preset: str, variant: str, b: int, s: int, steps: int, repeats: int, 
         rounds.append((time.perf_counter() - t0) / steps)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {"seconds_per_step": min(rounds), "rounds": rounds, "first_step_seconds": first, "peak_rss_mb": peak / 1024,
-            "rss_growth_mb": (peak - rss0) / 1024}
+            "rss_growth_mb": (peak - rss0) / 1024, "profile_self_cpu_share": profile_shares(model, opt, bt, steps)}
+
+
+def _op(key: str) -> str:
+    return "compiled LIF kernels" if key.startswith("## Call CompiledFxGraph") else key
+
+
+def profile_shares(model: nn.Module, opt: torch.optim.Optimizer, bt: dict[str, torch.Tensor], steps: int) -> dict[str, float]:
+    """Share of self CPU time per op over `steps` steps (torch.profiler), the top 12: what bounds a step."""
+    from torch.profiler import profile
+
+    with profile() as prof:
+        for _ in range(steps):
+            step(model, opt, bt)
+    shares: dict[str, float] = {}
+    for e in prof.key_averages():
+        shares[_op(e.key)] = shares.get(_op(e.key), 0.0) + e.self_cpu_time_total
+    total = sum(shares.values()) or 1.0
+    return {k: round(v / total, 4) for k, v in sorted(shares.items(), key=lambda kv: -kv[1])[:12]}
 
 
 def _spawn(preset: str, variant: str, args: argparse.Namespace) -> dict:
