@@ -70,7 +70,9 @@ def add_common(p: argparse.ArgumentParser, formats: Sequence[str] = ("table", "j
 
 
 def add_cache_dir(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--cache-dir", type=Path, default=None, help="dataset cache folder (default $STRL_CACHE or ~/.cache/strl)")
+    p.add_argument("--cache-dir", type=Path, default=None,
+                   help="dataset cache folder (default $STRL_CACHE or ~/.cache/strl; without it, a checkpoint's recorded "
+                        "cache file is read if it still holds the checkpoint's data, and nothing is written there)")
 
 
 def add_split(p: argparse.ArgumentParser, what: str = "the split to use") -> None:
