@@ -77,7 +77,7 @@ class EnergyReport:
         return cls(**d)
 
 
-@torch.no_grad()
+@torch.no_grad()  # not inference_mode: the hooks read tensor version counters
 def measure(model: nn.Module, traj: Trajectories, norm, n_actions: int, batch_size: int = 64, progress: bool = False) -> OpCounts:
     """Run the model over the trajectories with count_ops; return the counts."""
     model.eval()

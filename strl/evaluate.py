@@ -53,7 +53,7 @@ def masked_loss_and_correct(logits: torch.Tensor, actions: torch.Tensor, mask: t
     return loss, correct
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def evaluate_split(model: nn.Module, traj: Trajectories, norm: Normalization, n_actions: int = 4, batch_size: int = 256) -> dict:
     """Loss, accuracy, confusion matrix and path fidelity over a split."""
     model.eval()
@@ -94,7 +94,7 @@ class RolloutResult:
         return dict(self.__dict__)
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def rollout(model: nn.Module, mazes: list[Maze], norm: Normalization, data_cfg: DataConfig, target_return: float,
             t_max: int = 200, max_len: int = 100) -> RolloutResult:
     """Run the policy greedily on each maze's MazeEnv in lockstep; G_{t+1} = G_t - r_t."""

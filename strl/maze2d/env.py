@@ -90,7 +90,7 @@ def _result(ret: np.ndarray, first: np.ndarray, t_max: int, target: float | None
                          float(first[ok].mean()) if ok.any() else None, len(ret), t_max, target, policy)
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def closed_loop(model: nn.Module, norm: Normalization, cfg: Maze2dConfig, target_return: float, episodes: int = 100, seed: int = 0,
                 t_max: int = MAX_EPISODE_STEPS, max_len: int = 100, spec: str = U_MAZE) -> Maze2dRollout:
     """Greedy STRL/DT policy in the MuJoCo maze (discrete action -> unit force)."""
