@@ -74,10 +74,6 @@ class Trajectories:
     def lengths(self) -> np.ndarray:
         return self.mask.sum(axis=1)
 
-    @property
-    def state_dim(self) -> int:
-        return int(self.states.shape[2])
-
 
 def concat(parts: Sequence[Trajectories]) -> Trajectories:
     """Trajectories of several sources, one after the other (same T_max and state dimension)."""
@@ -143,7 +139,7 @@ def _trim(batch: Batch) -> Batch:
     return {k: v[:, :s] for k, v in batch.items()}
 
 
-def to_batch(traj: Trajectories, norm: Normalization, n_actions: int, trim: bool = False) -> Batch:
+def to_batch(traj: Trajectories, norm: Normalization, n_actions: int) -> Batch:
     """Model inputs for a set of trajectories: normalised states, previous actions (a_0 is the
     dummy index n_actions), scaled returns-to-go, timesteps, mask, and the target actions."""
     actions = torch.from_numpy(traj.actions)
@@ -152,7 +148,7 @@ def to_batch(traj: Trajectories, norm: Normalization, n_actions: int, trim: bool
     mask = torch.from_numpy(traj.mask)
     prev = torch.where(mask, prev, torch.full_like(prev, n_actions))
     n, t = actions.shape
-    batch = {
+    return {
         "states": torch.from_numpy(norm.apply(traj.states)),
         "prev_actions": prev,
         "rtg": torch.from_numpy(norm.apply_rtg(traj.rtg)),
@@ -160,7 +156,6 @@ def to_batch(traj: Trajectories, norm: Normalization, n_actions: int, trim: bool
         "mask": mask,
         "actions": actions,
     }
-    return _trim(batch) if trim else batch
 
 
 def iter_batches(traj: Trajectories, norm: Normalization, n_actions: int, batch_size: int,
@@ -174,7 +169,7 @@ def iter_batches(traj: Trajectories, norm: Normalization, n_actions: int, batch_
     idx = np.arange(len(traj)) if order is None else np.asarray(order)
     idx = idx[:limit] if limit is not None else idx
     for start in range(0, len(idx), batch_size):
-        yield to_batch(traj.subset(idx[start : start + batch_size]), norm, n_actions, trim=True)
+        yield _trim(to_batch(traj.subset(idx[start : start + batch_size]), norm, n_actions))
 
 
 def model_inputs(batch: Batch) -> tuple[torch.Tensor, ...]:
