@@ -135,6 +135,10 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes (default: the checkpoint's)")
     p.add_argument("--rollout-t-max", type=int, default=None, help="closed-loop horizon on grid mazes (default: the checkpoint's)")
     p.add_argument("--target-return", type=float, default=None, help="conditioning return (default: median G_1 of train)")
+    p.add_argument("--rollout", choices=("incremental", "full", "check"), default="incremental",
+                   help="closed-loop decoding: a causal model decides from cached keys and values while the history "
+                        "fits max_len (incremental, the default), or recomputes its window every step (full), or "
+                        "does both and reports how their logits compare (check); bidirectional models always recompute")
     add_cache_dir(p)
     args = p.parse_args(argv)
 
@@ -148,7 +152,7 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
         ckpt = replace(ckpt, train_config=replace(ckpt.train_config, **over))
         dataset = dataset_for(ckpt, args.cache_dir)
         split = args.split or dataset.held_out
-        metrics = evaluate(dataset, ckpt.build_model(), ckpt, args.target_return, split)
+        metrics = evaluate(dataset, ckpt.build_model(), ckpt, args.target_return, split, args.rollout)
         result = {"checkpoint": str(args.checkpoint), "kind": ckpt.kind, "attention": ckpt.model_config.attention,
                   "dataset": dataset.name, "split": split, **metrics}
         if args.format == "json":

@@ -5,7 +5,9 @@ Open loop (teacher forcing on expert trajectories): accuracy over valid tokens, 
 confusion matrix (rows = expert action, columns = predicted), and path fidelity, the fraction
 of trajectories whose every valid action is predicted right.
 Closed loop on grid mazes: the policy drives `strl.maze.MazeEnv` from the start for up to
-`t_max` steps (default 200), conditioned on a target return that is stated in the output;
+`t_max` steps (default 200), conditioned on a target return that is stated in the output,
+deciding incrementally from cached keys and values where it can (`strl.decode`; `mode="full"`
+recomputes the window every step);
 success rate, SPL (success weighted by A* length / max(taken, A* length), Anderson et al. 2018)
 and the ratio of taken to A* path length on successes. Histories longer than the model's
 window keep the last `max_len` steps (`strl.trajectories.PolicyWindow`).
@@ -29,6 +31,7 @@ from torch.nn import functional as F
 
 from strl.config import DataConfig
 from strl.data import MazeDataset, observe
+from strl.decode import WindowPolicy
 from strl.errors import DataError
 from strl.maze import ACTIONS, Maze, MazeEnv, astar
 from strl.maze2d.env import closed_loop
@@ -89,6 +92,8 @@ class RolloutResult:
     episodes: int
     t_max: int
     target_return: float
+    decoding: str = "full"  # "incremental" when strl.decode served the steps that fit max_len
+    decoding_check: dict | None = None  # mode "check": incremental against full, per step (strl.decode)
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -96,18 +101,20 @@ class RolloutResult:
 
 @torch.inference_mode()
 def rollout(model: nn.Module, mazes: list[Maze], norm: Normalization, data_cfg: DataConfig, target_return: float,
-            t_max: int = 200, max_len: int = 100) -> RolloutResult:
-    """Run the policy greedily on each maze's MazeEnv in lockstep; G_{t+1} = G_t - r_t."""
+            t_max: int = 200, max_len: int = 100, mode: str = "incremental") -> RolloutResult:
+    """Run the policy greedily on each maze's MazeEnv in lockstep; G_{t+1} = G_t - r_t.
+    `mode`: "incremental" (causal models decide from caches while the history fits max_len) or "full"."""
     model.eval()
     n = len(mazes)
     envs = [MazeEnv(m, data_cfg.step_reward, data_cfg.goal_reward) for m in mazes]
     window = PolicyWindow(n, t_max, data_cfg.state_dim, len(ACTIONS))
+    policy = WindowPolicy(model, window, norm, max_len, mode)
     done_at = np.full(n, -1)
     g = np.full(n, target_return, np.float32)
     for t in range(t_max):
         window.observe(t, np.array([observe(e.maze.grid, *e.pos, data_cfg.obs) for e in envs], np.float32).reshape(n, -1), g)
         active = np.flatnonzero(done_at < 0)  # finished episodes are not run again
-        actions = model(*window.inputs(t, active, norm, max_len))[:, -1].argmax(-1).numpy()
+        actions = policy.logits(t, active).argmax(-1).numpy()
         for i, a in zip(active.tolist(), actions.tolist()):
             _, reward, done = envs[i].step(a)
             g[i] -= reward
@@ -121,46 +128,51 @@ def rollout(model: nn.Module, mazes: list[Maze], norm: Normalization, data_cfg: 
     taken = np.where(success, done_at, 0).astype(np.float64)
     spl = float(np.mean(np.where(success, optimal / np.maximum(taken, optimal), 0.0))) if n else 0.0
     ratio = float(np.mean(taken[success] / optimal[success])) if success.any() else None
-    return RolloutResult(float(success.mean()) if n else 0.0, spl, ratio, n, t_max, float(target_return))
+    return RolloutResult(float(success.mean()) if n else 0.0, spl, ratio, n, t_max, float(target_return),
+                         "incremental" if policy.incremental else "full", policy.check if mode == "check" else None)
 
 
-def _grid(ds: MazeDataset, model: nn.Module, ckpt: Any, target_return: float | None, split: str | None) -> dict[str, Any]:
+def _grid(ds: MazeDataset, model: nn.Module, ckpt: Any, target_return: float | None, split: str | None,
+          mode: str) -> dict[str, Any]:
     """A split (default test) and closed-loop rollouts on its first `rollouts` mazes."""
     tc, mc = ckpt.train_config, ckpt.model_config
     traj = ds.split(split or "test")
     test = evaluate_split(model, traj, ckpt.normalization, mc.n_actions, tc.eval_batch_size)
     mazes = [ds.maze(i) for i in traj.maze_index[: tc.rollouts]]
     target = default_target_return(ds.split("train")) if target_return is None else target_return
-    closed = rollout(model, mazes, ckpt.normalization, ds.config, target, tc.rollout_t_max, mc.max_len)
+    closed = rollout(model, mazes, ckpt.normalization, ds.config, target, tc.rollout_t_max, mc.max_len, mode)
     return {"test": test, "closed_loop": closed.to_dict()}
 
 
-def _maze2d(ds: Maze2dDataset, model: nn.Module, ckpt: Any, target_return: float | None, split: str | None) -> dict[str, Any]:
+def _maze2d(ds: Maze2dDataset, model: nn.Module, ckpt: Any, target_return: float | None, split: str | None,
+            mode: str) -> dict[str, Any]:
     """A split (default val: maze2d has no test split) and MuJoCo closed loop (needs mujoco)."""
     tc, mc = ckpt.train_config, ckpt.model_config
     split = split or "val"
     val = evaluate_split(model, ds.split(split), ckpt.normalization, mc.n_actions, tc.eval_batch_size)
     target = default_target_return(ds.split("train")) if target_return is None else target_return
     closed = closed_loop(model, ckpt.normalization, ds.config, target, episodes=tc.rollouts, seed=tc.seed,
-                         t_max=ds.config.eval_t_max, max_len=mc.max_len)
+                         t_max=ds.config.eval_t_max, max_len=mc.max_len, mode=mode)
     return {"test": {**val, "split": split}, "closed_loop": closed.to_dict()}
 
 
-def _mixed(ds: Any, model: nn.Module, ckpt: Any, target_return: float | None, split: str | None) -> dict[str, Any]:
+def _mixed(ds: Any, model: nn.Module, ckpt: Any, target_return: float | None, split: str | None,
+           mode: str) -> dict[str, Any]:
     """Each source on its own: the grid part as grid mazes, the maze2d part (its val split) under "maze2d"."""
-    return {**_grid(ds.grid, model, ckpt, None, split), "maze2d": _maze2d(ds.maze2d, model, ckpt, target_return, None)}
+    return {**_grid(ds.grid, model, ckpt, None, split, mode), "maze2d": _maze2d(ds.maze2d, model, ckpt, target_return, None, mode)}
 
 
-Evaluator = Callable[[Any, nn.Module, Any, "float | None", "str | None"], dict[str, Any]]
+Evaluator = Callable[[Any, nn.Module, Any, "float | None", "str | None", str], dict[str, Any]]
 EVALUATORS: dict[str, Evaluator] = {"maze21": _grid, "maze2d": _maze2d, "maze+maze2d": _mixed}
 
 
-def evaluate(dataset: Any, model: nn.Module, ckpt: Any, target_return: float | None = None, split: str | None = None) -> dict[str, Any]:
+def evaluate(dataset: Any, model: nn.Module, ckpt: Any, target_return: float | None = None, split: str | None = None,
+             rollout_mode: str = "incremental") -> dict[str, Any]:
     """The dataset's evaluation (by `dataset.name`) of model under ckpt's train and model configs,
-    on `split` (default: the dataset's held-out split)."""
+    on `split` (default: the dataset's held-out split), closed loops decoded by `rollout_mode`."""
     try:
         evaluator = EVALUATORS[dataset.name]
     except (KeyError, AttributeError):
         raise DataError(f"no evaluator for dataset {getattr(dataset, 'name', type(dataset).__name__)!r}; "
                         f"known: {', '.join(EVALUATORS)}") from None
-    return evaluator(dataset, model, ckpt, target_return, split)
+    return evaluator(dataset, model, ckpt, target_return, split, rollout_mode)

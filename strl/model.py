@@ -51,14 +51,15 @@ class TokenEmbedding(nn.Module):
         self.position = nn.Parameter(torch.zeros(cfg.max_len, cfg.d_model))  # p
         nn.init.normal_(self.position, std=0.02)
 
-    def forward(self, states: Tensor, prev_actions: Tensor, rtg: Tensor, timesteps: Tensor) -> Tensor:
+    def forward(self, states: Tensor, prev_actions: Tensor, rtg: Tensor, timesteps: Tensor, offset: int = 0) -> Tensor:
+        """Tokens (B, S, d) for window positions offset .. offset + S - 1 (offset > 0: incremental decoding)."""
         s = states.shape[1]
         return (
             self.state(states)
             + self.prev_action(prev_actions)
             + self.rtg(rtg.unsqueeze(-1))
             + self.timestep(timesteps)
-            + self.position[:s]
+            + self.position[offset : offset + s]
         )  # (B, S, d)
 
 
@@ -66,7 +67,9 @@ class AttentionCore(nn.Module):
     """softmax(Q K^T / sqrt(d_h) + mask) V per head and micro-step; the host op of the block.
 
     A module of its own so that energy hooks see its spike inputs and exporters mark it as a
-    host boundary. Inputs (T_s, B, S, d) spikes, `allowed` (B, 1, S, S); output (T_s, B, S, d).
+    host boundary. Inputs: queries (T_s, B, S, d) and keys, values (T_s, B, S_k, d) spikes
+    (S_k = S, except when `strl.decode` feeds one new query against cached keys), `allowed`
+    (B, 1, S, S_k); output (T_s, B, S, d).
     """
 
     def __init__(self, n_heads: int) -> None:
@@ -76,8 +79,8 @@ class AttentionCore(nn.Module):
     def forward(self, q: Tensor, k: Tensor, v: Tensor, allowed: Tensor) -> Tensor:
         t, b, s, d = q.shape
         h = self.n_heads
-        q, k, v = (x.reshape(t, b, s, h, d // h).transpose(2, 3) for x in (q, k, v))  # (T, B, h, S, d_h)
-        scores = q @ k.transpose(-1, -2) / math.sqrt(d // h)  # (T, B, h, S, S)
+        q, k, v = (x.reshape(t, b, x.shape[2], h, d // h).transpose(2, 3) for x in (q, k, v))  # (T, B, h, S, d_h)
+        scores = q @ k.transpose(-1, -2) / math.sqrt(d // h)  # (T, B, h, S, S_k)
         scores = scores.masked_fill(~allowed, float("-inf"))
         out = torch.softmax(scores, dim=-1) @ v  # (T, B, h, S, d_h)
         return out.transpose(2, 3).reshape(t, b, s, d)

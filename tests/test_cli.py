@@ -42,6 +42,15 @@ def test_train_then_eval(tmp_path: Path) -> None:
     assert ev.returncode == 0, ev.stderr
     report = json.loads((tmp_path / "eval.json").read_text())
     assert report["test"]["tokens"] > 0 and report["closed_loop"]["t_max"] == 10
+    assert report["closed_loop"]["decoding"] == "incremental"  # a causal STRL decodes from its caches
+    check = run("strl-eval", str(run_dir / "best.pt"), "--cache-dir", str(tmp_path / "cache"), "--rollouts", "2",
+                "--rollout", "check", "--format", "json")
+    assert check.returncode == 0, check.stderr
+    closed = json.loads(check.stdout)["closed_loop"]
+    assert closed["decoding"] == "full" and closed["decoding_check"]["steps"] > 0
+    assert closed["decoding_check"]["action_mismatches"] == 0
+    assert {k: v for k, v in closed.items() if not k.startswith("decoding")} == \
+        {k: v for k, v in report["closed_loop"].items() if not k.startswith("decoding")}
     table = run("strl-eval", str(run_dir / "best.pt"), "--cache-dir", str(tmp_path / "cache"), "--rollouts", "1")
     assert table.returncode == 0 and "test_accuracy" in table.stdout
 

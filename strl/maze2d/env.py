@@ -19,12 +19,13 @@ discretised the way the data are) through the same episodes, as a check on the s
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
 from torch import nn
 
+from strl.decode import WindowPolicy
 from strl.maze import ACTIONS
 from strl.maze2d.generator import MAX_EPISODE_STEPS, SPARSE_RADIUS, U_MAZE, PointMass, WaypointController, free_cells, goal_cell
 from strl.maze2d.reader import Maze2dConfig, discretise_actions, normalized_score
@@ -43,6 +44,8 @@ class Maze2dRollout:
     t_max: int
     target_return: float | None
     policy: str
+    decoding: str = "full"  # "incremental" when strl.decode served the steps that fit max_len
+    decoding_check: dict | None = None  # mode "check": incremental against full, per step (strl.decode)
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -92,11 +95,13 @@ def _result(ret: np.ndarray, first: np.ndarray, t_max: int, target: float | None
 
 @torch.inference_mode()
 def closed_loop(model: nn.Module, norm: Normalization, cfg: Maze2dConfig, target_return: float, episodes: int = 100, seed: int = 0,
-                t_max: int = MAX_EPISODE_STEPS, max_len: int = 100, spec: str = U_MAZE) -> Maze2dRollout:
-    """Greedy STRL/DT policy in the MuJoCo maze (discrete action -> unit force)."""
+                t_max: int = MAX_EPISODE_STEPS, max_len: int = 100, spec: str = U_MAZE, mode: str = "incremental") -> Maze2dRollout:
+    """Greedy STRL/DT policy in the MuJoCo maze (discrete action -> unit force); `mode` as in
+    `strl.decode.WindowPolicy` ("incremental" or "full")."""
     model.eval()
     goal = np.array(goal_cell(spec), np.float32)
     window = PolicyWindow(episodes, t_max, cfg.state_dim, len(ACTIONS))
+    decide = WindowPolicy(model, window, norm, max_len, mode)
     everyone = np.arange(episodes)
     g = np.full(episodes, target_return, np.float32)
     force = np.array(ACTIONS, np.float64)  # (dx, dy) of left, right, up, down = unit control
@@ -104,8 +109,7 @@ def closed_loop(model: nn.Module, norm: Normalization, cfg: Maze2dConfig, target
     def policy(t: int, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
         state = pos if cfg.obs == "xy" else np.concatenate([pos, np.broadcast_to(goal, pos.shape)], axis=1)
         window.observe(t, state, g)
-        logits = model(*window.inputs(t, everyone, norm, max_len))
-        a = logits[:, -1].argmax(-1).numpy()
+        a = decide.logits(t, everyone).argmax(-1).numpy()
         window.act(t, everyone, a)
         return force[a]
 
@@ -116,7 +120,9 @@ def closed_loop(model: nn.Module, norm: Normalization, cfg: Maze2dConfig, target
             g[:] -= cfg.step_reward + cfg.goal_reward * newly
 
     ret, first = _run(policy, episodes, seed, t_max, spec, on_reward)
-    return _result(ret, first, t_max, float(target_return), "model")
+    return replace(_result(ret, first, t_max, float(target_return), "model"),
+                   decoding="incremental" if decide.incremental else "full",
+                   decoding_check=decide.check if mode == "check" else None)
 
 
 def expert_closed_loop(episodes: int = 100, seed: int = 0, t_max: int = MAX_EPISODE_STEPS, discrete: bool = False,
