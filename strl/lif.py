@@ -93,6 +93,21 @@ def _forward_steps(current: Tensor, alpha: float, theta: float) -> tuple[Tensor,
     return torch.stack(spikes), torch.stack(hs)
 
 
+def _infer_steps(current: Tensor, alpha: float, theta: float) -> Tensor:
+    """Spikes without autograd, in fewer ops than the eager loop and with its potentials: U starts
+    at 0 (so U_1 = I_1), S_t = U > theta (which is U - theta > 0 in IEEE floats) and the reset
+    writes 0 where U * (1 - S) gives +-0; identical spikes (tests/test_lif.py)."""
+    u = current[0]
+    spikes = []
+    for t in range(current.shape[0]):
+        if t:
+            u = u * alpha + current[t]
+        s = u > theta
+        spikes.append(s)
+        u = u.masked_fill(s, 0.0)
+    return torch.stack(spikes).to(current.dtype)
+
+
 def _backward_steps(grad_spikes: Tensor, h: Tensor, alpha: float, theta: float, slope: float, surrogate: str) -> Tensor:
     """dL/dI from dL/dS and h, formed as autograd forms it through the eager loop."""
     sg = SURROGATES[surrogate]
@@ -157,6 +172,8 @@ class LIF(nn.Module):
             if torch.is_grad_enabled() and current.requires_grad:
                 return _MultiStepLIF.apply(current, self.alpha, self.theta, self.slope, self.surrogate)
             return _compiled()[0](current, self.alpha, self.theta)[0]
+        if not torch.is_grad_enabled():
+            return _infer_steps(current, self.alpha, self.theta)
         u = torch.zeros_like(current[0])
         out = []
         for i_t in current:  # micro-steps

@@ -71,3 +71,21 @@ def test_unknown_kernel_is_refused() -> None:
         set_lif_kernel(torch.nn.Sequential(LIF()), "cuda")
     with pytest.raises(ConfigError, match="lif_kernel"):
         TrainConfig(lif_kernel="fast")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("alpha,theta", [(0.5, 1.0), (0.0, 0.25), (0.9, -0.5), (0.3, 0.0)])
+def test_inference_loop_gives_the_eager_spikes(alpha: float, theta: float) -> None:
+    """Without autograd the LIF runs a shorter loop (U > theta, reset by masked_fill); the spikes
+    are the training loop's bit for bit, also where U lands exactly on theta."""
+    torch.manual_seed(1)
+    x = torch.randn(6, 5, 7, 48)
+    x[0, :, :, :8] = theta  # exactly at threshold on the first micro-step
+    x[:, :, 0, :4] = -0.0
+    lif = LIF(alpha, theta)
+    with torch.enable_grad():
+        ref = lif(x.clone().requires_grad_()).detach()
+    with torch.inference_mode():
+        fast = lif(x)
+    with torch.no_grad():
+        plain = lif(x)
+    assert torch.equal(fast, ref) and torch.equal(plain, ref) and fast.dtype == ref.dtype
