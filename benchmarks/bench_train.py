@@ -16,6 +16,9 @@ each run in its own fresh process so that its peak memory is its own:
 Before timing, each build's first-step loss and gradients are checked equal to the project's
 (bit for bit for the eager kernel; SpikingJelly's to float rounding), so the ratios compare the
 same arithmetic. Time: the best of `--repeats` rounds of `--steps` steps after one warm-up step.
+FLOP fraction: the matrix-product FLOPs of one step (torch.utils.flop_counter) over the
+compiled step's time, against the machine's own 2048^2 fp32 matmul rate measured in the same
+worker process (issue 12's `train_flop_fraction_of_matmul`).
 Memory: the process's peak RSS (for `strl` it includes TorchInductor's compilation, which the
 first step pays), and its growth during the timed steps.
 Needs `spikingjelly` (install with --no-deps, plus loguru); without it that row is skipped.
@@ -135,8 +138,41 @@ def worker(preset: str, variant: str, b: int, s: int, steps: int, repeats: int, 
             step(model, opt, bt)
         rounds.append((time.perf_counter() - t0) / steps)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return {"seconds_per_step": min(rounds), "rounds": rounds, "first_step_seconds": first, "peak_rss_mb": peak / 1024,
-            "rss_growth_mb": (peak - rss0) / 1024, "profile_self_cpu_share": profile_shares(model, opt, bt, steps)}
+    out = {"seconds_per_step": min(rounds), "rounds": rounds, "first_step_seconds": first, "peak_rss_mb": peak / 1024,
+           "rss_growth_mb": (peak - rss0) / 1024, "profile_self_cpu_share": profile_shares(model, opt, bt, steps)}
+    if variant == "strl":
+        flops = step_flops(preset, bt)
+        dense = matmul_flops_per_second()
+        out.update({"flops_per_step": flops, "achieved_gflops": flops / min(rounds) / 1e9, "matmul_2048_gflops": dense / 1e9,
+                    "train_flop_fraction_of_matmul": flops / min(rounds) / dense})
+    return out
+
+
+def step_flops(preset: str, bt: dict[str, torch.Tensor]) -> int:
+    """Matrix-product FLOPs of one step, forward and backward (torch.utils.flop_counter, on the
+    eager build: the same products; elementwise work is not counted, as is the convention)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    model = build(preset, "eager")
+    with FlopCounterMode(display=False) as counter:
+        loss, _ = masked_loss_and_correct(model(bt["states"], bt["prev_actions"], bt["rtg"], bt["timesteps"], bt["mask"]),
+                                          bt["actions"], bt["mask"])
+        loss.backward()
+    return int(counter.get_total_flops())
+
+
+def matmul_flops_per_second(n: int = 2048, repeats: int = 5) -> float:
+    """This machine's dense fp32 matmul rate, n x n by n x n, best of `repeats` (same threads)."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b  # warm-up
+    best = min(_timed(lambda: a @ b) for _ in range(repeats))
+    return 2 * n**3 / best
+
+
+def _timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
 
 
 def _op(key: str) -> str:
@@ -198,7 +234,8 @@ def main(argv: list[str] | None = None) -> int:
             row[f"peak_rss_ratio_vs_{v}"] = row["strl"]["peak_rss_mb"] / row[v]["peak_rss_mb"]
         rows[preset] = row
         ratios = ", ".join(f"{k} {v:.2f}x" for k, v in row.items() if k.startswith("train_step"))
-        print(f"{preset}: strl {row['strl']['seconds_per_step'] * 1e3:.1f} ms/step; {ratios}")
+        frac = row["strl"]["train_flop_fraction_of_matmul"]
+        print(f"{preset}: strl {row['strl']['seconds_per_step'] * 1e3:.1f} ms/step; {ratios}; {frac:.1%} of matmul FLOP/s")
     out = {"schema_version": 1, "benchmark": "bench_train", "machine": machine(("torch", "numpy", "spikingjelly")),
            "settings": {"batch": args.batch, "seq": args.seq, "steps": args.steps, "repeats": args.repeats, "threads": args.threads},
            "presets": rows}
