@@ -66,12 +66,16 @@ lava-env:
 	$(LAVA_VENV)/bin/python -c "import lava.proc.lif.models, lava.proc.dense.models" && \
 	touch $(LAVA_STAMP)
 
-bench: $(STAMP)
+bench: $(STAMP) lava-env
 	# SpikingJelly 2.0.0, the training-step peer: --no-deps (it pulls torchvision and torchaudio, which the LIFNode does not use)
 	$(BIN)/python -m pip install -q --no-deps "spikingjelly==2.0.0" "loguru>=0.7"
-	$(BIN)/python benchmarks/bench_train.py
+	$(BIN)/python benchmarks/bench_train.py --presets tiny small paper
+	$(BIN)/python benchmarks/bench_decode.py
+	$(BIN)/python benchmarks/bench_data.py
 	$(BIN)/python benchmarks/bench_fixed_point.py
 	$(BIN)/python benchmarks/bench_energy.py
+	# one file with every figure, and its Markdown table (the README links it)
+	$(BIN)/python benchmarks/collect.py
 
 clean:
 	rm -rf $(VENV) $(LAVA_VENV) runs .pytest_cache

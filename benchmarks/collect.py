@@ -37,8 +37,11 @@ def _load(name: str) -> dict[str, Any] | None:
 
 def _source(name: str, blob: dict[str, Any]) -> dict[str, Any]:
     m = blob.get("machine", {})
-    return {"file": f"benchmarks/results/{name}.json", "commit": m.get("commit"), "date_utc": m.get("date_utc"),
-            "torch": (m.get("packages") or {}).get("torch"), "threads": m.get("torch_threads")}
+    commit = m.get("git_commit")
+    return {"file": f"benchmarks/results/{name}.json", "commit": commit[:10] if commit else None,
+            "modified_files": len(m.get("git_modified_files") or []), "date_utc": m.get("date_utc"),
+            "cores": m.get("usable_cores"), "torch": (m.get("packages") or {}).get("torch"), "threads": m.get("torch_threads"),
+            "load_1m": (m.get("load_average_1m_5m_15m") or [None])[0]}
 
 
 def train_figures(blob: dict[str, Any]) -> dict[str, Any]:

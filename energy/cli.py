@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from strl.cliutil import add_batch_size, add_cache_dir, add_split, emit, make_parser, run_main
+from strl.cliutil import add_batch_size, add_cache_dir, add_device, add_split, emit, make_parser, run_main
 
 __all__ = ["main"]
 
@@ -28,6 +28,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write PNG plots into this folder")
     add_batch_size(p, 64, "trajectories per forward pass (counts do not depend on it)")
     add_cache_dir(p)
+    add_device(p)
     args = p.parse_args(argv)
 
     def body() -> int:
@@ -42,7 +43,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         chosen = resolve(args.profile, profiles)
         report = build_report(args.checkpoint, args.split, profiles, chosen, baseline=args.baseline,
                               max_trajectories=args.max_trajectories, batch_size=args.batch_size,
-                              cache_dir=args.cache_dir, progress=True)
+                              cache_dir=args.cache_dir, progress=True, device=args.device)
         emit(render(report, args.format), args.output)
         if args.plots is not None:
             from energy.plots import write_plots

@@ -5,6 +5,9 @@ the ANN baselines (the DT checkpoint when given, and always the same network as 
 The dense ANN is the same network with every synaptic op a MAC, one pass instead of T_s, a LIF
 replaced by one activation per neuron; ANN baselines on a neuromorphic profile are priced on its
 host (CMOS) profile, since an ANN's MACs cannot run on the chip.
+
+`device` (`strl.device`: cpu, cuda, auto) is where the counting forward passes run; the counts
+are exact integers, the same on every device (the hooks return Python numbers).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from torch import nn
 from energy.costs import CostProfile, op_counts, price
 from energy.hooks import OpCounts, count_ops
 from strl.checkpoint import Checkpoint, load_checkpoint
+from strl.device import model_device, move_batch, resolve_device
 from strl.errors import ConfigError, DataError
 from strl.sources import dataset_for
 from strl.trajectories import Trajectories, iter_batches, model_inputs
@@ -79,8 +83,10 @@ class EnergyReport:
 
 @torch.no_grad()  # not inference_mode: the hooks read tensor version counters
 def measure(model: nn.Module, traj: Trajectories, norm, n_actions: int, batch_size: int = 64, progress: bool = False) -> OpCounts:
-    """Run the model over the trajectories with count_ops; return the counts."""
+    """Run the model over the trajectories with count_ops (batches moved to the model's device);
+    return the counts."""
     model.eval()
+    device = model_device(model)
     batches = iter_batches(traj, norm, n_actions, batch_size)
     if progress:
         from tqdm import tqdm
@@ -88,7 +94,7 @@ def measure(model: nn.Module, traj: Trajectories, norm, n_actions: int, batch_si
         batches = tqdm(batches, total=-(-len(traj) // batch_size), desc="counting", unit="batch", disable=None)
     with count_ops(model) as counts:
         for b in batches:
-            model(*model_inputs(b))
+            model(*model_inputs(move_batch(b, device)))
     return counts
 
 
@@ -130,8 +136,8 @@ def _model_summary(cfg) -> dict[str, Any]:
     return {k: getattr(cfg, k) for k in keys}
 
 
-def _counted(ckpt, traj, batch_size: int, progress: bool) -> tuple[OpCounts, dict[str, Any]]:
-    counts = measure(ckpt.build_model(), traj, ckpt.normalization, ckpt.model_config.n_actions, batch_size, progress)
+def _counted(ckpt, traj, batch_size: int, progress: bool, device: torch.device) -> tuple[OpCounts, dict[str, Any]]:
+    counts = measure(ckpt.build_model(device), traj, ckpt.normalization, ckpt.model_config.n_actions, batch_size, progress)
     return counts, counts.totals()
 
 
@@ -142,13 +148,14 @@ def _per(totals: dict[str, Any], n: int) -> dict[str, float]:
 
 def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostProfile], chosen: list[CostProfile],
                  baseline: Path | None = None, max_trajectories: int | None = None, batch_size: int = 64,
-                 cache_dir: Path | None = None, progress: bool = False) -> EnergyReport:
+                 cache_dir: Path | None = None, progress: bool = False, device: str | torch.device = "cpu") -> EnergyReport:
     """Count the checkpoint (and the baseline) over a split of its own data (default: the
-    held-out split, `strl.sources.dataset_for`) and price on the chosen profiles."""
+    held-out split, `strl.sources.dataset_for`) on `device` and price on the chosen profiles."""
+    dev = resolve_device(device)
     ckpt = load_checkpoint(checkpoint)
     base = load_checkpoint(baseline) if baseline is not None else None
     data, split, traj = _split(ckpt, split, max_trajectories, cache_dir)
-    counts, totals = _counted(ckpt, traj, batch_size, progress)
+    counts, totals = _counted(ckpt, traj, batch_size, progress, dev)
     tokens, n_traj = counts.tokens, counts.trajectories
     layers = [r.to_dict() for r in counts.layers.values() if r.kind not in HIDDEN_KINDS]
     for layer in layers:
@@ -165,7 +172,7 @@ def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostPr
         f"{ckpt.model_config.t_steps if ckpt.kind == 'strl' else 1}, each LIF an activation")
     if base is not None:
         _, _, btraj = _split(base, split, max_trajectories, cache_dir)
-        bcounts, btotals = _counted(base, btraj, batch_size, progress)
+        bcounts, btotals = _counted(base, btraj, batch_size, progress, dev)
         side = _ann_side(btotals["ann"], chosen, profiles, bcounts.tokens, bcounts.trajectories, energy)
         side.update(checkpoint=str(baseline), kind=base.kind, tokens=bcounts.tokens, trajectories=bcounts.trajectories,
                     totals={k: v for k, v in btotals.items() if k != "ann"},

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Sequence
 
 from strl import __version__
-from strl.cliutil import Parser, add_cache_dir, add_common, emit, run_main, to_json
+from strl.cliutil import Parser, add_cache_dir, add_common, add_device, emit, run_main, to_json
 
 __all__ = ["main"]
 
@@ -29,6 +29,7 @@ def _parser() -> Parser:
     r.add_argument("--no-energy", action="store_true", help="skip the energy reports (a later run fills them in)")
     r.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     add_cache_dir(r)
+    add_device(r, precision=True)
     r.add_argument("--out", type=Path, default=Path("runs/reproduce"))
     d = sub.add_parser("render", help="render reproduction.md/.html and figures from a results folder")
     d.add_argument("results", type=Path)
@@ -52,7 +53,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 import torch
 
                 torch.set_num_threads(args.threads)
-            run_grid(spec, args.out, args.cache_dir, energy=None if args.no_energy else energy_report_json)
+            run_grid(spec, args.out, args.cache_dir, energy=None if args.no_energy else energy_report_json,
+                     device=args.device, precision=args.precision)
             root = args.out
         else:
             root = args.results

@@ -9,13 +9,16 @@ Layout of the results folder (the renderer reads only this):
     <model>/seed<k>/energy.json       strl-energy report of the best checkpoint (JSON)
     <model>/seed<k>/best.pt, last.pt  checkpoints (large: not committed)
 A finished run (test_metrics.json present) is not trained again and a present energy.json is
-not recomputed; an interrupted run resumes from its last.pt.
+not recomputed; an interrupted run resumes from its last.pt (on any device: `run_grid`'s
+`device` and `precision` say where runs train and evaluate, `energy_report_json`'s `device` where
+it counts; neither is part of the results).
 """
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
@@ -24,6 +27,7 @@ from energy.report import build_report
 from strl.baselines import blind_baselines
 from strl.config import get_preset, run_config, to_dict
 from strl.data import load_or_build
+from strl.device import check_precision, resolve_device
 from strl.errors import ConfigError
 from strl.files import write_json
 from strl.train import train
@@ -60,20 +64,27 @@ class GridSpec:
         get_preset(self.preset)
 
 
-def energy_report_json(checkpoint: Path, out: Path, max_trajectories: int, cache_dir: Path | None) -> None:
+def energy_report_json(checkpoint: Path, out: Path, max_trajectories: int, cache_dir: Path | None, *, device: str = "cpu") -> None:
     """The energy report (`energy.report.build_report`, every built-in profile, test split) of a
-    checkpoint, written as JSON like `strl-energy report --format json`."""
+    checkpoint, counted on `device`, written as JSON like `strl-energy report --format json`."""
     profiles = load_profiles()
     report = build_report(checkpoint, "test", profiles, resolve(None, profiles), max_trajectories=max_trajectories,
-                          cache_dir=cache_dir)
+                          cache_dir=cache_dir, device=device)
     write_json(out, report.to_dict())
 
 
 def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progress: bool = True,
-             energy: Callable[[Path, Path, int, Path | None], None] | None = energy_report_json) -> Path:
-    """Train and evaluate every (model, seed) of the grid into out_dir; returns out_dir.
+             energy: Callable[[Path, Path, int, Path | None], None] | None = energy_report_json, *,
+             device: str = "cpu", precision: str = "fp32") -> Path:
+    """Train and evaluate every (model, seed) of the grid into out_dir on `device` in `precision`
+    (`strl.train.train`); returns out_dir.
 
-    `energy=None` skips the energy reports (a later run with them fills in what is missing)."""
+    `energy=None` skips the energy reports (a later run with them fills in what is missing); the
+    default counts on `device` too (a callable of your own is called with the four positional
+    arguments only: bind a device into it, e.g. with functools.partial)."""
+    dev, precision = resolve_device(device), check_precision(precision)
+    if energy is energy_report_json:
+        energy = partial(energy_report_json, device=str(dev))
     out_dir = Path(out_dir)
     preset = get_preset(spec.preset)
     data_over = {k: v for k, v in {"n_mazes": spec.mazes, "t_max": spec.t_max}.items() if v is not None}
@@ -95,7 +106,7 @@ def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progr
             run = run_config(spec.preset, kind=over["kind"], attention=over["attention"], data=data_cfg, seed=seed, **train_over)
             run_dir = out_dir / name / f"seed{seed}"
             if not (run_dir / "test_metrics.json").exists():
-                train(run.model, run.data, run.train, run_dir, dataset=dataset, progress=progress)
+                train(run.model, run.data, run.train, run_dir, dataset=dataset, progress=progress, device=dev, precision=precision)
             if energy is not None and not (run_dir / "energy.json").exists():
                 energy(run_dir / "best.pt", run_dir / "energy.json", spec.energy_trajectories, cache_dir)
     return out_dir

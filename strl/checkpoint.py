@@ -2,8 +2,10 @@
 
 A checkpoint is a dict of plain types and tensors: `format_version`, `kind` (strl | dt),
 `model_config`, `train_config`, `data_config`, `state_dict`, `normalization`, `metrics`,
-`dataset` (plus `resume` state in the rolling `last.pt`). It is written atomically (temp file,
-then rename) and read only with `torch.load(..., weights_only=True)`, so a pickle that would run
+`dataset` (plus `resume` state in the rolling `last.pt`). Every tensor in it is a CPU tensor,
+whatever device trained the model, so a checkpoint loads anywhere (`Checkpoint.build_model(device)`
+moves the model where it is to run). It is written atomically (temp file, then rename) and read
+only with `torch.load(..., map_location="cpu", weights_only=True)`, so a pickle that would run
 code is refused before anything runs. Anything that is not a checkpoint of ours raises
 `CheckpointError` with a one-line message.
 """
@@ -24,7 +26,8 @@ from strl.errors import StrlError
 from strl.files import atomic_write
 from strl.trajectories import Normalization
 
-__all__ = ["FORMAT_VERSION", "Checkpoint", "CheckpointError", "save_checkpoint", "load_checkpoint", "build_model"]
+__all__ = ["FORMAT_VERSION", "Checkpoint", "CheckpointError", "save_checkpoint", "load_checkpoint", "build_model",
+           "to_cpu"]
 
 FORMAT_VERSION = 1
 _REQUIRED = ("format_version", "kind", "model_config", "train_config", "data_config", "state_dict", "normalization", "metrics", "dataset")
@@ -49,11 +52,11 @@ class Checkpoint:
     dataset: dict[str, Any]
     resume: dict[str, Any] | None = None
 
-    def build_model(self) -> nn.Module:
-        """The model in eval mode with the checkpoint's weights."""
+    def build_model(self, device: torch.device | str = "cpu") -> nn.Module:
+        """The model in eval mode with the checkpoint's weights, on `device` (default the CPU)."""
         model = build_model(self.model_config)
         model.load_state_dict(self.state_dict)
-        return model.eval()
+        return model.to(device).eval()
 
 
 def build_model(cfg: ModelConfig) -> nn.Module:
@@ -62,6 +65,18 @@ def build_model(cfg: ModelConfig) -> nn.Module:
     from strl.model import STRL
 
     return STRL(cfg) if cfg.kind == "strl" else DecisionTransformer(cfg)
+
+
+def to_cpu(obj: Any) -> Any:
+    """obj with every tensor in it (nested dicts, lists, tuples) on the CPU; CPU tensors are kept
+    as they are, so a CPU run saves exactly what it saved before."""
+    if isinstance(obj, torch.Tensor):
+        return obj.cpu()
+    if isinstance(obj, dict):
+        return {k: to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(to_cpu(v) for v in obj)
+    return obj
 
 
 def save_checkpoint(
@@ -87,7 +102,7 @@ def save_checkpoint(
         "dataset": dataset,
     }
     if resume is not None:
-        blob["resume"] = resume
+        blob["resume"] = to_cpu(resume)  # optimiser state lives on the training device
     atomic_write(path, lambda fh: torch.save(blob, fh))
 
 

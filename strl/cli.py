@@ -8,7 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Sequence
 
-from strl.cliutil import add_batch_size, add_cache_dir, add_split, emit, make_parser, render_table, run_main, to_json
+from strl.cliutil import add_batch_size, add_cache_dir, add_device, add_split, emit, make_parser, render_table, run_main, to_json
 
 __all__ = ["data_main", "train_main", "eval_main", "summary_row"]
 
@@ -81,13 +81,16 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--maze2d-obs", choices=["xy", "xy+goal"], default="xy", help="maze2d state: (x, y) as the paper, or plus the goal")
     p.add_argument("--maze2d-rewards", choices=["goal", "dataset"], default="goal",
                    help="maze2d rewards: -0.1 per step and +1 at the goal, or the file's own rewards")
+    add_device(p, precision=True)
     args = p.parse_args(argv)
 
     def body() -> int:
         from strl.config import run_config
+        from strl.device import resolve_device
         from strl.sources import load_training_data, parse_data_spec
         from strl.train import train
 
+        device = resolve_device(args.device)  # before the data: a missing GPU is reported at once
         data_cfg = _data_config(args)
         dataset = load_training_data(args.data, data_cfg, args.cache_dir, args.maze2d_obs, args.maze2d_rewards, progress=True)
         grid, maze2d_path = parse_data_spec(args.data)
@@ -96,7 +99,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                          batch_size=args.batch_size, lr=args.lr, seed=args.seed, rollouts=args.rollouts,
                          rollout_t_max=args.rollout_t_max, lif_kernel=args.lif_kernel)
         model_cfg, train_cfg = run.model, run.train
-        result = train(model_cfg, data_cfg, train_cfg, args.out, dataset=dataset, cache_dir=args.cache_dir, resume=not args.no_resume)
+        result = train(model_cfg, data_cfg, train_cfg, args.out, dataset=dataset, cache_dir=args.cache_dir, resume=not args.no_resume,
+                       device=device, precision=args.precision)
         print(f"strl-train: best checkpoint {result.best}", file=sys.stderr)
         if args.format == "json":
             emit(to_json({"best": str(result.best), "history": result.history, **result.test}), args.output)
@@ -140,19 +144,23 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
                         "fits max_len (incremental, the default), or recomputes its window every step (full), or "
                         "does both and reports how their logits compare (check); bidirectional models always recompute")
     add_cache_dir(p)
+    add_device(p, precision=True)
     args = p.parse_args(argv)
 
     def body() -> int:
         from strl.checkpoint import load_checkpoint
+        from strl.device import autocast, resolve_device
         from strl.evaluate import evaluate
         from strl.sources import dataset_for
 
+        device = resolve_device(args.device)
         ckpt = load_checkpoint(args.checkpoint)
         over = {k: v for k, v in {"rollouts": args.rollouts, "rollout_t_max": args.rollout_t_max}.items() if v is not None}
         ckpt = replace(ckpt, train_config=replace(ckpt.train_config, **over))
         dataset = dataset_for(ckpt, args.cache_dir)
         split = args.split or dataset.held_out
-        metrics = evaluate(dataset, ckpt.build_model(), ckpt, args.target_return, split, args.rollout)
+        with autocast(device, args.precision):
+            metrics = evaluate(dataset, ckpt.build_model(device), ckpt, args.target_return, split, args.rollout)
         result = {"checkpoint": str(args.checkpoint), "kind": ckpt.kind, "attention": ckpt.model_config.attention,
                   "dataset": dataset.name, "split": split, **metrics}
         if args.format == "json":

@@ -33,6 +33,7 @@ __all__ = [
     "add_cache_dir",
     "add_split",
     "add_batch_size",
+    "add_device",
     "run_main",
     "emit",
     "to_json",
@@ -82,6 +83,25 @@ def add_split(p: argparse.ArgumentParser, what: str = "the split to use") -> Non
 
 def add_batch_size(p: argparse.ArgumentParser, default: int | None, what: str = "trajectories per forward pass") -> None:
     p.add_argument("--batch-size", type=int, default=default, help=what)
+
+
+def _device_name(text: str) -> str:
+    """--device's value: cpu, cuda, cuda:N or auto (checked against the machine later, by
+    `strl.device.resolve_device`, so that a missing GPU is a one-line error of the command)."""
+    name = text.strip().lower()
+    if name in ("cpu", "cuda", "auto") or (name.startswith("cuda:") and name[5:].isdigit()):
+        return name
+    raise argparse.ArgumentTypeError(f"unknown device {text!r}; choose cpu, cuda (or cuda:N) or auto")
+
+
+def add_device(p: argparse.ArgumentParser, precision: bool = False) -> None:
+    """--device (default cpu: results as without the option) and, with `precision`, --precision."""
+    p.add_argument("--device", type=_device_name, default="cpu", metavar="{cpu,cuda,auto}",
+                   help="where the model computes: cpu, cuda (or cuda:N), or auto (cuda when a GPU is present, else cpu); "
+                        "checkpoints load on any device")
+    if precision:
+        p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32",
+                       help="fp32, or bf16 mixed precision (torch.autocast; fast on GPUs and on CPUs with native bf16)")
 
 
 def render_table(title: str, rows: list[dict[str, Any]]) -> str:

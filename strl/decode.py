@@ -18,6 +18,10 @@ logits equal the full recompute's with `torch.equal` (tests/test_decode.py). Wit
 agree to float rounding and the actions almost always agree; `strl-eval --rollout full` keeps
 the recompute, and `--rollout check` runs both and reports how they compare.
 
+Devices: the caches, masks and row indices live on the model's device (`strl.device.model_device`);
+`WindowPolicy` moves the window's inputs there and its logits stay there (callers take `.cpu()`).
+Under bf16 autocast the DT's cache stays fp32 and holds the bf16 keys and values exactly.
+
 Limits, stated rather than hidden: a bidirectional model cannot decode incrementally (every
 token sees later ones), so it always recomputes. Once a history outgrows `max_len`, the window
 slides: every token changes position (STRL's p) or context (both models), so each step past
@@ -32,6 +36,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from strl.device import model_device
 from strl.dt import DecisionTransformer
 from strl.errors import ConfigError
 from strl.model import STRL
@@ -50,15 +55,17 @@ class STRLDecoder:
         cfg = model.cfg
         self.model = model
         shape = (cfg.t_steps, episodes, cfg.max_len, cfg.d_model)
-        self.keys = [torch.zeros(shape, dtype=torch.bool) for _ in model.blocks]
-        self.values = [torch.zeros(shape, dtype=torch.bool) for _ in model.blocks]
+        self.device = model_device(model)
+        self.keys = [torch.zeros(shape, dtype=torch.bool, device=self.device) for _ in model.blocks]
+        self.values = [torch.zeros(shape, dtype=torch.bool, device=self.device) for _ in model.blocks]
 
     def step(self, pos: int, rows: Tensor, states: Tensor, prev_actions: Tensor, rtg: Tensor, timesteps: Tensor) -> Tensor:
-        """Logits (n, |A|) of the token at window position `pos` for episodes `rows` (inputs (n, 1, ...))."""
+        """Logits (n, |A|) of the token at window position `pos` for episodes `rows` (inputs (n, 1, ...),
+        all on the model's device)."""
         m = self.model
         e = m.embed(states, prev_actions, rtg, timesteps, offset=pos)  # (n, 1, d)
         x = m.encode(e.unsqueeze(0).expand(m.cfg.t_steps, *e.shape))  # (T_s, n, 1, d)
-        allowed = torch.ones(len(rows), 1, 1, pos + 1, dtype=torch.bool)
+        allowed = torch.ones(len(rows), 1, 1, pos + 1, dtype=torch.bool, device=self.device)
         for block, kc, vc in zip(m.blocks, self.keys, self.values):  # mirrors STRLBlock.forward
             a = block.attn
             q = a.q_lif(a.q_proj(x))
@@ -77,8 +84,9 @@ class DTDecoder:
         cfg = model.cfg
         self.model = model
         shape = (episodes, cfg.n_heads, 3 * cfg.max_len, cfg.d_model // cfg.n_heads)
-        self.keys = [torch.zeros(shape) for _ in model.blocks]
-        self.values = [torch.zeros(shape) for _ in model.blocks]
+        self.device = model_device(model)
+        self.keys = [torch.zeros(shape, device=self.device) for _ in model.blocks]
+        self.values = [torch.zeros(shape, device=self.device) for _ in model.blocks]
 
     def step(self, pos: int, rows: Tensor, states: Tensor, prev_actions: Tensor, rtg: Tensor, timesteps: Tensor) -> Tensor:
         """Logits (n, |A|) from the s token at window position `pos`: feeds a_{pos-1} (now known), G, s."""
@@ -91,7 +99,7 @@ class DTDecoder:
         # the new tokens fill cache slots [first, 3 pos + 2); keys run to 3 (pos + 1), the full
         # recompute's row length, with slot 3 pos + 2 (a_pos, unknown yet) masked as it masks it
         first, last = 3 * pos + 2 - len(tokens), 3 * pos + 3
-        causal = torch.ones(len(tokens), last, dtype=torch.bool).tril(first)
+        causal = torch.ones(len(tokens), last, dtype=torch.bool, device=self.device).tril(first)
         for block, kc, vc in zip(m.blocks, self.keys, self.values):  # mirrors GPT2Block.forward
             x = x + self._attend(block.attn, block.ln_1(x), kc, vc, rows, first, last, causal)
             x = x + block.mlp(block.ln_2(x))
@@ -103,7 +111,7 @@ class DTDecoder:
         b, s, d = x.shape
         h = attn.n_heads
         q, k, v = (t.reshape(b, s, h, d // h).transpose(1, 2) for t in attn.qkv(x).split(d, dim=-1))  # (n, h, s, d_h)
-        kc[rows, :, first : first + s], vc[rows, :, first : first + s] = k, v
+        kc[rows, :, first : first + s], vc[rows, :, first : first + s] = k.to(kc.dtype), v.to(vc.dtype)  # bf16 autocast: exact
         keys, values = kc[rows, :, :last], vc[rows, :, :last]
         scores = (q @ keys.transpose(-1, -2) / (d // h) ** 0.5).masked_fill(~causal, float("-inf"))
         out = attn.drop(torch.softmax(scores, dim=-1)) @ values
@@ -136,6 +144,7 @@ class WindowPolicy:
         if mode not in ROLLOUT_MODES:
             raise ConfigError(f"unknown rollout mode {mode!r}; choose one of {', '.join(ROLLOUT_MODES)}")
         self.model, self.window, self.norm, self.max_len, self.mode = model, window, norm, max_len, mode
+        self.device = model_device(model)
         self.decoder = decoder_for(model, window.states.shape[0]) if mode != "full" else None
         self.check = {"steps": 0, "unequal_steps": 0, "action_mismatches": 0, "max_abs_diff": 0.0}
 
@@ -144,10 +153,10 @@ class WindowPolicy:
         return self.decoder is not None and self.mode == "incremental"
 
     def logits(self, t: int, rows: np.ndarray) -> Tensor:
-        """Logits (n, |A|) of step t for episodes `rows` (observe step t first)."""
+        """Logits (n, |A|) of step t for episodes `rows` (observe step t first), on the model's device."""
         if self.decoder is None or t >= self.max_len:
             return self._full(t, rows)
-        fast = self.decoder.step(t, torch.from_numpy(rows), *self.window.inputs(t, rows, self.norm, 1)[:4])
+        fast = self.decoder.step(t, torch.from_numpy(rows).to(self.device), *self._inputs(t, rows, 1)[:4])
         if self.mode == "incremental":
             return fast
         full = self._full(t, rows)
@@ -158,5 +167,9 @@ class WindowPolicy:
         c["max_abs_diff"] = max(c["max_abs_diff"], float((fast - full).abs().max()) if fast.numel() else 0.0)
         return full
 
+    def _inputs(self, t: int, rows: np.ndarray, max_len: int) -> tuple[Tensor, ...]:
+        """The window's inputs (CPU tensors) on the model's device; on the CPU the same tensors."""
+        return tuple(x.to(self.device, non_blocking=True) for x in self.window.inputs(t, rows, self.norm, max_len))
+
     def _full(self, t: int, rows: np.ndarray) -> Tensor:
-        return self.model(*self.window.inputs(t, rows, self.norm, self.max_len))[:, -1]
+        return self.model(*self._inputs(t, rows, self.max_len))[:, -1]

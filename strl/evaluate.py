@@ -32,6 +32,7 @@ from torch.nn import functional as F
 from strl.config import DataConfig
 from strl.data import MazeDataset, observe
 from strl.decode import WindowPolicy
+from strl.device import model_device, move_batch
 from strl.errors import DataError
 from strl.maze import ACTIONS, Maze, MazeEnv, astar
 from strl.maze2d.env import closed_loop
@@ -58,11 +59,14 @@ def masked_loss_and_correct(logits: torch.Tensor, actions: torch.Tensor, mask: t
 
 @torch.inference_mode()
 def evaluate_split(model: nn.Module, traj: Trajectories, norm: Normalization, n_actions: int = 4, batch_size: int = 256) -> dict:
-    """Loss, accuracy, confusion matrix and path fidelity over a split."""
+    """Loss, accuracy, confusion matrix and path fidelity over a split (batches computed on the
+    model's device; the numbers come back as Python values)."""
     model.eval()
-    confusion = torch.zeros(n_actions, n_actions, dtype=torch.long)
+    device = model_device(model)
+    confusion = torch.zeros(n_actions, n_actions, dtype=torch.long, device=device)
     loss_sum, tokens, perfect = 0.0, 0, 0
     for b in iter_batches(traj, norm, n_actions, batch_size):
+        b = move_batch(b, device)
         logits = model(*model_inputs(b))
         m, a, p = b["mask"], b["actions"], logits.argmax(-1)
         loss_sum += float(F.cross_entropy(logits[m], a[m], reduction="sum"))
@@ -114,7 +118,7 @@ def rollout(model: nn.Module, mazes: list[Maze], norm: Normalization, data_cfg: 
     for t in range(t_max):
         window.observe(t, np.array([observe(e.maze.grid, *e.pos, data_cfg.obs) for e in envs], np.float32).reshape(n, -1), g)
         active = np.flatnonzero(done_at < 0)  # finished episodes are not run again
-        actions = policy.logits(t, active).argmax(-1).numpy()
+        actions = policy.logits(t, active).argmax(-1).cpu().numpy()
         for i, a in zip(active.tolist(), actions.tolist()):
             _, reward, done = envs[i].step(a)
             g[i] -= reward

@@ -6,6 +6,15 @@ trains for `epochs`, writes per-epoch train/val loss and accuracy as `metrics.cs
 scheduler and position (`ResumeState`), so that a rerun in the same folder resumes where it
 stopped, bit for bit. At the end the best checkpoint is evaluated by the dataset's evaluator
 (`strl.evaluate`; grid mazes: test split and closed loop) into `test_metrics.json`.
+
+`device` and `precision` (`strl.device`) say where and how the run computes, not what it is:
+they are arguments of `train`, never part of `TrainConfig`, so no checkpoint records a machine.
+The model is built (and initialised) on the CPU, then moved; every batch is moved to it; the
+forward pass and the loss run under the precision's autocast ("bf16": mixed precision), the
+optimiser and the weights stay fp32, and the per-epoch validation runs under the same autocast.
+The final evaluation of `best.pt` runs in fp32 on the device, as `strl-eval best.pt` does.
+Checkpoints are saved with CPU tensors, and a run may resume on another device than the one
+that wrote its `last.pt` (the optimiser state follows its parameters' device).
 """
 
 from __future__ import annotations
@@ -25,6 +34,7 @@ from tqdm import tqdm
 from strl.checkpoint import CheckpointError, build_model, load_checkpoint, save_checkpoint
 from strl.config import DataConfig, ModelConfig, TrainConfig
 from strl.data import load_or_build
+from strl.device import autocast, check_precision, model_device, move_batch, resolve_device
 from strl.errors import ConfigError
 from strl.evaluate import evaluate, evaluate_split, masked_loss_and_correct
 from strl.files import write_json, write_text
@@ -62,7 +72,8 @@ class ResumeState:
 
     @classmethod
     def load(cls, last: Path, model: nn.Module, opt: torch.optim.Optimizer, sched: Any) -> "ResumeState":
-        """Restore model, optimiser, scheduler and RNG from last.pt; refuse one without resume state."""
+        """Restore model, optimiser, scheduler and RNG from last.pt; refuse one without resume state.
+        The model must already be on its device (the optimiser state is cast to its parameters')."""
         previous = load_checkpoint(last)
         blob = previous.resume or {}
         missing = {"optimizer", "scheduler", "step", "history", "best_val_accuracy", "torch_rng"} - set(blob)
@@ -72,11 +83,19 @@ class ResumeState:
         opt.load_state_dict(blob["optimizer"])
         sched.load_state_dict(blob["scheduler"])
         torch.set_rng_state(blob["torch_rng"])
+        device = model_device(model)
+        if "cuda_rng" in blob and device.type == "cuda":  # dropout on the GPU draws from its own generator
+            torch.cuda.set_rng_state(blob["cuda_rng"], device)
         return cls(blob["step"], blob["history"], blob["best_val_accuracy"], list(blob.get("epoch_losses", [])),
                    blob.get("epoch_correct", 0), blob.get("epoch_tokens", 0))
 
-    def to_blob(self, opt: torch.optim.Optimizer, sched: Any) -> dict[str, Any]:
-        return {**asdict(self), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state()}
+    def to_blob(self, opt: torch.optim.Optimizer, sched: Any, device: torch.device | None = None) -> dict[str, Any]:
+        """The resume state to store (save_checkpoint moves its tensors to the CPU); on a CUDA
+        device also that device's RNG state."""
+        blob = {**asdict(self), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state()}
+        if device is not None and device.type == "cuda":
+            blob["cuda_rng"] = torch.cuda.get_rng_state(device)
+        return blob
 
 
 def _save_history(out_dir: Path, history: list[dict]) -> None:
@@ -84,9 +103,12 @@ def _save_history(out_dir: Path, history: list[dict]) -> None:
     write_text(out_dir / "metrics.csv", pd.DataFrame(history).to_csv(index=False))
 
 
-def _step(model: nn.Module, batch: dict[str, torch.Tensor], opt: torch.optim.Optimizer, sched: Any, clip: float) -> tuple[float, int]:
-    """One optimiser step; returns the loss and the number of correct tokens."""
-    loss, correct = masked_loss_and_correct(model(*model_inputs(batch)), batch["actions"], batch["mask"])
+def _step(model: nn.Module, batch: dict[str, torch.Tensor], opt: torch.optim.Optimizer, sched: Any, clip: float,
+          precision: str = "fp32") -> tuple[float, int]:
+    """One optimiser step (forward and loss under the precision's autocast, backward and the
+    update outside it); returns the loss and the number of correct tokens."""
+    with autocast(batch["mask"].device, precision):
+        loss, correct = masked_loss_and_correct(model(*model_inputs(batch)), batch["actions"], batch["mask"])
     opt.zero_grad(set_to_none=True)
     loss.backward()
     torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
@@ -106,8 +128,12 @@ def train(
     resume: bool = True,
     progress: bool = True,
     evaluate_at_end: bool = True,
+    device: str | torch.device = "cpu",
+    precision: str = "fp32",
 ) -> TrainResult:
-    """Train one model in out_dir (resuming from out_dir/last.pt when it exists)."""
+    """Train one model in out_dir (resuming from out_dir/last.pt when it exists), on `device`
+    ("cpu", "cuda", "auto") in `precision` ("fp32" or "bf16" autocast; `strl.device`)."""
+    dev, precision = resolve_device(device), check_precision(precision)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if dataset is None:
@@ -119,7 +145,7 @@ def train(
     info = dataset.info()
 
     torch.manual_seed(train_cfg.seed)
-    model = set_lif_kernel(build_model(model_cfg), train_cfg.lif_kernel)
+    model = set_lif_kernel(build_model(model_cfg), train_cfg.lif_kernel).to(dev)  # initialised on the CPU, then moved
     opt = torch.optim.AdamW(model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
     steps_per_epoch = math.ceil(len(train_set) / train_cfg.batch_size)
     total = steps_per_epoch * train_cfg.epochs
@@ -131,7 +157,7 @@ def train(
 
     def save_last() -> None:
         save_checkpoint(last, model, model_cfg, train_cfg, data_cfg, norm, {"history": state.history}, info,
-                        resume=state.to_blob(opt, sched))
+                        resume=state.to_blob(opt, sched, dev))
 
     bar = tqdm(total=total, initial=state.step, desc=f"train {model_cfg.kind}", unit="batch", disable=None if progress else True)
     while state.step < total:
@@ -141,7 +167,8 @@ def train(
         model.train()
         for k, batch in enumerate(iter_batches(train_set, norm, model_cfg.n_actions, train_cfg.batch_size,
                                                order=order[k0 * train_cfg.batch_size :]), start=k0):
-            loss, correct = _step(model, batch, opt, sched, train_cfg.grad_clip)
+            batch = move_batch(batch, dev)
+            loss, correct = _step(model, batch, opt, sched, train_cfg.grad_clip, precision)
             state.step += 1
             state.epoch_losses.append(loss)
             state.epoch_correct += correct
@@ -152,7 +179,8 @@ def train(
                 break
             if state.step % train_cfg.save_every == 0 and k + 1 < steps_per_epoch:
                 save_last()  # a mid-epoch resume point
-        _end_epoch(state, model, val_set, norm, model_cfg, train_cfg, epoch, sched, t0)
+        with autocast(dev, precision):
+            _end_epoch(state, model, val_set, norm, model_cfg, train_cfg, epoch, sched, t0)
         if state.history[-1]["val_accuracy"] > state.best_val_accuracy:
             state.best_val_accuracy = state.history[-1]["val_accuracy"]
             save_checkpoint(best, model, model_cfg, train_cfg, data_cfg, norm, {"history": state.history, "best_epoch": epoch + 1}, info)
@@ -160,7 +188,7 @@ def train(
         state.end_epoch()
         save_last()
     bar.close()
-    test = final_evaluation(best, dataset) if evaluate_at_end else {}
+    test = final_evaluation(best, dataset, dev) if evaluate_at_end else {}
     if test:
         write_json(out_dir / "test_metrics.json", test)
     return TrainResult(out_dir, best, last, state.history, test)
@@ -179,11 +207,11 @@ def _end_epoch(state: ResumeState, model: nn.Module, val_set: Any, norm: Any, mo
     })
 
 
-def final_evaluation(best: Path, dataset: Dataset) -> dict:
-    """The dataset's own evaluation of the best checkpoint (`strl.evaluate.evaluate`); stored in
-    the checkpoint too."""
+def final_evaluation(best: Path, dataset: Dataset, device: str | torch.device = "cpu") -> dict:
+    """The dataset's own evaluation of the best checkpoint (`strl.evaluate.evaluate`, fp32 on
+    `device`); stored in the checkpoint too."""
     ckpt = load_checkpoint(best)
-    model = ckpt.build_model()
+    model = ckpt.build_model(resolve_device(device))
     result = {**evaluate(dataset, model, ckpt), "best_epoch": ckpt.metrics.get("best_epoch")}
     save_checkpoint(best, model, ckpt.model_config, ckpt.train_config, ckpt.data_config, ckpt.normalization,
                     {**ckpt.metrics, **result}, ckpt.dataset)

@@ -109,7 +109,7 @@ def closed_loop(model: nn.Module, norm: Normalization, cfg: Maze2dConfig, target
     def policy(t: int, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
         state = pos if cfg.obs == "xy" else np.concatenate([pos, np.broadcast_to(goal, pos.shape)], axis=1)
         window.observe(t, state, g)
-        a = decide.logits(t, everyone).argmax(-1).numpy()
+        a = decide.logits(t, everyone).argmax(-1).cpu().numpy()
         window.act(t, everyone, a)
         return force[a]
 
