@@ -10,12 +10,17 @@ each run in its own fresh process so that its peak memory is its own:
                 one autograd node over the T_s micro-steps, forward and backward compiled)
   eager         the eager kernel (a Python loop of autograd ops per micro-step: the reference
                 the tests compare with, and all the project had before)
+  strl-bf16     the compiled kernel under bf16 autocast (`strl-train --precision bf16`): mixed
+                precision, so NOT the same arithmetic; its distance from fp32 is recorded, and
+                its speed needs native bf16 (AVX512-BF16 / AMX; these Xeons have both)
   spikingjelly  every LIF replaced by SpikingJelly's multi-step `LIFNode` (step_mode="m",
                 torch backend, decay_input=False, tau = 1 / (1 - alpha), hard reset to 0,
                 Sigmoid surrogate of the same slope, detach_reset=False): the same neuron
 Before timing, each build's first-step loss and gradients are checked equal to the project's
 (bit for bit for the eager kernel; SpikingJelly's to float rounding), so the ratios compare the
-same arithmetic. Time: the best of `--repeats` rounds of `--steps` steps after one warm-up step.
+same arithmetic. Time: the best of `--repeats` rounds of `--steps` steps after one warm-up step, over `--passes`
+fresh processes per build run in turn (A B C D A B C D), so that a slow spell of this shared
+machine does not land on one build only; every pass's time is kept in the file.
 FLOP fraction: the matrix-product FLOPs of one step (torch.utils.flop_counter) over the
 compiled step's time, against the machine's own 2048^2 fp32 matmul rate measured in the same
 worker process (issue 12's `train_flop_fraction_of_matmul`).
@@ -45,10 +50,11 @@ from _results import default_path, machine, write_json  # noqa: E402
 
 from strl.checkpoint import build_model  # noqa: E402
 from strl.config import run_config  # noqa: E402
+from strl.device import autocast  # noqa: E402
 from strl.evaluate import masked_loss_and_correct  # noqa: E402
 from strl.lif import LIF, set_lif_kernel  # noqa: E402
 
-VARIANTS = ("strl", "eager", "spikingjelly")
+VARIANTS = ("strl", "eager", "spikingjelly", "strl-bf16")
 
 
 class _SpikingJellyLIF(nn.Module):
@@ -68,11 +74,15 @@ class _SpikingJellyLIF(nn.Module):
         return self.node(x)
 
 
+def _precision(variant: str) -> str:
+    return "bf16" if variant.endswith("bf16") else "fp32"
+
+
 def build(preset: str, variant: str) -> nn.Module:
     """The preset's causal STRL with its LIFs as the variant implements them (seed 0)."""
     torch.manual_seed(0)
     model = build_model(run_config(preset).model)
-    if variant == "strl":
+    if variant in ("strl", "strl-bf16"):
         set_lif_kernel(model, "compiled")
     for name, mod in list(model.named_modules()):
         if isinstance(mod, LIF) and variant == "spikingjelly":
@@ -89,9 +99,10 @@ def batch(cfg, b: int, s: int) -> dict[str, torch.Tensor]:
             "mask": torch.ones(b, s, dtype=torch.bool), "actions": torch.randint(0, cfg.n_actions, (b, s), generator=g)}
 
 
-def step(model: nn.Module, opt: torch.optim.Optimizer, bt: dict[str, torch.Tensor]) -> float:
-    loss, _ = masked_loss_and_correct(model(bt["states"], bt["prev_actions"], bt["rtg"], bt["timesteps"], bt["mask"]),
-                                      bt["actions"], bt["mask"])
+def step(model: nn.Module, opt: torch.optim.Optimizer, bt: dict[str, torch.Tensor], precision: str = "fp32") -> float:
+    with autocast("cpu", precision):
+        loss, _ = masked_loss_and_correct(model(bt["states"], bt["prev_actions"], bt["rtg"], bt["timesteps"], bt["mask"]),
+                                          bt["actions"], bt["mask"])
     opt.zero_grad(set_to_none=True)
     loss.backward()
     torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -101,8 +112,9 @@ def step(model: nn.Module, opt: torch.optim.Optimizer, bt: dict[str, torch.Tenso
 
 def _grads(preset: str, variant: str, bt: dict[str, torch.Tensor]) -> tuple[float, list[torch.Tensor]]:
     model = build(preset, variant)
-    loss, _ = masked_loss_and_correct(model(bt["states"], bt["prev_actions"], bt["rtg"], bt["timesteps"], bt["mask"]),
-                                      bt["actions"], bt["mask"])
+    with autocast("cpu", _precision(variant)):
+        loss, _ = masked_loss_and_correct(model(bt["states"], bt["prev_actions"], bt["rtg"], bt["timesteps"], bt["mask"]),
+                                          bt["actions"], bt["mask"])
     loss.backward()
     return float(loss.detach()), [p.grad.clone() for p in model.parameters() if p.grad is not None]
 
@@ -116,6 +128,10 @@ def check_same(preset: str, variant: str, b: int, s: int) -> dict:
     exact = l0 == l1 and all(torch.equal(a, c) for a, c in zip(g0, g1))
     if variant == "eager" and not exact:
         raise AssertionError(f"{preset}: the eager LIF's gradients differ from the compiled one's (max {diff:.3g})")
+    if variant == "strl-bf16":  # mixed precision: not the same arithmetic; say how far it is, do not pretend
+        scale = max(float(a.abs().max()) for a in g0)
+        return {"loss_equal": l0 == l1, "loss_abs_diff": abs(l0 - l1), "grads_bit_identical": exact,
+                "max_abs_grad_diff": diff, "max_abs_grad_diff_relative": diff / scale}
     if diff > 1e-4 * max(float(a.abs().max()) for a in g0):
         raise AssertionError(f"{preset}: {variant}'s gradients differ from strl's by {diff:.3g}")
     return {"loss_equal": l0 == l1, "grads_bit_identical": exact, "max_abs_grad_diff": diff}
@@ -127,19 +143,20 @@ def worker(preset: str, variant: str, b: int, s: int, steps: int, repeats: int, 
     model = build(preset, variant)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
     bt = batch(run_config(preset).model, b, s)
+    precision = _precision(variant)
     t0 = time.perf_counter()
-    step(model, opt, bt)  # warm-up (allocator, AdamW state, compilation)
+    step(model, opt, bt, precision)  # warm-up (allocator, AdamW state, compilation)
     first = time.perf_counter() - t0
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     rounds = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         for _ in range(steps):
-            step(model, opt, bt)
+            step(model, opt, bt, precision)
         rounds.append((time.perf_counter() - t0) / steps)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     out = {"seconds_per_step": min(rounds), "rounds": rounds, "first_step_seconds": first, "peak_rss_mb": peak / 1024,
-           "rss_growth_mb": (peak - rss0) / 1024, "profile_self_cpu_share": profile_shares(model, opt, bt, steps)}
+           "rss_growth_mb": (peak - rss0) / 1024, "profile_self_cpu_share": profile_shares(model, opt, bt, steps, precision)}
     if variant == "strl":
         flops = step_flops(preset, bt)
         dense = matmul_flops_per_second()
@@ -179,13 +196,14 @@ def _op(key: str) -> str:
     return "compiled LIF kernels" if key.startswith("## Call CompiledFxGraph") else key
 
 
-def profile_shares(model: nn.Module, opt: torch.optim.Optimizer, bt: dict[str, torch.Tensor], steps: int) -> dict[str, float]:
+def profile_shares(model: nn.Module, opt: torch.optim.Optimizer, bt: dict[str, torch.Tensor], steps: int,
+                   precision: str = "fp32") -> dict[str, float]:
     """Share of self CPU time per op over `steps` steps (torch.profiler), the top 12: what bounds a step."""
     from torch.profiler import profile
 
     with profile() as prof:
         for _ in range(steps):
-            step(model, opt, bt)
+            step(model, opt, bt, precision)
     shares: dict[str, float] = {}
     for e in prof.key_averages():
         shares[_op(e.key)] = shares.get(_op(e.key), 0.0) + e.self_cpu_time_total
@@ -218,6 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=5)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--passes", type=int, default=2, help="fresh processes per variant, interleaved; the best is kept")
     p.add_argument("--json", type=Path, default=default_path("train"))
     p.add_argument("--worker", nargs=2, metavar=("PRESET", "VARIANT"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -227,17 +246,29 @@ def main(argv: list[str] | None = None) -> int:
     variants = [v for v in VARIANTS if v != "spikingjelly" or _have_spikingjelly()]
     rows = {}
     for preset in args.presets:
-        row = {v: _spawn(preset, v, args) for v in variants}
+        row: dict = {}
+        for _ in range(args.passes):  # the variants in turn, `passes` times: a slow spell of the machine hits all of them
+            for v in variants:
+                run = _spawn(preset, v, args)
+                if v not in row or run["seconds_per_step"] < row[v]["seconds_per_step"]:
+                    row[v] = {**run, "passes_seconds_per_step": [*row.get(v, {}).get("passes_seconds_per_step", []),
+                                                                 run["seconds_per_step"]]}
+                else:
+                    row[v]["passes_seconds_per_step"].append(run["seconds_per_step"])
         for v in variants[1:]:
             row[v]["same_as_strl"] = check_same(preset, v, min(args.batch, 8), min(args.seq, 50))
-            row[f"train_step_speedup_vs_{v}"] = row[v]["seconds_per_step"] / row["strl"]["seconds_per_step"]
-            row[f"peak_rss_ratio_vs_{v}"] = row["strl"]["peak_rss_mb"] / row[v]["peak_rss_mb"]
+        for ours in ("strl", "strl-bf16"):
+            prefix = "" if ours == "strl" else "bf16_"
+            for v in (x for x in ("eager", "spikingjelly", "strl") if x in row and x != ours):
+                row[f"{prefix}train_step_speedup_vs_{v}"] = row[v]["seconds_per_step"] / row[ours]["seconds_per_step"]
+                row[f"{prefix}peak_rss_ratio_vs_{v}"] = row[ours]["peak_rss_mb"] / row[v]["peak_rss_mb"]
         rows[preset] = row
-        ratios = ", ".join(f"{k} {v:.2f}x" for k, v in row.items() if k.startswith("train_step"))
+        ratios = ", ".join(f"{k} {v:.2f}x" for k, v in row.items() if "train_step" in k)
         frac = row["strl"]["train_flop_fraction_of_matmul"]
         print(f"{preset}: strl {row['strl']['seconds_per_step'] * 1e3:.1f} ms/step; {ratios}; {frac:.1%} of matmul FLOP/s")
     out = {"schema_version": 1, "benchmark": "bench_train", "machine": machine(("torch", "numpy", "spikingjelly")),
-           "settings": {"batch": args.batch, "seq": args.seq, "steps": args.steps, "repeats": args.repeats, "threads": args.threads},
+           "settings": {"batch": args.batch, "seq": args.seq, "steps": args.steps, "repeats": args.repeats, "threads": args.threads,
+                        "passes": args.passes},
            "presets": rows}
     print(f"wrote {write_json(args.json, out)}")
     return 0

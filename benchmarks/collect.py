@@ -2,8 +2,9 @@
 
     .venv/bin/python benchmarks/collect.py      (make bench runs it last)
 
-Reads `benchmarks/results/{train,decode,data,energy,fixed_point}.json` (each written by its own
-script, with the machine and commit it ran on) and writes, under self-explaining keys, every
+Reads `benchmarks/results/{train_paper,train,decode,data,energy,fixed_point}.json` (each written
+by its own script, with the machine and commit it ran on; `train_paper.json` is a `bench_train.py
+--presets tiny small paper` run, whose tiny and small rows a later `train.json` replaces) and writes, under self-explaining keys, every
 figure issue 12 asks for, each with the file, commit and date it came from:
   train_step_speedup_vs_spikingjelly, train_step_speedup_vs_reference, train_flop_fraction_of_matmul,
   closed_loop_speedup_vs_recompute, decisions_per_second, maze_50k_seconds,
@@ -93,7 +94,7 @@ def fixed_point_figures(blob: dict[str, Any]) -> dict[str, Any]:
                                                            "bit_exact": r["bit_exact"]} for r in blob["rows"]}}
 
 
-SOURCES = {"train": train_figures, "decode": decode_figures, "data": data_figures, "energy": energy_figures,
+SOURCES = {"train_paper": train_figures, "train": train_figures, "decode": decode_figures, "data": data_figures, "energy": energy_figures,
            "fixed_point": fixed_point_figures}
 
 
@@ -105,8 +106,14 @@ def collect() -> dict[str, Any]:
         if blob is None:
             missing.append(f"benchmarks/results/{name}.json")
             continue
-        for key, value in fold(blob).items():
-            figures[key] = {"source": name, "values": value}
+        for key, value in fold(blob).items():  # a later source's rows replace an earlier one's (train after train_paper)
+            if key in figures and isinstance(value, dict):
+                merged = {**figures[key]["values"], **value}
+                sources_of = {**figures[key]["row_sources"], **{row: name for row in value}}
+                figures[key] = {"source": name, "values": merged, "row_sources": sources_of}
+            else:
+                figures[key] = {"source": name, "values": value,
+                                "row_sources": {row: name for row in value} if isinstance(value, dict) else {}}
         sources[name] = _source(name, blob)
     return {"schema_version": 1, "collected_on": machine(), "sources": sources, "missing": missing, "figures": figures}
 
@@ -119,7 +126,8 @@ def markdown(result: dict[str, Any]) -> str:
     parts += ["## Sources", "", src.to_markdown(), ""]
     for key, fig in result["figures"].items():
         flat = {name: _flat(v) for name, v in fig["values"].items()}
-        parts += [f"## `{key}`", "", f"from `{result['sources'][fig['source']]['file']}`", "",
+        names = sorted(set(fig["row_sources"].values()) or {fig["source"]})
+        parts += [f"## `{key}`", "", "from " + ", ".join(f"`{result['sources'][n]['file']}`" for n in names), "",
                   pd.DataFrame.from_dict(flat, orient="index").to_markdown() if flat else "(none)", ""]
     if result["missing"]:
         parts += ["Missing (not run): " + ", ".join(result["missing"]), ""]

@@ -80,7 +80,11 @@ class AttentionCore(nn.Module):
         t, b, s, d = q.shape
         h = self.n_heads
         q, k, v = (x.reshape(t, b, x.shape[2], h, d // h).transpose(2, 3) for x in (q, k, v))  # (T, B, h, S, d_h)
-        scores = q @ k.transpose(-1, -2) / math.sqrt(d // h)  # (T, B, h, S, S_k)
+        root = math.sqrt(d // h)
+        if root == 2 ** round(math.log2(root)):  # a power of two: q / root is exact, and S_k / d_h times less work
+            scores = (q / root) @ k.transpose(-1, -2)  # (T, B, h, S, S_k), bit for bit q @ k^T / root
+        else:
+            scores = q @ k.transpose(-1, -2) / root
         scores = scores.masked_fill(~allowed, float("-inf"))
         out = torch.softmax(scores, dim=-1) @ v  # (T, B, h, S, d_h)
         return out.transpose(2, 3).reshape(t, b, s, d)

@@ -141,3 +141,31 @@ def test_surrogate_derivative_at_threshold(surrogate: str, expected: float) -> N
     x = torch.tensor([[1.0]], requires_grad=True)  # U = theta exactly: H'(0) is the surrogate's peak
     lif(x).sum().backward()
     assert x.grad is not None and float(x.grad) == pytest.approx(expected)
+
+
+@pytest.mark.parametrize("d,heads", [(64, 4), (32, 2), (256, 8)])
+def test_attention_scaling_is_the_papers_bit_for_bit(d: int, heads: int) -> None:
+    """AttentionCore scales the queries when sqrt(d_h) is a power of two (exact, and cheaper);
+    scores, outputs and gradients equal softmax(Q K^T / sqrt(d_h) + mask) V computed as written."""
+    import math
+
+    from strl.model import AttentionCore, attention_mask
+
+    torch.manual_seed(0)
+    q, k, v = ((torch.rand(3, 2, 20, d) > 0.6).float().requires_grad_() for _ in range(3))
+    allowed = attention_mask(torch.ones(2, 20, dtype=torch.bool), causal=True)
+
+    def as_written(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        t, b, s, _ = q.shape
+        q, k, v = (x.reshape(t, b, s, heads, d // heads).transpose(2, 3) for x in (q, k, v))
+        scores = (q @ k.transpose(-1, -2) / math.sqrt(d // heads)).masked_fill(~allowed, float("-inf"))
+        return (torch.softmax(scores, -1) @ v).transpose(2, 3).reshape(t, b, s, d)
+
+    w = torch.randn(3, 2, 20, d)
+    outs, grads = [], []
+    for fn in (AttentionCore(heads), as_written):
+        out = fn(q, k, v, allowed) if isinstance(fn, AttentionCore) else fn(q, k, v)
+        (g,) = torch.autograd.grad((out * w).sum(), [q])
+        outs.append(out.detach())
+        grads.append(g)
+    assert torch.equal(outs[0], outs[1]) and torch.equal(grads[0], grads[1])
