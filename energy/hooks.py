@@ -331,7 +331,8 @@ def _dropout(c: OpCounts, rec: LayerCounts, module: nn.Dropout, args: tuple, kwa
         _elementwise("dropout")(c, rec, module, args, kwargs, out)
 
 
-def attention_counts(c: OpCounts, rec: LayerCounts, q: Tensor, k: Tensor, v: Tensor, allowed: Tensor, n_heads: int) -> None:
+def attention_counts(c: OpCounts, rec: LayerCounts, q: Tensor, k: Tensor, v: Tensor, allowed: Tensor, n_heads: int,
+                     scale_ops: int = 1) -> None:
     """Q K^T, scale, softmax and softmax(.) V over the allowed pairs of valid queries; q, k, v (..., B, S, d).
 
     Heads split the channels and share the mask, so the coincidences of all heads are
@@ -355,11 +356,11 @@ def attention_counts(c: OpCounts, rec: LayerCounts, q: Tensor, k: Tensor, v: Ten
             rec.mac_nnz += sum(nnz)
     rec.step("ac", ac)
     rec.step("mac", mac)
-    rec.add_nonlinear("scale", pairs * n_heads * steps)
+    rec.add_nonlinear("scale", scale_ops * pairs * n_heads * steps)  # scale_ops 2: 1/sqrt(d_h) and a learnable gain
     rec.add_nonlinear("softmax", pairs * n_heads * steps)
     rec.ann["mac"] += 2 * pairs * d
     rec.ann["mac_attention"] += 2 * pairs * d
-    rec.ann["nonlinear"] += 2 * pairs * n_heads
+    rec.ann["nonlinear"] += (1 + scale_ops) * pairs * n_heads
 
 
 def _allowed_pairs(c: OpCounts, allowed: Tensor, m: Tensor | None, kn: Tensor) -> tuple[int, Tensor, Tensor]:
@@ -384,7 +385,7 @@ def _allowed_pairs(c: OpCounts, allowed: Tensor, m: Tensor | None, kn: Tensor) -
 
 def _attention_core(c: OpCounts, rec: LayerCounts, module: AttentionCore, args: tuple, kwargs: dict, out: Any) -> None:
     q, k, v, allowed = args
-    attention_counts(c, rec, q, k, v, allowed, module.n_heads)
+    attention_counts(c, rec, q, k, v, allowed, module.n_heads, 1 if module.gain is None else 2)
 
 
 def _dt_attention(c: OpCounts, rec: LayerCounts, module: CausalSelfAttention, args: tuple, kwargs: dict, out: Any) -> None:
@@ -395,7 +396,8 @@ def _dt_attention(c: OpCounts, rec: LayerCounts, module: CausalSelfAttention, ar
 
 
 def _token_embedding(c: OpCounts, rec: LayerCounts, module: TokenEmbedding, args: tuple, kwargs: dict, out: Tensor) -> None:
-    _elementwise("add", per_element=4)(c, rec, module, (out,), kwargs, out)  # 5 terms summed: 4 adds
+    terms = 5 if module.prev_action is not None else 4  # without the previous action: 4 terms
+    _elementwise("add", per_element=terms - 1)(c, rec, module, (out,), kwargs, out)
 
 
 def _gpt2_block(c: OpCounts, rec: LayerCounts, module: GPT2Block, args: tuple, kwargs: dict, out: Tensor) -> None:

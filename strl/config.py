@@ -35,6 +35,10 @@ class ModelConfig:
     The paper gives L = 6, d = 256 and T_s = 4 only. Our choices where it is silent:
     n_heads = 8, d_hidden = 4 d, alpha = 0.5, theta = 1.0, sigmoid surrogate with slope 4,
     no bias on W_Q/W_K/W_V/W_O (eq. 5 writes X W), biases on the MLP (eq. after 7).
+    Two STRL variants sit beside the paper's model, off by default (issue 13): a token without the
+    previous action (`prev_action_input=False`), and a learnable gain per head on the attention
+    logits (`attention_scale="learnable"`: with binary Q and K, Q K^T / sqrt(d_h) is at most
+    sqrt(d_h), which may keep softmax from focusing on one key; not in the paper).
     """
 
     kind: Literal["strl", "dt"] = "strl"
@@ -54,6 +58,9 @@ class ModelConfig:
     max_timestep: int = 1000  # size of the timestep embedding table E_t
     qkv_bias: bool = False
     dropout: float = 0.0  # DT only (kzl/decision-transformer uses 0.1); STRL has no dropout
+    # Variants beside the paper's model (issue 13), off by default:
+    prev_action_input: bool = True  # False: STRL's token drops W_a onehot(a_{t-1}) (isolates the leak it carries)
+    attention_scale: Literal["fixed", "learnable"] = "fixed"  # "learnable": a gain per head on Q K^T / sqrt(d_h), a deviation
 
     def __post_init__(self) -> None:
         if self.kind not in ("strl", "dt"):
@@ -62,6 +69,10 @@ class ModelConfig:
             raise ConfigError(f"attention must be 'causal' or 'bidirectional', got {self.attention!r}")
         if self.surrogate not in ("sigmoid", "arctan"):
             raise ConfigError(f"surrogate must be 'sigmoid' or 'arctan', got {self.surrogate!r}")
+        if self.attention_scale not in ("fixed", "learnable"):
+            raise ConfigError(f"attention_scale must be 'fixed' or 'learnable', got {self.attention_scale!r}")
+        if self.kind == "dt" and (not self.prev_action_input or self.attention_scale != "fixed"):
+            raise ConfigError("prev_action_input and attention_scale are STRL variants; the DT has neither")
         if self.d_model % self.n_heads:
             raise ConfigError(f"d_model={self.d_model} is not divisible by n_heads={self.n_heads}")
         if not 0.0 <= self.alpha < 1.0:

@@ -45,7 +45,8 @@ class TokenEmbedding(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.state = nn.Linear(cfg.state_dim, cfg.d_model, bias=False)  # W_s
-        self.prev_action = nn.Embedding(cfg.n_actions + 1, cfg.d_model)  # W_a onehot(.), index |A| = "no action"
+        # W_a onehot(.), index |A| = "no action"; absent in the variant without the previous action
+        self.prev_action = nn.Embedding(cfg.n_actions + 1, cfg.d_model) if cfg.prev_action_input else None
         self.rtg = nn.Linear(1, cfg.d_model, bias=False)  # W_r
         self.timestep = nn.Embedding(cfg.max_timestep, cfg.d_model)  # E_t
         self.position = nn.Parameter(torch.zeros(cfg.max_len, cfg.d_model))  # p
@@ -54,6 +55,8 @@ class TokenEmbedding(nn.Module):
     def forward(self, states: Tensor, prev_actions: Tensor, rtg: Tensor, timesteps: Tensor, offset: int = 0) -> Tensor:
         """Tokens (B, S, d) for window positions offset .. offset + S - 1 (offset > 0: incremental decoding)."""
         s = states.shape[1]
+        if self.prev_action is None:
+            return self.state(states) + self.rtg(rtg.unsqueeze(-1)) + self.timestep(timesteps) + self.position[offset : offset + s]
         return (
             self.state(states)
             + self.prev_action(prev_actions)
@@ -72,9 +75,11 @@ class AttentionCore(nn.Module):
     (B, 1, S, S_k); output (T_s, B, S, d).
     """
 
-    def __init__(self, n_heads: int) -> None:
+    def __init__(self, n_heads: int, learnable_scale: bool = False) -> None:
         super().__init__()
         self.n_heads = n_heads
+        # the variant attention_scale="learnable": logits g_h Q K^T / sqrt(d_h), g_h starting at 1
+        self.gain = nn.Parameter(torch.ones(n_heads)) if learnable_scale else None
 
     def forward(self, q: Tensor, k: Tensor, v: Tensor, allowed: Tensor) -> Tensor:
         t, b, s, d = q.shape
@@ -85,6 +90,8 @@ class AttentionCore(nn.Module):
             scores = (q / root) @ k.transpose(-1, -2)  # (T, B, h, S, S_k), bit for bit q @ k^T / root
         else:
             scores = q @ k.transpose(-1, -2) / root
+        if self.gain is not None:
+            scores = scores * self.gain[:, None, None]
         scores = scores.masked_fill(~allowed, float("-inf"))
         out = torch.softmax(scores, dim=-1) @ v  # (T, B, h, S, d_h)
         return out.transpose(2, 3).reshape(t, b, s, d)
@@ -105,7 +112,7 @@ class SpikingSelfAttention(nn.Module):
         d = cfg.d_model
         self.q_proj, self.k_proj, self.v_proj = (nn.Linear(d, d, bias=cfg.qkv_bias) for _ in range(3))
         self.q_lif, self.k_lif, self.v_lif = make_lif(cfg), make_lif(cfg), make_lif(cfg)
-        self.core = AttentionCore(cfg.n_heads)
+        self.core = AttentionCore(cfg.n_heads, cfg.attention_scale == "learnable")
         self.o_proj = nn.Linear(d, d, bias=cfg.qkv_bias)
         self.o_lif = make_lif(cfg)
 

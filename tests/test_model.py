@@ -169,3 +169,44 @@ def test_attention_scaling_is_the_papers_bit_for_bit(d: int, heads: int) -> None
         outs.append(out.detach())
         grads.append(g)
     assert torch.equal(outs[0], outs[1]) and torch.equal(grads[0], grads[1])
+
+
+def test_variant_without_previous_action_ignores_it(model_cfg: ModelConfig) -> None:
+    from energy.hooks import count_ops
+
+    cfg = replace(model_cfg, prev_action_input=False, attention="bidirectional")
+    torch.manual_seed(0)
+    model = STRL(cfg).eval()
+    assert model.embed.prev_action is None and not any("prev_action" in k for k in model.state_dict())
+    b, s = 2, 7
+    states, rtg = torch.randn(b, s, cfg.state_dim), torch.randn(b, s)
+    t, mask = torch.arange(s).expand(b, s), torch.ones(b, s, dtype=torch.bool)
+    one = model(states, torch.zeros(b, s, dtype=torch.long), rtg, t, mask)
+    other = model(states, torch.randint(0, cfg.n_actions + 1, (b, s)), rtg, t, mask)
+    assert torch.equal(one, other)
+    with torch.no_grad(), count_ops(model) as counts:
+        model(states, torch.zeros(b, s, dtype=torch.long), rtg, t, mask)
+    assert counts.layers["embed"].adds == 3 * b * s * cfg.d_model  # four terms summed
+
+
+def test_variant_with_learnable_attention_gain(model_cfg: ModelConfig) -> None:
+    torch.manual_seed(0)
+    fixed = STRL(model_cfg)
+    torch.manual_seed(0)
+    learn = STRL(replace(model_cfg, attention_scale="learnable"))
+    gains = [k for k in learn.state_dict() if k.endswith("core.gain")]
+    assert len(gains) == model_cfg.n_layers
+    b, s = 2, 9
+    inputs = (torch.randn(b, s, model_cfg.state_dim), torch.randint(0, 5, (b, s)), torch.randn(b, s),
+              torch.arange(s).expand(b, s), torch.ones(b, s, dtype=torch.bool))
+    out = learn(*inputs)
+    assert torch.equal(out, fixed(*inputs))  # the gain starts at 1: the paper's logits
+    out.sum().backward()
+    assert all(learn.get_parameter(k).grad is not None for k in gains)
+
+
+def test_variants_are_strl_only() -> None:
+    with pytest.raises(ValueError, match="STRL variants"):
+        ModelConfig(kind="dt", prev_action_input=False)
+    with pytest.raises(ValueError, match="attention_scale"):
+        ModelConfig(attention_scale="huge")  # type: ignore[arg-type]

@@ -1,0 +1,121 @@
+"""Which CPU-sized STRL can read the next token? A sweep of bidirectional STRLs (issue 13 item 1).
+
+The paper's 99.64% per-step accuracy needs the bidirectional model to read a_t from token t+1
+(DESIGN section 4); the tiny preset does not learn to (76.6% after 1,500 steps). Each sweep point
+trains a bidirectional STRL for a fixed number of optimiser steps on one maze dataset (split by
+layout) and records its per-epoch validation accuracy, so the points compare at equal steps:
+width, heads (d_h bounds a binary-Q-K logit by sqrt(d_h)), micro-steps, the learnable attention
+gain (`ModelConfig.attention_scale`, a documented deviation) and bf16 mixed precision.
+
+Results go to `<out>/sweep.json` (one row per point, written after each point: a rerun skips
+the points already there, so an interrupted sweep resumes) and `<out>/sweep.png`.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from strl.config import get_preset, run_config, to_dict
+from strl.data import load_or_build
+from strl.files import write_json
+from strl.train import train
+
+__all__ = ["SweepPoint", "SWEEP", "run_sweep", "plot_sweep"]
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One bidirectional STRL: ModelConfig overrides of the `small` preset, and its precision."""
+
+    name: str
+    model: dict[str, Any] = field(default_factory=dict)
+    precision: str = "fp32"
+
+
+SWEEP: tuple[SweepPoint, ...] = (
+    SweepPoint("small d64 h4", {}),
+    SweepPoint("small d64 h1 (d_h 64)", {"n_heads": 1}),
+    SweepPoint("small d64 h4 learnable gain", {"attention_scale": "learnable"}),
+    SweepPoint("small d64 h1 learnable gain", {"n_heads": 1, "attention_scale": "learnable"}),
+    SweepPoint("small d64 h4 bf16", {}, "bf16"),
+    SweepPoint("d128 h2 (d_h 64)", {"d_model": 128, "n_heads": 2, "d_hidden": 256}),
+)
+
+
+def _load(path: Path) -> dict[str, Any]:
+    import json
+
+    return json.loads(path.read_text()) if path.is_file() else {"rows": []}
+
+
+def run_sweep(out_dir: Path, points: tuple[SweepPoint, ...] = SWEEP, steps: int = 2000, mazes: int = 3000,
+              cache_dir: Path | None = None, seed: int = 0) -> Path:
+    """Train each point not yet in `<out_dir>/sweep.json` for `steps` optimiser steps; returns the file."""
+    out_dir = Path(out_dir)
+    path = out_dir / "sweep.json"
+    data_cfg = replace(get_preset("small").data, n_mazes=mazes)
+    dataset, _ = load_or_build(data_cfg, cache_dir)
+    per_epoch = math.ceil(len(dataset.split("train")) / get_preset("small").train.batch_size)
+    for point in points:
+        result = _load(path)
+        if any(r["name"] == point.name for r in result["rows"]):
+            continue
+        run = run_config("small", kind="strl", attention="bidirectional", data=data_cfg, seed=seed,
+                         epochs=math.ceil(steps / per_epoch), max_steps=steps, lif_kernel="compiled")
+        model_cfg = replace(run.model, **point.model)
+        t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory() as tmp:
+            res = train(model_cfg, data_cfg, run.train, Path(tmp), dataset=dataset, progress=False, evaluate_at_end=False,
+                        precision=point.precision)
+        seconds = time.perf_counter() - t0
+        val = [h["val_accuracy"] for h in res.history]
+        result["rows"].append({"name": point.name, "precision": point.precision, "model_config": to_dict(model_cfg),
+                               "steps": steps, "mazes": mazes, "seed": seed, "seconds": round(seconds, 1),
+                               "final_val_accuracy": val[-1], "best_val_accuracy": max(val),
+                               "history": [{k: h[k] for k in ("epoch", "step", "val_accuracy", "train_loss")} for h in res.history]})
+        result.update(settings={"preset": "small", "attention": "bidirectional", "steps": steps, "mazes": mazes,
+                                "data_config": to_dict(data_cfg), "train_config": to_dict(run.train)})
+        write_json(path, result)
+        print(f"{point.name}: val {val[-1]:.4f} (best {max(val):.4f}) in {seconds:.0f} s", flush=True)
+    plot_sweep(path, out_dir / "sweep.png")
+    return path
+
+
+def plot_sweep(path: Path, png: Path) -> None:
+    """Validation accuracy against optimiser steps, one line per point, the paper's 99.64% dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from strl.files import atomic_path
+
+    rows = _load(path)["rows"]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for r in rows:
+        ax.plot([h["step"] for h in r["history"]], [h["val_accuracy"] for h in r["history"]], label=r["name"])
+    ax.axhline(0.9964, ls="--", c="k", lw=0.8, label="paper 99.64%")
+    ax.set_xlabel("optimiser steps")
+    ax.set_ylabel("validation accuracy (bidirectional)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_path(png) as tmp:
+        fig.savefig(tmp, format="png", dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    import argparse
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, default=Path("reports/results/sweep"))
+    p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--mazes", type=int, default=3000)
+    p.add_argument("--cache-dir", type=Path, default=None)
+    a = p.parse_args()
+    run_sweep(a.out, steps=a.steps, mazes=a.mazes, cache_dir=a.cache_dir)
