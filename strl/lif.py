@@ -132,7 +132,7 @@ class _MultiStepLIF(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, current: Tensor, alpha: float, theta: float, slope: float, surrogate: str) -> Tensor:  # type: ignore[override]
-        spikes, h = _compiled()[0](current, alpha, theta)
+        spikes, h = _compiled()[0](current.detach(), alpha, theta)  # detached: Dynamo would read a non-leaf's .grad
         ctx.save_for_backward(h)
         ctx.alpha, ctx.theta, ctx.slope, ctx.surrogate = alpha, theta, slope, surrogate
         return spikes
