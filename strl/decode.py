@@ -13,10 +13,13 @@ token(s) only:
 The same numbers come out as long as a matrix product's row does not depend on how many rows
 are computed with it. MKL's default sgemm does not promise that (at K = 1024 a row differs in
 the last bit for M <= 128); its strict conditional-numerical-reproducibility mode
-(`MKL_CBWR=AVX512,STRICT` or `AUTO,STRICT`, set before the process starts) does, and then the
-logits equal the full recompute's with `torch.equal` (tests/test_decode.py). Without it they
-agree to float rounding and the actions almost always agree; `strl-eval --rollout full` keeps
-the recompute, and `--rollout check` runs both and reports how they compare.
+(`MKL_CBWR=AVX512,STRICT` or `AUTO,STRICT`, set before the process's first product) does, and
+then STRL's logits equal the full recompute's with `torch.equal` (tests/test_decode.py). The
+DT's stay within float rounding even then: on its first two steps ATen computes the small
+batched attention products with its own kernel, not MKL's, and a cached key carries that last
+bit. Without strict mode both agree to float rounding (measured: at most 3.6e-7, no action
+changed); `strl-eval --rollout full` keeps the recompute, and `--rollout check` runs both and
+reports how they compare.
 
 Devices: the caches, masks and row indices live on the model's device (`strl.device.model_device`);
 `WindowPolicy` moves the window's inputs there and its logits stay there (callers take `.cpu()`).
@@ -30,6 +33,7 @@ slides: every token changes position (STRL's p) or context (both models), so eac
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
@@ -113,7 +117,7 @@ class DTDecoder:
         q, k, v = (t.reshape(b, s, h, d // h).transpose(1, 2) for t in attn.qkv(x).split(d, dim=-1))  # (n, h, s, d_h)
         kc[rows, :, first : first + s], vc[rows, :, first : first + s] = k.to(kc.dtype), v.to(vc.dtype)  # bf16 autocast: exact
         keys, values = kc[rows, :, :last], vc[rows, :, :last]
-        scores = (q @ keys.transpose(-1, -2) / (d // h) ** 0.5).masked_fill(~causal, float("-inf"))
+        scores = (q @ keys.transpose(-1, -2) / math.sqrt(d // h)).masked_fill(~causal, float("-inf"))
         out = attn.drop(torch.softmax(scores, dim=-1)) @ values
         return attn.drop(attn.proj(out.transpose(1, 2).reshape(b, s, d)))
 

@@ -21,6 +21,8 @@ Two kernels compute the same numbers (`LIF.kernel`, set per model by `set_lif_ke
   (every layer of our models), else within an ulp of the sigmoid surrogate (ATen's scalar tail
   and Inductor's vector code round apart; tests/test_lif.py). Needs a C++ compiler for
   TorchInductor; the first call of a process compiles (seconds, then cached on disk).
+Without autograd (evaluation, rollouts, energy counting) the eager kernel runs `_infer_steps`,
+the same recursion in 4 ops a micro-step instead of 7, with the same spikes bit for bit.
 """
 
 from __future__ import annotations
