@@ -35,6 +35,7 @@ class SweepPoint:
     name: str
     model: dict[str, Any] = field(default_factory=dict)
     precision: str = "fp32"
+    steps: int | None = None  # this point's optimiser steps (default: the sweep's)
 
 
 SWEEP: tuple[SweepPoint, ...] = (
@@ -44,6 +45,11 @@ SWEEP: tuple[SweepPoint, ...] = (
     SweepPoint("small d64 h1 learnable gain", {"n_heads": 1, "attention_scale": "learnable"}),
     SweepPoint("small d64 h4 bf16", {}, "bf16"),
     SweepPoint("d128 h2 (d_h 64)", {"d_model": 128, "n_heads": 2, "d_hidden": 256}),
+    # second round, after the first showed one head plus the learnable gain reaching 97.0%:
+    SweepPoint("small d64 h1 learnable gain, 4000 steps", {"n_heads": 1, "attention_scale": "learnable"}, steps=4000),
+    SweepPoint("small d64 h1 learnable gain bf16", {"n_heads": 1, "attention_scale": "learnable"}, "bf16"),
+    SweepPoint("small d64 h2 (d_h 32) learnable gain", {"n_heads": 2, "attention_scale": "learnable"}),
+    SweepPoint("d32 h1 learnable gain", {"d_model": 32, "n_heads": 1, "d_hidden": 64, "attention_scale": "learnable"}),
 )
 
 
@@ -65,8 +71,9 @@ def run_sweep(out_dir: Path, points: tuple[SweepPoint, ...] = SWEEP, steps: int 
         result = _load(path)
         if any(r["name"] == point.name for r in result["rows"]):
             continue
+        n_steps = point.steps or steps
         run = run_config("small", kind="strl", attention="bidirectional", data=data_cfg, seed=seed,
-                         epochs=math.ceil(steps / per_epoch), max_steps=steps, lif_kernel="compiled")
+                         epochs=math.ceil(n_steps / per_epoch), max_steps=n_steps, lif_kernel="compiled")
         model_cfg = replace(run.model, **point.model)
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory() as tmp:
@@ -75,7 +82,7 @@ def run_sweep(out_dir: Path, points: tuple[SweepPoint, ...] = SWEEP, steps: int 
         seconds = time.perf_counter() - t0
         val = [h["val_accuracy"] for h in res.history]
         result["rows"].append({"name": point.name, "precision": point.precision, "model_config": to_dict(model_cfg),
-                               "steps": steps, "mazes": mazes, "seed": seed, "seconds": round(seconds, 1),
+                               "steps": n_steps, "mazes": mazes, "seed": seed, "seconds": round(seconds, 1),
                                "final_val_accuracy": val[-1], "best_val_accuracy": max(val),
                                "history": [{k: h[k] for k in ("epoch", "step", "val_accuracy", "train_loss")} for h in res.history]})
         result.update(settings={"preset": "small", "attention": "bidirectional", "steps": steps, "mazes": mazes,
