@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from strl.checkpoint import load_checkpoint
 from strl.config import get_preset, run_config, to_dict
 from strl.data import load_or_build
 from strl.files import write_json
@@ -79,11 +80,14 @@ def run_sweep(out_dir: Path, points: tuple[SweepPoint, ...] = SWEEP, steps: int 
         with tempfile.TemporaryDirectory() as tmp:
             res = train(model_cfg, data_cfg, run.train, Path(tmp), dataset=dataset, progress=False, evaluate_at_end=False,
                         precision=point.precision)
+            state = load_checkpoint(res.best).state_dict
+            gains = {k: [round(float(g), 3) for g in v] for k, v in state.items() if k.endswith("core.gain")}
         seconds = time.perf_counter() - t0
         val = [h["val_accuracy"] for h in res.history]
         result["rows"].append({"name": point.name, "precision": point.precision, "model_config": to_dict(model_cfg),
                                "steps": n_steps, "mazes": mazes, "seed": seed, "seconds": round(seconds, 1),
                                "final_val_accuracy": val[-1], "best_val_accuracy": max(val),
+                               "learned_attention_gains": gains or None,
                                "history": [{k: h[k] for k in ("epoch", "step", "val_accuracy", "train_loss")} for h in res.history]})
         result.update(settings={"preset": "small", "attention": "bidirectional", "steps": steps, "mazes": mazes,
                                 "data_config": to_dict(data_cfg), "train_config": to_dict(run.train)})
