@@ -15,6 +15,7 @@ the points already there, so an interrupted sweep resumes) and `<out>/sweep.png`
 
 from __future__ import annotations
 
+import json
 import math
 import tempfile
 import time
@@ -57,8 +58,6 @@ SWEEP: tuple[SweepPoint, ...] = (
 
 
 def _load(path: Path) -> dict[str, Any]:
-    import json
-
     return json.loads(path.read_text()) if path.is_file() else {"rows": []}
 
 

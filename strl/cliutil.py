@@ -85,18 +85,10 @@ def add_batch_size(p: argparse.ArgumentParser, default: int | None, what: str = 
     p.add_argument("--batch-size", type=int, default=default, help=what)
 
 
-def _device_name(text: str) -> str:
-    """--device's value: cpu, cuda, cuda:N or auto (checked against the machine later, by
-    `strl.device.resolve_device`, so that a missing GPU is a one-line error of the command)."""
-    name = text.strip().lower()
-    if name in ("cpu", "cuda", "auto") or (name.startswith("cuda:") and name[5:].isdigit()):
-        return name
-    raise argparse.ArgumentTypeError(f"unknown device {text!r}; choose cpu, cuda (or cuda:N) or auto")
-
-
 def add_device(p: argparse.ArgumentParser, precision: bool = False) -> None:
     """--device (default cpu: results as without the option) and, with `precision`, --precision."""
-    p.add_argument("--device", type=_device_name, default="cpu", metavar="{cpu,cuda,auto}",
+    # the name is checked by strl.device.resolve_device, first thing in each command: one grammar, one-line errors
+    p.add_argument("--device", default="cpu", metavar="{cpu,cuda,auto}",
                    help="where the model computes: cpu, cuda (or cuda:N), or auto (cuda when a GPU is present, else cpu); "
                         "checkpoints load on any device")
     if precision:
