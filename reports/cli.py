@@ -18,8 +18,8 @@ def _parser() -> Parser:
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
     r = sub.add_parser("run", help="train and evaluate every (model, seed); resumes; then renders")
-    r.add_argument("--preset", default="small", help="tiny | small | paper")
-    r.add_argument("--seeds", type=int, default=3)
+    r.add_argument("--preset", default="cpu", help="tiny | small | cpu | paper (default cpu: the reproduction preset)")
+    r.add_argument("--seeds", type=int, default=5)
     r.add_argument("--models", nargs="+", default=list(GRID_MODELS), help=f"subset of {', '.join(GRID_MODELS)}")
     r.add_argument("--epochs", type=int, default=None)
     r.add_argument("--max-steps", type=int, default=None)
@@ -27,6 +27,8 @@ def _parser() -> Parser:
     r.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes per run (default: the preset's)")
     r.add_argument("--energy-trajectories", type=int, default=200, help="test trajectories counted per energy report")
     r.add_argument("--no-energy", action="store_true", help="skip the energy reports (a later run fills them in)")
+    r.add_argument("--maze2d", type=Path, default=None,
+                   help="maze2d HDF5 file of the maze2d-* rows (default: regenerated once into the cache, needs mujoco)")
     r.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     add_cache_dir(r)
     add_device(r, precision=True)
@@ -48,7 +50,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             from reports.grid import GridSpec, energy_report_json, run_grid
 
             spec = GridSpec(args.preset, args.seeds, tuple(args.models), args.epochs, args.max_steps, args.mazes,
-                            rollouts=args.rollouts, energy_trajectories=args.energy_trajectories)
+                            rollouts=args.rollouts, energy_trajectories=args.energy_trajectories, maze2d=args.maze2d)
             if args.threads:
                 import torch
 

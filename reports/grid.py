@@ -1,22 +1,30 @@
-"""The paper's experiment grid (issue 6): STRL causal, STRL bidirectional, DT, and STRL causal
-with wall observations, each over N seeds, at a chosen preset, written as a folder of JSON.
+"""The paper's experiment grid (issues 6 and 13), each (model, seed) trained and evaluated at a
+chosen preset, written as a folder of JSON.
+
+Rows (`GRID_MODELS`): STRL causal and bidirectional, STRL bidirectional without the previous-
+action input (the token at t+1 then no longer holds a_t: what is left of the leak is s_{t+1} -
+s_t), the DT, STRL causal and DT with the four wall bits observed, and STRL causal and
+bidirectional on the regenerated D4RL maze2d data (`maze2d-*`, scored on its validation split).
 
 Layout of the results folder (the renderer reads only this):
-    grid.json                         what was asked: preset, seeds, models, configs
-    baselines-<obs>.json              blind baselines on the test split
+    grid.json                         what was asked: preset, seeds, models, configs, precision
+    baselines-<obs>.json              blind baselines on the held-out split (maze2d: baselines-maze2d.json)
     <model>/seed<k>/metrics.json      per-epoch train/val loss and accuracy (strl.train)
-    <model>/seed<k>/test_metrics.json test split and closed-loop metrics of the best checkpoint
+    <model>/seed<k>/test_metrics.json held-out split and closed-loop metrics of the best checkpoint
     <model>/seed<k>/energy.json       strl-energy report of the best checkpoint (JSON)
     <model>/seed<k>/best.pt, last.pt  checkpoints (large: not committed)
 A finished run (test_metrics.json present) is not trained again and a present energy.json is
 not recomputed; an interrupted run resumes from its last.pt (on any device: `run_grid`'s
-`device` and `precision` say where runs train and evaluate, `energy_report_json`'s `device` where
-it counts; neither is part of the results).
+`device` says where runs train and evaluate, `energy_report_json`'s `device` where it counts;
+neither is part of the results; `precision` is, and grid.json records it). Several `run_grid`
+calls over disjoint models may fill one folder, at once or one after another: grid.json holds
+the union of their models, and a call whose preset, configs or precision differ is refused.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
@@ -25,21 +33,28 @@ from typing import Callable
 from energy.costs import load_profiles, resolve
 from energy.report import build_report
 from strl.baselines import blind_baselines
-from strl.config import get_preset, run_config, to_dict
-from strl.data import load_or_build
+from strl.config import DataConfig, get_preset, run_config, to_dict
+from strl.data import default_cache_dir, load_or_build
 from strl.device import check_precision, resolve_device
 from strl.errors import ConfigError
 from strl.files import write_json
+from strl.sources import load_training_data
 from strl.train import train
 
-__all__ = ["GRID_MODELS", "GridSpec", "run_grid", "energy_report_json"]
+__all__ = ["GRID_MODELS", "GridSpec", "run_grid", "energy_report_json", "maze2d_file"]
 
-GRID_MODELS: dict[str, dict[str, str]] = {
+# kind, attention, obs; "data": "maze" (the 21x21 grids, default) or "maze2d"; "model": ModelConfig overrides.
+GRID_MODELS: dict[str, dict] = {
     "strl-causal": {"kind": "strl", "attention": "causal", "obs": "xy"},
     "strl-bidirectional": {"kind": "strl", "attention": "bidirectional", "obs": "xy"},
+    "strl-bidirectional-noprev": {"kind": "strl", "attention": "bidirectional", "obs": "xy", "model": {"prev_action_input": False}},
     "dt": {"kind": "dt", "attention": "causal", "obs": "xy"},
     "strl-causal-walls": {"kind": "strl", "attention": "causal", "obs": "xy+walls"},
+    "dt-walls": {"kind": "dt", "attention": "causal", "obs": "xy+walls"},
+    "maze2d-strl-causal": {"kind": "strl", "attention": "causal", "obs": "xy", "data": "maze2d"},
+    "maze2d-strl-bidirectional": {"kind": "strl", "attention": "bidirectional", "obs": "xy", "data": "maze2d"},
 }
+MAZE2D_STEPS, MAZE2D_SEED = 1_000_000, 0  # the regenerated maze2d-umaze-v1 (D4RL's size; `strl-data maze2d`)
 
 
 @dataclass(frozen=True)
@@ -54,6 +69,7 @@ class GridSpec:
     rollouts: int | None = None
     rollout_t_max: int | None = None
     energy_trajectories: int = 200
+    maze2d: Path | None = None  # the maze2d HDF5 file of the maze2d-* rows (default: regenerated in the cache)
 
     def __post_init__(self) -> None:
         unknown = [m for m in self.models if m not in GRID_MODELS]
@@ -65,12 +81,40 @@ class GridSpec:
 
 
 def energy_report_json(checkpoint: Path, out: Path, max_trajectories: int, cache_dir: Path | None, *, device: str = "cpu") -> None:
-    """The energy report (`energy.report.build_report`, every built-in profile, test split) of a
-    checkpoint, counted on `device`, written as JSON like `strl-energy report --format json`."""
+    """The energy report (`energy.report.build_report`, every built-in profile, the data's held-out
+    split) of a checkpoint, counted on `device`, written as JSON like `strl-energy report --format json`."""
     profiles = load_profiles()
-    report = build_report(checkpoint, "test", profiles, resolve(None, profiles), max_trajectories=max_trajectories,
+    report = build_report(checkpoint, None, profiles, resolve(None, profiles), max_trajectories=max_trajectories,
                           cache_dir=cache_dir, device=device)
     write_json(out, report.to_dict())
+
+
+def maze2d_file(spec: GridSpec, cache_dir: Path | None) -> Path:
+    """The maze2d file of the maze2d-* rows: spec.maze2d, or the D4RL-sized file regenerated once
+    (MuJoCo, `strl.maze2d.generator`, seed 0) into the cache directory."""
+    if spec.maze2d is not None:
+        return Path(spec.maze2d)
+    path = Path(cache_dir or default_cache_dir()) / f"maze2d-umaze-gen-{MAZE2D_STEPS}-seed{MAZE2D_SEED}.hdf5"
+    if not path.is_file():
+        from strl.maze2d.generator import MAX_EPISODE_STEPS, generate, write_d4rl
+
+        write_d4rl(path, generate(MAZE2D_STEPS, MAZE2D_SEED),
+                   {"generator": "strl.maze2d.generator", "seed": MAZE2D_SEED, "max_episode_steps": MAX_EPISODE_STEPS})
+    return path
+
+
+def _merge_grid(path: Path, grid: dict) -> None:
+    """Write grid.json as the union of its models and the ones asked; refuse a different grid."""
+    if path.is_file():
+        old = json.loads(path.read_text())
+        same = ("preset", "model_config", "data_config", "train_config", "precision")
+        diff = [k for k in same if old.get(k) != grid[k]]
+        if diff:
+            raise ConfigError(f"{path.parent} holds a different grid ({', '.join(diff)} differ); use another --out")
+        models = {**old["models"], **grid["models"]}
+        grid = {**grid, "seeds": max(old["seeds"], grid["seeds"]),
+                "models": {m: models[m] for m in GRID_MODELS if m in models}}
+    write_json(path, grid)
 
 
 def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progress: bool = True,
@@ -90,26 +134,39 @@ def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progr
     data_over = {k: v for k, v in {"n_mazes": spec.mazes, "t_max": spec.t_max}.items() if v is not None}
     train_over = {k: v for k, v in {"epochs": spec.epochs, "max_steps": spec.max_steps, "rollouts": spec.rollouts,
                                     "rollout_t_max": spec.rollout_t_max}.items() if v is not None}
-    write_json(out_dir / "grid.json", {
+    grid = {
         "preset": spec.preset, "seeds": spec.seeds, "models": {m: GRID_MODELS[m] for m in spec.models},
         "model_config": to_dict(preset.model), "data_config": to_dict(replace(preset.data, **data_over)),
-        "train_config": to_dict(replace(preset.train, **train_over)),
-    })
+        "train_config": to_dict(replace(preset.train, **train_over)), "precision": precision,
+        "overrides": {k: v for k, v in {"mazes": spec.mazes, "t_max": spec.t_max, "epochs": spec.epochs, "max_steps": spec.max_steps,
+                                        "rollouts": spec.rollouts, "rollout_t_max": spec.rollout_t_max}.items() if v is not None},
+    }
+    _merge_grid(out_dir / "grid.json", grid)
     for name in spec.models:
         over = GRID_MODELS[name]
         data_cfg = replace(preset.data, obs=over["obs"], **data_over)
-        dataset, _ = load_or_build(data_cfg, cache_dir, progress=progress)
-        base_path = out_dir / f"baselines-{over['obs']}.json"
+        maze2d = over.get("data") == "maze2d"
+        dataset = _dataset(spec, data_cfg, maze2d, cache_dir, progress)
+        base_path = out_dir / f"baselines-{'maze2d' if maze2d else over['obs']}.json"
         if not base_path.exists():
-            write_json(base_path, blind_baselines(dataset.split("train"), dataset.split("test")))
+            write_json(base_path, blind_baselines(dataset.split("train"), dataset.split(dataset.held_out)))
         for seed in range(spec.seeds):
-            run = run_config(spec.preset, kind=over["kind"], attention=over["attention"], data=data_cfg, seed=seed, **train_over)
+            run = run_config(spec.preset, kind=over["kind"], attention=over["attention"], data=data_cfg, seed=seed,
+                             state_dim=dataset.state_dim, maze2d_only=maze2d, model=over.get("model"), **train_over)
             run_dir = out_dir / name / f"seed{seed}"
             if not (run_dir / "test_metrics.json").exists():
                 train(run.model, run.data, run.train, run_dir, dataset=dataset, progress=progress, device=dev, precision=precision)
             if energy is not None and not (run_dir / "energy.json").exists():
                 energy(run_dir / "best.pt", run_dir / "energy.json", spec.energy_trajectories, cache_dir)
+            _merge_grid(out_dir / "grid.json", grid)  # again: a concurrent call may have written it meanwhile
     return out_dir
+
+
+def _dataset(spec: GridSpec, data_cfg: DataConfig, maze2d: bool, cache_dir: Path | None, progress: bool):
+    """The grid mazes of data_cfg, or the maze2d file read with data_cfg's truncation and rewards."""
+    if not maze2d:
+        return load_or_build(data_cfg, cache_dir, progress=progress)[0]
+    return load_training_data(f"maze2d:{os.fspath(maze2d_file(spec, cache_dir))}", data_cfg, cache_dir, obs=data_cfg.obs)
 
 
 def load_json(path: Path) -> object:

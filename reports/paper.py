@@ -7,7 +7,7 @@ Accuracies are fractions.
 
 from __future__ import annotations
 
-__all__ = ["TABLE1_STRL_EPOCHS", "TABLE2_TEST", "TABLE3_MAZE2D_EPOCHS"]
+__all__ = ["TABLE1_STRL_EPOCHS", "TABLE2_TEST", "TABLE3_MAZE2D_EPOCHS", "MAZE2D_FINAL"]
 
 # epoch: (train loss, train acc, val loss, val acc) -- paper Table 1
 TABLE1_STRL_EPOCHS: dict[int, tuple[float, float, float, float]] = {
@@ -35,3 +35,6 @@ TABLE3_MAZE2D_EPOCHS: dict[int, tuple[float, float, float, float]] = {
     5: (0.0432, 0.9832, 0.0328, 0.9883),
     10: (0.0246, 0.9907, 0.0214, 0.9920),
 }
+
+# maze2d-umaze-v1 after 20 epochs, from the paper's text: (train acc, val acc)
+MAZE2D_FINAL: tuple[float, float] = (0.9955, 0.9959)

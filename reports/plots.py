@@ -6,11 +6,12 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.axes import Axes
 
+from reports.paper import TABLE1_STRL_EPOCHS
 from reports.results import Results
-from reports.tables import dense_ann_energy
+from reports.tables import dense_ann_energy, maze_models
 from strl.maze import ACTION_NAMES
 
-__all__ = ["plot_curves", "plot_confusion", "plot_closed_loop", "plot_energy"]
+__all__ = ["plot_curves", "plot_compare", "plot_confusion", "plot_closed_loop", "plot_energy"]
 
 
 def _curve(results: Results, model: str, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -33,6 +34,28 @@ def plot_curves(results: Results, model: str, metric: str, ax: Axes) -> Axes:
     return ax
 
 
+def plot_compare(results: Results, models: list[str], key: str, ax: Axes, paper: bool = True) -> Axes:
+    """One per-epoch metric (e.g. "val_accuracy") of several models against the fraction of
+    training, mean +- std over seeds (causal against bidirectional: the paper's Figures 2 and 3),
+    with the paper's STRL (Table 1) at the same fractions when `paper`."""
+    for model in models:
+        x, m, s = _curve(results, model, key)
+        if len(x) == 0:
+            continue
+        f = x / x.max()
+        ax.plot(f, m, marker=".", label=model)
+        ax.fill_between(f, m - s, m + s, alpha=0.2)
+    col = {"train_loss": 0, "train_accuracy": 1, "val_loss": 2, "val_accuracy": 3}.get(key)
+    if paper and col is not None:
+        ax.plot([e / 10 for e in TABLE1_STRL_EPOCHS], [v[col] for v in TABLE1_STRL_EPOCHS.values()], "k--", marker="x",
+                label="paper STRL (Table 1)")
+    ax.set_xlabel("fraction of training")
+    ax.set_ylabel(key.replace("_", " "))
+    ax.set_title(f"{key.replace('_', ' ')} per epoch")
+    ax.legend(fontsize=7)
+    return ax
+
+
 def plot_confusion(results: Results, model: str, ax: Axes) -> Axes:
     """Test confusion matrix summed over seeds, rows normalised (paper Figure 3)."""
     conf = np.sum([np.array(r.test["confusion"]) for r in results.runs[model]], axis=0).astype(float)
@@ -50,8 +73,8 @@ def plot_confusion(results: Results, model: str, ax: Axes) -> Axes:
 
 
 def plot_closed_loop(results: Results, ax: Axes) -> Axes:
-    """Closed-loop success rate and SPL per model."""
-    models = list(results.runs)
+    """Closed-loop success rate and SPL per grid-maze model."""
+    models = maze_models(results)
     x = np.arange(len(models))
     for k, (key, label) in enumerate((("success_rate", "success"), ("spl", "SPL"))):
         vals = [[r.closed_loop[key] for r in results.runs[m]] for m in models]

@@ -18,7 +18,7 @@ from reports.results import Results, load_results  # noqa: E402
 from reports.tables import mean_std  # noqa: E402
 from strl.files import atomic_path, write_text  # noqa: E402
 
-__all__ = ["render", "interpretation"]
+__all__ = ["render", "interpretation", "command"]
 
 
 def _md(df: pd.DataFrame) -> str:
@@ -35,59 +35,102 @@ def _figure(path: Path, draw, figsize: tuple[float, float] = (6, 4)) -> str:
     return path.name
 
 
-def _acc(results: Results, model: str) -> float | None:
+def _stat(results: Results, model: str, get) -> tuple[float, float] | None:
     runs = results.runs.get(model)
-    return mean_std([r.test["accuracy"] for r in runs])[0] if runs else None
+    return mean_std([get(r) for r in runs]) if runs else None
+
+
+def _acc(results: Results, model: str) -> float | None:
+    st = _stat(results, model, lambda r: r.test["accuracy"])
+    return st[0] if st else None
 
 
 def _acc_std(results: Results, model: str) -> float:
-    runs = results.runs.get(model)
-    return mean_std([r.test["accuracy"] for r in runs])[1] if runs else 0.0
+    st = _stat(results, model, lambda r: r.test["accuracy"])
+    return st[1] if st else 0.0
 
 
 def _success(results: Results, model: str) -> float | None:
-    runs = results.runs.get(model)
-    return mean_std([r.closed_loop["success_rate"] for r in runs])[0] if runs else None
+    st = _stat(results, model, lambda r: r.closed_loop["success_rate"])
+    return st[0] if st else None
+
+
+def command(results: Results) -> str:
+    """The one command that reproduces the folder (grid.json: preset, seeds, precision, models, overrides)."""
+    from reports.grid import GRID_MODELS
+
+    g = results.grid
+    parts = ["strl-reproduce run", f"--preset {g['preset']}", f"--seeds {g['seeds']}"]
+    if g.get("precision", "fp32") != "fp32":
+        parts.append(f"--precision {g['precision']}")
+    if set(g["models"]) != set(GRID_MODELS):
+        parts.append("--models " + " ".join(g["models"]))
+    flags = {"epochs": "--epochs", "max_steps": "--max-steps", "mazes": "--mazes", "rollouts": "--rollouts"}
+    parts += [f"{flags[k]} {v}" for k, v in g.get("overrides", {}).items() if k in flags]
+    return " ".join(parts + ["--out", str(results.root)])
 
 
 def interpretation(results: Results) -> str:
     """Factual sentences built from the measured numbers (no claims the folder cannot back)."""
     pct = lambda v: "n/a" if v is None else f"{100 * v:.2f}%"  # noqa: E731
-    causal, bidir, dt, walls = (_acc(results, m) for m in ("strl-causal", "strl-bidirectional", "dt", "strl-causal-walls"))
-    base = results.baselines.get("xy", {})
+    pts = lambda a, b: f"{100 * (a - b):+.1f} points"  # noqa: E731
+    acc = {m: _acc(results, m) for m in results.runs}
+    causal, bidir, noprev, dt = (acc.get(m) for m in ("strl-causal", "strl-bidirectional", "strl-bidirectional-noprev", "dt"))
+    walls, dt_walls = acc.get("strl-causal-walls"), acc.get("dt-walls")
+    base, base_w = results.baselines.get("xy", {}), results.baselines.get("xy+walls", {})
     lines = [
-        f"- Per-step test accuracy: STRL causal {pct(causal)}, STRL bidirectional {pct(bidir)}, DT (causal) {pct(dt)}; "
-        f"blind baselines on the same test tokens: repeat the previous action {pct(base.get('repeat'))}, "
+        "- Per-step test accuracy (teacher forcing, held-out layouts): "
+        + ", ".join(f"{m} {pct(acc[m])}" for m in tables.maze_models(results))
+        + f"; blind baselines on the same test tokens: repeat the previous action {pct(base.get('repeat'))}, "
         f"a table of P(a | x, y, previous action) {pct(base.get('table'))}, majority class {pct(base.get('majority'))}.",
-        "- With bidirectional attention, token t+1 carries a_t as its previous action (and s_{t+1} - s_t = a_t), so the "
-        "label is visible in the input: under that protocol a near-perfect score, like the paper's 99.64%, can come from "
-        "copying the future rather than from a policy. The paper's policy pi(a_t | s_1:t, a_1:t-1, G_1:t, t_1:t) is causal.",
-        "- Under the causal protocol a model sees only the past. The paper's DT figure of 79.82% is "
-        + (f"{100 * (0.7982 - base['table']):.1f} points above the blind table baseline measured here" if "table" in base
-           else "to be read against the blind baselines")
-        + ": it is a causal number, and it is the one to compare a causal STRL with.",
     ]
     if causal is not None and bidir is not None:
         spread = max(_acc_std(results, "strl-causal"), _acc_std(results, "strl-bidirectional"))
-        if abs(bidir - causal) <= spread:
-            verdict = ("within the seed spread of the causal one: at this size and training budget it has not learned to read a_t "
-                       "from token t+1")
-        else:
-            verdict = "above the causal one" if bidir > causal else "below the causal one"
-        lines.append(f"- Here the bidirectional STRL ({pct(bidir)}) is {verdict} ({pct(causal)}, std over seeds up to {pct(spread)}).")
-    succ = {m: _success(results, m) for m in results.runs}
-    lines.append("- Closed loop (the policy drives the maze itself): success " + ", ".join(f"{m} {pct(v)}" for m, v in succ.items())
-                 + ". Per-step accuracy under teacher forcing does not show whether the policy reaches the goal.")
+        level = "reaches" if bidir >= 0.99 else "does not reach"
+        lines.append(
+            f"- The leak: bidirectional attention lifts STRL from {pct(causal)} (causal) to {pct(bidir)} ({pts(bidir, causal)}; "
+            f"std over seeds up to {pct(spread)}), and {level} the paper's level (99.64%; >= 99%). With bidirectional attention "
+            "token t+1 carries a_t as its previous action, and s_{t+1} - s_t = a_t: the label is in the input. A score near "
+            "the paper's therefore comes from reading the future, not from a policy pi(a_t | s_1:t, a_1:t-1, G_1:t, t_1:t), "
+            "which is causal.")
+        if noprev is not None:
+            lines.append(
+                f"- Where the leak sits: without the previous-action input the bidirectional STRL reaches {pct(noprev)}. Of the "
+                f"{100 * (bidir - causal):.1f}-point gap, {100 * (bidir - noprev):.1f} points go with the previous action of token "
+                f"t+1 and {100 * (noprev - causal):.1f} points remain with the next state alone (s_{{t+1}} - s_t names the move).")
+    if causal is not None:
+        ref = [f"{pts(causal, base['table'])} against the blind table baseline ({pct(base['table'])})"] if "table" in base else []
+        if dt is not None:
+            ref.append(f"{pts(causal, dt)} against our DT ({pct(dt)})")
+        lines.append(f"- A causal STRL that sees only (x, y) reaches {pct(causal)}: " + ", ".join(ref)
+                     + ". The paper's DT figure, 79.82%, is a causal number: it is the one to compare a causal STRL with. "
+                     "Without the walls in view, an unseen layout is only partly predictable from position and history.")
+    if walls is not None or dt_walls is not None:
+        lines.append(f"- With the four neighbouring wall bits observed (`--obs xy+walls`): causal STRL {pct(walls)}, DT {pct(dt_walls)}; "
+                     f"the blind table baseline on that observation {pct(base_w.get('table'))}.")
+    succ = {m: _success(results, m) for m in tables.maze_models(results)}
+    if succ:
+        text = ("- Closed loop (the policy drives the maze itself, held-out layouts): success "
+                + ", ".join(f"{m} {pct(v)}" for m, v in succ.items()) + ".")
+        if "strl-bidirectional" in succ and "strl-causal" in succ:
+            text += (" In closed loop there is no future token to read: the bidirectional STRL succeeds in "
+                     f"{pct(succ['strl-bidirectional'])} of episodes against the causal one's {pct(succ['strl-causal'])}, "
+                     "so its per-step accuracy does not carry over.")
+        lines.append(text + " Per-step accuracy under teacher forcing does not show whether a policy reaches the goal.")
+    m2 = {m: _stat(results, m, lambda r: r.test["accuracy"]) for m in tables.maze2d_models(results)}
+    if m2:
+        score = {m: _stat(results, m, lambda r: r.closed_loop["normalized_score"]) for m in m2}
+        lines.append("- maze2d (regenerated D4RL maze2d-umaze-v1, validation split, 300-step MuJoCo episodes): "
+                     + ", ".join(f"{m} {pct(v[0])} per step, D4RL score {score[m][0]:.1f}" for m, v in m2.items())
+                     + "; the paper reports 99.59% validation accuracy after 20 epochs and no closed-loop score.")
     ratios = [rep["energy"][p]["joules_per_decision"] / ann[p]["joules_per_decision"]
-              for m, runs in results.runs.items() if m.startswith("strl") for r in runs if (rep := r.energy)
-              for ann in [tables.dense_ann_energy(rep)] for p in rep["energy"] if p in ann]
+              for m, runs in results.runs.items() if results.grid["models"].get(m, {}).get("kind", "strl") == "strl"
+              for r in runs if (rep := r.energy) for ann in [tables.dense_ann_energy(rep)] for p in rep["energy"] if p in ann]
     if ratios:
         word = "more" if min(ratios) > 1 else ("less" if max(ratios) < 1 else "more on some profiles and less on others")
         lines.append(f"- Energy: per decision, the STRL models cost {min(ratios):.2f}x to {max(ratios):.2f}x their own network run as a "
-                     f"dense ANN, i.e. {word} than the ANN (see the energy table for each profile and the DT).")
-    if walls is not None:
-        lines.append(f"- With the four neighbouring wall bits observed (`--obs xy+walls`), causal STRL reaches {pct(walls)} per step "
-                     f"and {pct(succ.get('strl-causal-walls'))} closed-loop success: unseen mazes become solvable.")
+                     f"dense ANN, i.e. {word} than the ANN (see the energy table for each profile and the DT). The dense ANN is "
+                     "priced, not trained: its accuracy is not measured here.")
     return "\n".join(lines)
 
 
@@ -99,17 +142,30 @@ def render(root: Path) -> Path:
     figs = Path(root) / "figures"
     figs.mkdir(parents=True, exist_ok=True)
     g = results.grid
+    dc, tc = g["data_config"], g["train_config"]
+    steps = f", at most {tc['max_steps']} steps" if tc.get("max_steps") else ""
+    mazes = tables.maze_models(results)
     parts = [
         "# Reproduction: Energy-Efficient Deep RL with Spiking Transformers (STRL)",
-        f"Preset `{g['preset']}`, {g['seeds']} seed(s) per model, models: {', '.join(g['models'])}. "
-        f"Dataset: {g['data_config']['n_mazes']} mazes of {g['data_config']['size']}x{g['data_config']['size']}, "
-        f"T_max {g['data_config']['t_max']}; training: {g['train_config']['epochs']} epochs, batch {g['train_config']['batch_size']}, "
-        f"lr {g['train_config']['lr']}. Values are mean ± std over seeds. Paper numbers are from the paper's Tables 1 and 2 "
+        f"Reproduce with `{command(results)}` (resumes; finished runs are kept).",
+        f"Preset `{g['preset']}`, {g['seeds']} seed(s) per model, precision {g.get('precision', 'fp32')}, models: "
+        f"{', '.join(g['models'])}. Model: d {g['model_config']['d_model']}, L {g['model_config']['n_layers']}, "
+        f"{g['model_config']['n_heads']} head(s), T_s {g['model_config']['t_steps']}, attention scale "
+        f"{g['model_config'].get('attention_scale', 'fixed')}. Dataset: {dc['n_mazes']} mazes of {dc['size']}x{dc['size']} split "
+        f"by layout, T_max {dc['t_max']}; training: {tc['epochs']} epochs{steps}, batch {tc['batch_size']}, lr {tc['lr']}. "
+        "Values are mean ± std over seeds; ranges are min to max. Paper numbers are from the paper's Tables 1 to 3 "
         "(preset `paper`, one run per number).",
         "## What the numbers mean", interpretation(results),
         "## Table 2: test loss and accuracy", _md(tables.test_table(results)),
         "## Closed loop on held-out mazes", _md(tables.closed_loop_table(results)),
-        "## Blind baselines (test split)", _md(tables.baselines_table(results)),
+    ]
+    if tables.maze2d_models(results):
+        parts += ["## Table 3: maze2d (regenerated D4RL maze2d-umaze-v1)",
+                  "Scored on the validation split (maze2d has no test split); closed loop in MuJoCo from D4RL's start "
+                  "states; the D4RL score is normalised as D4RL does (0 random, 100 expert).",
+                  _md(tables.maze2d_grid_table(results))]
+    parts += [
+        "## Blind baselines", _md(tables.baselines_table(results)),
         "## Energy per decision", _md(tables.energy_table(results)),
     ]
     if results.maze2d:
@@ -117,13 +173,19 @@ def render(root: Path) -> Path:
         ref = m.get("d4rl_reference", {})
         base = m.get("blind_baselines_val", {})
         parts += [
-            "## D4RL maze2d-umaze-v1 (paper Table 3)",
-            f"Data: {m.get('task', '')}. Blind baselines on validation tokens: "
+            "## D4RL maze2d-umaze-v1: the tiny-preset study (paper Table 3)",
+            f"From `maze2d.json` (benchmarks/maze2d_runs.py). Data: {m.get('task', '')}. Blind baselines on validation tokens: "
             + ", ".join(f"{k} {100 * v:.2f}%" for k, v in base.items())
             + ". Reference D4RL scores in this environment: "
             + ", ".join(f"{k} {v['normalized_score']:.1f}" for k, v in ref.items() if isinstance(v, dict)) + ".",
             _md(tables.maze2d_table(results)),
         ]
+    if results.runs:
+        compare = [m for m in ("strl-causal", "strl-bidirectional", "strl-bidirectional-noprev", "dt") if m in results.runs] or mazes
+        parts.append("## Figures 2 and 3: causal against bidirectional")
+        for key in ("val_accuracy", "val_loss", "train_accuracy"):
+            name = _figure(figs / f"compare-{key}.png", lambda ax, k=key: plots.plot_compare(results, compare, k, ax), (7, 4))
+            parts.append(f"![{key}](figures/{name})")
     for model in results.runs:
         parts += [f"## Table 1: per-epoch metrics, {model}", _md(tables.epoch_table(results, model))]
         for metric in ("loss", "accuracy"):
@@ -131,12 +193,13 @@ def render(root: Path) -> Path:
             parts.append(f"![{model} {metric}](figures/{name})")
         name = _figure(figs / f"confusion-{model}.png", lambda ax, m=model: plots.plot_confusion(results, m, ax), (4.5, 4))
         parts.append(f"![{model} confusion](figures/{name})")
-    if results.runs:
+    if mazes:
         parts.append("## Figures: closed loop and energy")
-        parts.append(f"![closed loop](figures/{_figure(figs / 'closed-loop.png', lambda ax: plots.plot_closed_loop(results, ax))})")
+        parts.append(f"![closed loop](figures/{_figure(figs / 'closed-loop.png', lambda ax: plots.plot_closed_loop(results, ax), (7, 4))})")
+    if results.runs:
         profiles = list(dict.fromkeys(p for runs in results.runs.values() for r in runs if r.energy for p in r.energy["energy"]))
         for profile in profiles:
-            name = _figure(figs / f"energy-{profile}.png", lambda ax, p=profile: plots.plot_energy(results, p, ax))
+            name = _figure(figs / f"energy-{profile}.png", lambda ax, p=profile: plots.plot_energy(results, p, ax), (7, 4))
             parts.append(f"![energy {profile}](figures/{name})")
     text = "\n\n".join(parts) + "\n"
     md_path = Path(root) / "reproduction.md"

@@ -16,7 +16,7 @@ class RunResult:
     model: str
     seed: int
     history: list[dict]
-    test: dict
+    test: dict  # the held-out split (its "split" says which: test on the grids, val on maze2d, which has no test split)
     closed_loop: dict
     energy: dict | None
 
@@ -51,7 +51,8 @@ def load_results(root: Path) -> Results:
             tm = _read(seed_dir / "test_metrics.json")
             energy = _read(seed_dir / "energy.json") if (seed_dir / "energy.json").is_file() else None
             runs.setdefault(model, []).append(RunResult(
-                model, int(seed_dir.name[4:]), _read(seed_dir / "metrics.json"), tm["test"], tm["closed_loop"], energy))
+                model, int(seed_dir.name[4:]), _read(seed_dir / "metrics.json"), tm["test"], tm["closed_loop"],
+                energy))
     baselines = {p.stem.removeprefix("baselines-"): _read(p) for p in sorted(root.glob("baselines-*.json"))}
     maze2d = _read(root / "maze2d.json") if (root / "maze2d.json").is_file() else None
     return Results(root, grid, runs, baselines, maze2d)

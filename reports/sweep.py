@@ -40,6 +40,7 @@ class SweepPoint:
     model: dict[str, Any] = field(default_factory=dict)
     precision: str = "fp32"
     steps: int | None = None  # this point's optimiser steps (default: the sweep's)
+    train: dict[str, Any] = field(default_factory=dict)  # TrainConfig overrides (e.g. lr)
 
 
 SWEEP: tuple[SweepPoint, ...] = (
@@ -54,6 +55,12 @@ SWEEP: tuple[SweepPoint, ...] = (
     SweepPoint("small d64 h1 learnable gain bf16", {"n_heads": 1, "attention_scale": "learnable"}, "bf16"),
     SweepPoint("small d64 h2 (d_h 32) learnable gain", {"n_heads": 2, "attention_scale": "learnable"}),
     SweepPoint("d32 h1 learnable gain", {"d_model": 32, "n_heads": 1, "d_hidden": 64, "attention_scale": "learnable"}),
+    # third round: 4000 steps passed 99% at step 1320, while its 2000-step twin had decayed its
+    # learning rate by then; does a higher peak rate buy the same in 2000 steps (the grid's budget)?
+    SweepPoint("small d64 h1 learnable gain bf16, lr 2e-3", {"n_heads": 1, "attention_scale": "learnable"}, "bf16",
+               train={"lr": 2e-3}),
+    SweepPoint("small d64 h1 learnable gain bf16, lr 3e-3", {"n_heads": 1, "attention_scale": "learnable"}, "bf16",
+               train={"lr": 3e-3}),
 )
 
 
@@ -63,7 +70,10 @@ def _load(path: Path) -> dict[str, Any]:
 
 def run_sweep(out_dir: Path, points: tuple[SweepPoint, ...] = SWEEP, steps: int = 2000, mazes: int = 3000,
               cache_dir: Path | None = None, seed: int = 0) -> Path:
-    """Train each point not yet in `<out_dir>/sweep.json` for `steps` optimiser steps; returns the file."""
+    """Train each point not yet in `<out_dir>/sweep.json` for `steps` optimiser steps; returns the file.
+
+    The file is re-read just before each row is added, so two sweeps over disjoint points
+    (`--only`) may run at once into one folder."""
     out_dir = Path(out_dir)
     path = out_dir / "sweep.json"
     data_cfg = replace(get_preset("small").data, n_mazes=mazes)
@@ -75,7 +85,7 @@ def run_sweep(out_dir: Path, points: tuple[SweepPoint, ...] = SWEEP, steps: int 
             continue
         n_steps = point.steps or steps
         run = run_config("small", kind="strl", attention="bidirectional", data=data_cfg, seed=seed,
-                         epochs=math.ceil(n_steps / per_epoch), max_steps=n_steps, lif_kernel="compiled")
+                         epochs=math.ceil(n_steps / per_epoch), max_steps=n_steps, lif_kernel="compiled", **point.train)
         model_cfg = replace(run.model, **point.model)
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory() as tmp:
@@ -85,7 +95,9 @@ def run_sweep(out_dir: Path, points: tuple[SweepPoint, ...] = SWEEP, steps: int 
             gains = {k: [round(float(g), 3) for g in v] for k, v in state.items() if k.endswith("core.gain")}
         seconds = time.perf_counter() - t0
         val = [h["val_accuracy"] for h in res.history]
+        result = _load(path)
         result["rows"].append({"name": point.name, "precision": point.precision, "model_config": to_dict(model_cfg),
+                               "train_overrides": point.train or None,
                                "steps": n_steps, "mazes": mazes, "seed": seed, "seconds": round(seconds, 1),
                                "final_val_accuracy": val[-1], "best_val_accuracy": max(val),
                                "learned_attention_gains": gains or None,
@@ -129,5 +141,14 @@ if __name__ == "__main__":
     p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--mazes", type=int, default=3000)
     p.add_argument("--cache-dir", type=Path, default=None)
+    p.add_argument("--only", nargs="+", default=None, help="run only the points of these names")
+    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     a = p.parse_args()
-    run_sweep(a.out, steps=a.steps, mazes=a.mazes, cache_dir=a.cache_dir)
+    if a.threads:
+        import torch
+
+        torch.set_num_threads(a.threads)
+    chosen = SWEEP if a.only is None else tuple(pt for pt in SWEEP if pt.name in a.only)
+    if a.only is not None and len(chosen) != len(a.only):
+        p.error(f"unknown point(s): {', '.join(sorted(set(a.only) - {pt.name for pt in SWEEP}))}")
+    run_sweep(a.out, chosen, steps=a.steps, mazes=a.mazes, cache_dir=a.cache_dir)

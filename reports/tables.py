@@ -1,16 +1,30 @@
-"""pandas tables of a results folder: the paper's Tables 1 and 2 beside ours, closed loop,
-blind baselines and energy per decision. Values are mean and std over seeds."""
+"""pandas tables of a results folder: the paper's Tables 1, 2 and 3 beside ours, closed loop,
+blind baselines and energy per decision. Values are mean and std over seeds (ddof 1), and the
+range (min to max) where the spread matters."""
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
 
-from reports.paper import TABLE1_STRL_EPOCHS, TABLE2_TEST, TABLE3_MAZE2D_EPOCHS
+from reports.paper import MAZE2D_FINAL, TABLE1_STRL_EPOCHS, TABLE2_TEST, TABLE3_MAZE2D_EPOCHS
 from reports.results import Results
 
 __all__ = ["epoch_table", "test_table", "closed_loop_table", "baselines_table", "energy_table", "dense_ann_energy", "maze2d_table",
-           "mean_std"]
+           "maze2d_grid_table", "mean_std", "is_maze2d", "maze_models", "maze2d_models", "aligned_epochs"]
+
+
+def is_maze2d(results: Results, model: str) -> bool:
+    """A row trained on the maze2d file (scored on its validation split) rather than the grids."""
+    return results.grid["models"].get(model, {}).get("data") == "maze2d"
+
+
+def maze_models(results: Results) -> list[str]:
+    return [m for m in results.runs if not is_maze2d(results, m)]
+
+
+def maze2d_models(results: Results) -> list[str]:
+    return [m for m in results.runs if is_maze2d(results, m)]
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:
@@ -27,17 +41,35 @@ def fmt(values: list[float], pct: bool = False) -> str:
     return f"{100 * m:.2f} ± {100 * s:.2f}%" if pct else f"{m:.4f} ± {s:.4f}"
 
 
+def spread(values: list[float], pct: bool = False) -> str:
+    """min to max over seeds."""
+    arr = np.asarray(values, dtype=float)
+    if arr.size == 0:
+        return "-"
+    lo, hi = (100 * arr.min(), 100 * arr.max()) if pct else (arr.min(), arr.max())
+    return f"{lo:.2f} to {hi:.2f}%" if pct else f"{lo:.4f} to {hi:.4f}"
+
+
+def aligned_epochs(n_epochs: int) -> list[tuple[int, int]]:
+    """(our epoch, the paper's Table 1 epoch at the same fraction of training): our runs and the
+    paper's differ in epoch length (ours: a few dozen steps; the paper's: 50,000 x 0.7 / 32 =
+    1,094), so they compare at equal fractions of the budget. Ten rows when we have >= 10 epochs."""
+    ours = sorted({max(1, round(k * n_epochs / 10)) for k in range(1, 11)}) if n_epochs >= 10 else list(range(1, n_epochs + 1))
+    return [(e, round(10 * e / n_epochs)) for e in ours]
+
+
 def epoch_table(results: Results, model: str) -> pd.DataFrame:
-    """Per-epoch train/val loss and accuracy of one model (Table 1), with the paper's STRL."""
+    """Train/val loss and accuracy of one model at ten points of training (Table 1), beside the
+    paper's STRL at the same fraction of its training (`aligned_epochs`)."""
     runs = results.runs.get(model, [])
-    epochs = sorted({h["epoch"] for r in runs for h in r.history})
+    n_epochs = max((h["epoch"] for r in runs for h in r.history), default=0)
     rows = []
-    for e in epochs:
+    for e, k in aligned_epochs(n_epochs):
         per = [next((h for h in r.history if h["epoch"] == e), None) for r in runs]
         per = [h for h in per if h is not None]
-        paper = TABLE1_STRL_EPOCHS.get(e)
+        paper = TABLE1_STRL_EPOCHS.get(k) if not is_maze2d(results, model) else None
         rows.append({
-            "epoch": e,
+            "epoch": e, "step": per[0]["step"] if per else "-", "paper epoch": k if paper else "-",
             "train loss": fmt([h["train_loss"] for h in per]), "train acc": fmt([h["train_accuracy"] for h in per], True),
             "val loss": fmt([h["val_loss"] for h in per]), "val acc": fmt([h["val_accuracy"] for h in per], True),
             "paper train loss": f"{paper[0]:.4f}" if paper else "-", "paper train acc": f"{100 * paper[1]:.2f}%" if paper else "-",
@@ -47,39 +79,71 @@ def epoch_table(results: Results, model: str) -> pd.DataFrame:
 
 
 def _paper_key(model: str) -> str | None:
-    """The paper's row for a grid model: its DT, its STRL; none for our extra walls row."""
+    """The paper's row for a grid model: its DT, its STRL; none for our extra rows."""
     return {"dt": "dt", "strl-causal": "strl", "strl-bidirectional": "strl"}.get(model)
 
 
+def _train_seconds(runs: list) -> list[float]:
+    return [sum(h.get("seconds", 0.0) for h in r.history) for r in runs]
+
+
 def test_table(results: Results) -> pd.DataFrame:
-    """Test loss and accuracy per model (Table 2) with the paper's numbers beside ours."""
+    """Test loss and accuracy per grid-maze model (Table 2) with the paper's numbers beside ours."""
     rows = []
-    for model, runs in results.runs.items():
-        paper = TABLE2_TEST.get(_paper_key(model) or "")
+    for model in maze_models(results):
+        runs = results.runs[model]
+        spec = results.grid["models"].get(model, {})
         rows.append({
-            "model": model, "seeds": len(runs),
+            "model": model, "attention": spec.get("attention", "-"), "observation": spec.get("obs", "-"),
+            "previous action": "no" if spec.get("model", {}).get("prev_action_input") is False else "yes", "seeds": len(runs),
             "test loss": fmt([r.test["loss"] for r in runs]), "test acc": fmt([r.test["accuracy"] for r in runs], True),
+            "test acc range": spread([r.test["accuracy"] for r in runs], True),
             "path fidelity": fmt([r.test["path_fidelity"] for r in runs], True),
-            "paper test loss": f"{paper[0]:.4f}" if paper else "-", "paper test acc": f"{100 * paper[1]:.2f}%" if paper else "-",
+            "train s / run": f"{mean_std(_train_seconds(runs))[0]:.0f}",
+            "paper test loss": f"{paper[0]:.4f}" if (paper := TABLE2_TEST.get(_paper_key(model) or "")) else "-",
+            "paper test acc": f"{100 * paper[1]:.2f}%" if paper else "-",
+        })
+    return pd.DataFrame(rows)
+
+
+def maze2d_grid_table(results: Results) -> pd.DataFrame:
+    """The maze2d rows: validation split (maze2d has no test split) and MuJoCo closed loop, beside
+    the paper's Table 3 (its epoch 10 and its final 20-epoch figure)."""
+    rows = []
+    for model in maze2d_models(results):
+        runs = results.runs[model]
+        c0 = runs[0].closed_loop
+        rows.append({
+            "model": model, "attention": results.grid["models"][model]["attention"], "seeds": len(runs),
+            "val loss": fmt([r.test["loss"] for r in runs]), "val acc": fmt([r.test["accuracy"] for r in runs], True),
+            "val acc range": spread([r.test["accuracy"] for r in runs], True),
+            f"success ({c0['t_max']} steps)": fmt([r.closed_loop["success_rate"] for r in runs], True),
+            "D4RL score": fmt([r.closed_loop["normalized_score"] for r in runs]),
+            "paper val acc (epoch 10 / 20)": f"{100 * TABLE3_MAZE2D_EPOCHS[10][3]:.2f}% / {100 * MAZE2D_FINAL[1]:.2f}%",
         })
     return pd.DataFrame(rows)
 
 
 def closed_loop_table(results: Results) -> pd.DataFrame:
+    """Closed loop on held-out grid mazes: success, SPL and path length over the A* length."""
     rows = []
-    for model, runs in results.runs.items():
+    for model in maze_models(results):
+        runs = results.runs[model]
         c0 = runs[0].closed_loop
         rows.append({
             "model": model, "episodes": c0["episodes"], "horizon": c0["t_max"], "target return": f"{c0['target_return']:.2f}",
-            "success": fmt([r.closed_loop["success_rate"] for r in runs], True), "SPL": fmt([r.closed_loop["spl"] for r in runs]),
+            "success": fmt([r.closed_loop["success_rate"] for r in runs], True),
+            "success range": spread([r.closed_loop["success_rate"] for r in runs], True), "SPL": fmt([r.closed_loop["spl"] for r in runs]),
             "length / A*": fmt([r.closed_loop["path_length_ratio"] for r in runs]),
         })
     return pd.DataFrame(rows)
 
 
 def baselines_table(results: Results) -> pd.DataFrame:
+    """Blind baselines per data (`strl.baselines`): the grid's test split per observation, maze2d's validation split."""
     return pd.DataFrame([
-        {"observation": obs, "majority": f"{100 * b['majority']:.2f}%", "repeat previous action": f"{100 * b['repeat']:.2f}%",
+        {"observation": "maze2d (x, y), val split" if obs == "maze2d" else obs, "majority": f"{100 * b['majority']:.2f}%",
+         "repeat previous action": f"{100 * b['repeat']:.2f}%",
          "table P(a | x, y, a_prev)": f"{100 * b['table']:.2f}%", "tokens": b["tokens"]}
         for obs, b in results.baselines.items()
     ])

@@ -14,7 +14,7 @@ __all__ = ["data_main", "train_main", "eval_main", "summary_row"]
 
 
 def _add_data_options(p) -> None:
-    p.add_argument("--preset", default="tiny", help="tiny | small | paper")
+    p.add_argument("--preset", default="tiny", help="tiny | small | cpu | paper")
     p.add_argument("--mazes", type=int, default=None, help="number of mazes (default: the preset's)")
     p.add_argument("--data-seed", type=int, default=None, help="seed of the maze generator")
     p.add_argument("--t-max", type=int, default=None, help="episode truncation T_max (paper: 100)")

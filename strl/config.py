@@ -155,6 +155,9 @@ class Preset:
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
+# The cpu preset's peak learning rate (the paper's 1e-3 elsewhere): set by the sweep's third round.
+LR_CPU = 1e-3
+
 PRESETS: dict[str, Preset] = {
     # tiny: trains in a few minutes on 2 CPU cores; used by tests and `make run`.
     "tiny": Preset(
@@ -167,6 +170,17 @@ PRESETS: dict[str, Preset] = {
         model=ModelConfig(d_model=64, n_layers=2, n_heads=4, d_hidden=256, t_steps=4),
         data=DataConfig(n_mazes=5000),
         train=TrainConfig(epochs=5, rollouts=100),
+    ),
+    # cpu: the reproduction preset (issue 13), chosen by the sweep in reports/results/sweep (sweep.png):
+    # the smallest STRL whose bidirectional model reaches the paper's >= 99% per-step accuracy in a
+    # 2,000-step budget on 2 CPU cores. One head (d_h 64: a binary-Q-K logit is at most sqrt(d_h))
+    # and a learnable gain per head on the logits (`attention_scale`, a deviation from the paper:
+    # without it, 85.5% in 2,000 steps); d 32 stays at 78.5% even with both. The DT ignores the
+    # STRL-only gain (`run_config`). LR_CPU: see the sweep's third round.
+    "cpu": Preset(
+        model=ModelConfig(d_model=64, n_layers=2, n_heads=1, d_hidden=256, t_steps=4, attention_scale="learnable"),
+        data=DataConfig(n_mazes=3000),
+        train=TrainConfig(epochs=30, max_steps=2000, lr=LR_CPU, rollouts=100, lif_kernel="compiled"),
     ),
     # paper: the paper's exact hyperparameters (L = 6, d = 256, T_s = 4, 50,000 mazes, 10 epochs).
     "paper": Preset(model=ModelConfig(), data=DataConfig(), train=TrainConfig()),
@@ -191,21 +205,24 @@ class RunConfig:
 
 
 def run_config(preset: str, *, kind: str = "strl", attention: str = "causal", data: DataConfig | None = None,
-               state_dim: int | None = None, maze2d_only: bool = False, **train: Any) -> RunConfig:
+               state_dim: int | None = None, maze2d_only: bool = False, model: dict[str, Any] | None = None,
+               **train: Any) -> RunConfig:
     """The per-run policy, in one place (used by `strl-train`, `make run` and the grid):
     the preset's configs with the model kind and attention; dropout 0.1 for the DT (as
     kzl/decision-transformer), none for STRL; `max_len` = the data's `t_max` (one position per
     trajectory step); `state_dim` of the data (default: the grid observation's); on maze2d
-    alone the `paper` preset trains 20 epochs (paper section 5, D4RL results). `train` holds
-    TrainConfig overrides; a None value keeps the preset's."""
+    alone the `paper` preset trains 20 epochs (paper section 5, D4RL results). The DT takes none
+    of the STRL-only variants (`prev_action_input`, `attention_scale`) a preset may set. `model`
+    holds ModelConfig overrides and `train` TrainConfig overrides; a None value keeps the preset's."""
     p = get_preset(preset)
     data = p.data if data is None else data
     over = {k: v for k, v in train.items() if v is not None}
     if maze2d_only and preset == "paper":
         over.setdefault("epochs", 20)
-    model = replace(p.model, kind=kind, attention=attention, state_dim=data.state_dim if state_dim is None else state_dim,
-                    dropout=0.1 if kind == "dt" else 0.0, max_len=data.t_max)
-    return RunConfig(model, data, replace(p.train, **over))
+    base = p.model if kind == "strl" else replace(p.model, kind="dt", prev_action_input=True, attention_scale="fixed")
+    cfg = replace(base, kind=kind, attention=attention, state_dim=data.state_dim if state_dim is None else state_dim,
+                  dropout=0.1 if kind == "dt" else 0.0, max_len=data.t_max, **(model or {}))
+    return RunConfig(cfg, data, replace(p.train, **over))
 
 
 def config_from_dict(cls: type, data: dict[str, Any]) -> Any:

@@ -210,3 +210,15 @@ def test_variants_are_strl_only() -> None:
         ModelConfig(kind="dt", prev_action_input=False)
     with pytest.raises(ValueError, match="attention_scale"):
         ModelConfig(attention_scale="huge")  # type: ignore[arg-type]
+
+
+def test_cpu_preset_variants_apply_to_strl_only() -> None:
+    """The cpu preset's learnable attention gain is an STRL variant: the DT of the same preset
+    takes the paper's fixed scale (and the previous action), and overrides reach the model."""
+    from strl.config import run_config
+
+    strl = run_config("cpu", kind="strl", attention="bidirectional", model={"prev_action_input": False})
+    dt = run_config("cpu", kind="dt")
+    assert strl.model.attention_scale == "learnable" and strl.model.prev_action_input is False
+    assert dt.model.attention_scale == "fixed" and dt.model.prev_action_input and dt.model.dropout == 0.1
+    assert strl.model.n_heads == dt.model.n_heads == 1 and strl.train.max_steps == 2000

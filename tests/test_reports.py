@@ -7,6 +7,7 @@ import re
 from pathlib import Path
 
 import pytest
+import torch
 
 from reports import tables
 from reports.grid import GridSpec, run_grid
@@ -76,7 +77,8 @@ def test_render_numbers_equal_fixture_json(grid_dir: Path) -> None:
         assert f"{mean:.2f} ±" in text
     hist = json.loads((grid_dir / "dt/seed0/metrics.json").read_text())
     t1 = tables.epoch_table(results, "dt")
-    assert len(t1) == len(hist) and t1.loc[0, "paper val acc"] == "90.39%"
+    # one epoch: it is the end of training, beside the paper's last epoch (the same fraction of training)
+    assert len(t1) == len(hist) and t1.loc[0, "paper epoch"] == 10 and t1.loc[0, "paper val acc"] == "99.64%"
     base = json.loads((grid_dir / "baselines-xy.json").read_text())
     assert f"{100 * base['repeat']:.2f}%" in text
     assert "0.250" in text  # energy model / ANN ratio of the stand-in reports
@@ -134,3 +136,48 @@ def test_render_with_a_real_energy_report(grid_dir: Path, tmp_path: Path) -> Non
     text = render(root).read_text()
     per_decision = report["energy"]["loihi"]["joules_per_decision"]
     assert report["trajectories"] == 2 and f"{per_decision:.3e}" in text
+
+
+def test_aligned_epochs_compare_equal_fractions_of_training() -> None:
+    assert tables.aligned_epochs(30) == [(3 * k, k) for k in range(1, 11)]
+    assert tables.aligned_epochs(5) == [(1, 2), (2, 4), (3, 6), (4, 8), (5, 10)]
+    assert tables.aligned_epochs(1) == [(1, 10)]
+
+
+SMALL = dict(preset="tiny", seeds=1, epochs=1, max_steps=2, mazes=40, t_max=30, rollouts=2, rollout_t_max=20, energy_trajectories=3)
+
+
+def test_grid_calls_over_disjoint_models_share_one_folder(tmp_path: Path) -> None:
+    """Two runs into one folder (e.g. one per core) leave grid.json with the union of their
+    models; a run with another preset, config or precision is refused, naming what differs."""
+    run_grid(GridSpec(models=("dt",), **SMALL), tmp_path, cache_dir=tmp_path / "cache", progress=False, energy=None)
+    run_grid(GridSpec(models=("strl-bidirectional-noprev",), **SMALL), tmp_path, cache_dir=tmp_path / "cache", progress=False,
+             energy=None)
+    grid = json.loads((tmp_path / "grid.json").read_text())
+    assert list(grid["models"]) == ["strl-bidirectional-noprev", "dt"] and grid["overrides"]["max_steps"] == 2
+    ckpt = torch.load(tmp_path / "strl-bidirectional-noprev/seed0/best.pt", weights_only=True)
+    assert ckpt["model_config"]["prev_action_input"] is False and ckpt["model_config"]["attention"] == "bidirectional"
+    results = load_results(tmp_path)
+    assert set(results.runs) == {"dt", "strl-bidirectional-noprev"}
+    assert tables.test_table(results).set_index("model").loc["strl-bidirectional-noprev", "previous action"] == "no"
+    with pytest.raises(ValueError, match="different grid.*precision"):
+        run_grid(GridSpec(models=("dt",), **SMALL), tmp_path, cache_dir=tmp_path / "cache", progress=False, energy=None,
+                 precision="bf16")
+
+
+def test_grid_maze2d_rows_score_the_validation_split(tmp_path: Path) -> None:
+    """maze2d-* rows train on the maze2d file, are scored on its validation split and in MuJoCo
+    closed loop, and render in their own table (Table 3)."""
+    pytest.importorskip("mujoco")
+    from strl.maze2d.generator import generate, write_d4rl
+
+    path = tmp_path / "m2d.hdf5"
+    write_d4rl(path, generate(3000, seed=5))
+    spec = GridSpec(models=("maze2d-strl-causal",), maze2d=path, **SMALL)
+    run_grid(spec, tmp_path / "out", cache_dir=tmp_path / "cache", progress=False, energy=None)
+    tm = json.loads((tmp_path / "out/maze2d-strl-causal/seed0/test_metrics.json").read_text())
+    assert tm["test"]["split"] == "val" and "normalized_score" in tm["closed_loop"]
+    assert (tmp_path / "out/baselines-maze2d.json").is_file()
+    text = render(tmp_path / "out").read_text()
+    assert "Table 3: maze2d" in text and f"{100 * tm['test']['accuracy']:.2f} ±" in text
+    assert f"{tm['closed_loop']['normalized_score']:.4f} ±" in text
