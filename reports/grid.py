@@ -142,15 +142,19 @@ def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progr
                                         "rollouts": spec.rollouts, "rollout_t_max": spec.rollout_t_max}.items() if v is not None},
     }
     _merge_grid(out_dir / "grid.json", grid)
-    for name in spec.models:
-        over = GRID_MODELS[name]
-        data_cfg = replace(preset.data, obs=over["obs"], **data_over)
-        maze2d = over.get("data") == "maze2d"
-        dataset = _dataset(spec, data_cfg, maze2d, cache_dir, progress)
-        base_path = out_dir / f"baselines-{'maze2d' if maze2d else over['obs']}.json"
-        if not base_path.exists():
-            write_json(base_path, blind_baselines(dataset.split("train"), dataset.split(dataset.held_out)))
-        for seed in range(spec.seeds):
+    datasets: dict[str, object] = {}
+    for seed in range(spec.seeds):  # seed-major: an interrupted grid holds every row at fewer seeds
+        for name in spec.models:
+            over = GRID_MODELS[name]
+            data_cfg = replace(preset.data, obs=over["obs"], **data_over)
+            maze2d = over.get("data") == "maze2d"
+            key = "maze2d" if maze2d else over["obs"]
+            if key not in datasets:
+                datasets[key] = dataset = _dataset(spec, data_cfg, maze2d, cache_dir, progress)
+                base_path = out_dir / f"baselines-{key}.json"
+                if not base_path.exists():
+                    write_json(base_path, blind_baselines(dataset.split("train"), dataset.split(dataset.held_out)))
+            dataset = datasets[key]
             run = run_config(spec.preset, kind=over["kind"], attention=over["attention"], data=data_cfg, seed=seed,
                              state_dim=dataset.state_dim, maze2d_only=maze2d, model=over.get("model"), **train_over)
             run_dir = out_dir / name / f"seed{seed}"

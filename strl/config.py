@@ -155,8 +155,10 @@ class Preset:
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
-# The cpu preset's peak learning rate (the paper's 1e-3 elsewhere): set by the sweep's third round.
-LR_CPU = 1e-3
+# The cpu preset's peak learning rate (the paper's 1e-3 elsewhere), from the sweep's third round:
+# in 2,000 cosine steps, 1e-3 ends at 96.9% (bf16), 2e-3 at 99.64% and 3e-3 at 99.74%, the last
+# passing 99% by step 594; a higher peak keeps the rate up while the model learns to read.
+LR_CPU = 3e-3
 
 PRESETS: dict[str, Preset] = {
     # tiny: trains in a few minutes on 2 CPU cores; used by tests and `make run`.
@@ -172,15 +174,16 @@ PRESETS: dict[str, Preset] = {
         train=TrainConfig(epochs=5, rollouts=100),
     ),
     # cpu: the reproduction preset (issue 13), chosen by the sweep in reports/results/sweep (sweep.png):
-    # the smallest STRL whose bidirectional model reaches the paper's >= 99% per-step accuracy in a
-    # 2,000-step budget on 2 CPU cores. One head (d_h 64: a binary-Q-K logit is at most sqrt(d_h))
-    # and a learnable gain per head on the logits (`attention_scale`, a deviation from the paper:
-    # without it, 85.5% in 2,000 steps); d 32 stays at 78.5% even with both. The DT ignores the
-    # STRL-only gain (`run_config`). LR_CPU: see the sweep's third round.
+    # the smallest STRL whose bidirectional model reaches the paper's >= 99% per-step validation
+    # accuracy within the grid's budget on 2 CPU cores (8 rows x 5 seeds in 2 hours). One head
+    # (d_h 64: a binary-Q-K logit is at most sqrt(d_h)) and a learnable gain per head on the logits
+    # (`attention_scale`, a deviation from the paper: without it 85.5% in 2,000 steps); d 32 stays
+    # at 78.5% even with both. 20 epochs of 66 steps on 3,000 mazes; the same step cap (1,320) on
+    # maze2d. The DT takes the paper's fixed scale (`run_config`).
     "cpu": Preset(
         model=ModelConfig(d_model=64, n_layers=2, n_heads=1, d_hidden=256, t_steps=4, attention_scale="learnable"),
         data=DataConfig(n_mazes=3000),
-        train=TrainConfig(epochs=30, max_steps=2000, lr=LR_CPU, rollouts=100, lif_kernel="compiled"),
+        train=TrainConfig(epochs=20, max_steps=1320, lr=LR_CPU, rollouts=100, lif_kernel="compiled"),
     ),
     # paper: the paper's exact hyperparameters (L = 6, d = 256, T_s = 4, 50,000 mazes, 10 epochs).
     "paper": Preset(model=ModelConfig(), data=DataConfig(), train=TrainConfig()),

@@ -221,4 +221,4 @@ def test_cpu_preset_variants_apply_to_strl_only() -> None:
     dt = run_config("cpu", kind="dt")
     assert strl.model.attention_scale == "learnable" and strl.model.prev_action_input is False
     assert dt.model.attention_scale == "fixed" and dt.model.prev_action_input and dt.model.dropout == 0.1
-    assert strl.model.n_heads == dt.model.n_heads == 1 and strl.train.max_steps == 2000
+    assert strl.model.n_heads == dt.model.n_heads == 1 and strl.train.max_steps == 1320
