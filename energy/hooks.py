@@ -2,13 +2,15 @@
 
 Every count comes from the tensors of the call (DESIGN.md section 6), never from a rate times a
 dense size. Per call and per micro-step:
-    Linear        binary input (valid entries 0 or 1, x*x == x): AC = nnz(x) * d_out
-                  anything else:                           MAC = numel(x) * d_out, and MAC_nnz = nnz(x) * d_out
+    Linear        per token: a binary input token (every entry 0 or 1, x*x == x): AC = nnz(x_t) * d_out;
+                  any other token: MAC = d_in * d_out, and MAC_nnz = nnz(x_t) * d_out
                   bias (if any): one add per output element
-    attention     Q K^T: the coincident (1, 1) pairs over allowed (causal, unpadded) query-key pairs
-                  (AC if Q and K are binary, else MAC = pairs * d); softmax(.) V with binary V:
-                  AC = sum_j nnz(v_j) * (valid queries that see key j), else MAC = pairs * d;
-                  scale and softmax: one nonlinear op per allowed score, per head
+    attention     Q K^T, per allowed (causal, unpadded) query-key pair: the coincident (1, 1) channels
+                  (AC) when q_i and k_j are both binary tokens, else MAC = d; softmax(.) V per key j:
+                  AC = nnz(v_j) * (valid queries that see key j) for a binary v_j, else MAC = d per
+                  such query; scale and softmax: one nonlinear op per allowed score, per head
+Binary or real is decided per token (issue 14), so a count never depends on which trajectories
+share a batch (a length-1 trajectory makes its own softmax(.) V output binary, and only its own).
     LIF           neurons * T_s updates (active = non-zero input current), spikes (= hard resets)
     LayerNorm     one nonlinear op per element;  GELU likewise
     residual add  numel adds; the token embedding's 5-term sum 4 adds per element
@@ -168,14 +170,17 @@ class OpCounts:
         if x.dtype == torch.bool:
             x = x.to(torch.float32)
         if torch.equal(x * x, x):  # x^2 = x exactly iff x is 0 or 1 (NaN never equals itself)
-            binary, nnz_tok = True, x.sum(-1)  # nnz of a 0/1 token is its sum (exact below 2^24)
+            bin_tok, nnz_tok = None, x.sum(-1)  # every token binary; nnz of a 0/1 token is its sum (exact below 2^24)
         else:
             nnz_tok = x.sign().abs_().sum(-1)  # |sign(x)| is 1 on every non-zero entry
-            lo, hi = torch.aminmax(x, dim=-1)
-            binary = not self.any_valid((lo < 0) | (hi > 1), m)  # a valid entry outside [0, 1]: not binary
-            if binary:  # else look closer: binary on the valid tokens only?
-                binary = not self.any_valid((x * x - x).abs_().sum(-1) != 0, m)
-        st = TensorStats(m, time, n_tok, x.shape[0] if time else 1, x.shape[-1], nnz_tok, self.per_step(nnz_tok, m, time), binary)
+            bin_tok = (x * x == x).all(-1)  # per token: all entries 0 or 1
+        nnz = self.per_step(nnz_tok, m, time)
+        if bin_tok is None:
+            nnz_bin, real = nnz, [0] * len(nnz)
+        else:
+            nnz_bin = self.per_step(nnz_tok * bin_tok, m, time)
+            real = self.per_step((~bin_tok).to(torch.float32), m, time)
+        st = TensorStats(m, time, n_tok, x.shape[0] if time else 1, x.shape[-1], nnz_tok, nnz, not any(real), bin_tok, nnz_bin, real)
         stats = self._stats
         self._stats[key] = (weakref.ref(x, lambda _, k=key, d=stats: d.pop(k, None)), st, x._version)
         return st
@@ -254,7 +259,16 @@ class TensorStats:
     width: int  # the last dimension
     nnz_tok: Tensor  # non-zeros per token (token dims), for products with other per-token counts
     nnz: list[int]  # non-zeros over valid tokens, per micro-step
-    binary: bool
+    binary: bool  # every valid token binary
+    bin_tok: Tensor | None  # per token (token dims): all entries 0 or 1; None: every token is
+    nnz_bin: list[int]  # non-zeros over valid binary tokens, per micro-step
+    real: list[int]  # valid tokens that are not binary, per micro-step
+
+    def binary_tokens(self) -> Tensor:
+        """The per-token binary flag as 0.0 / 1.0 (token dims)."""
+        if self.bin_tok is None:
+            return torch.ones(self.nnz_tok.shape, dtype=torch.float32, device=self.nnz_tok.device)
+        return self.bin_tok.to(torch.float32)
 
 
 Counter = Callable[[OpCounts, LayerCounts, nn.Module, tuple, dict, Any], None]
@@ -268,13 +282,9 @@ def _linear(c: OpCounts, rec: LayerCounts, module: nn.Linear, args: tuple, kwarg
     rec.inputs += st.n_tok * d_in * st.steps
     rec.inputs_nnz += sum(st.nnz)
     rec.dense += sum(dense)
-    if st.binary:
-        rec.step("ac", [n * d_out for n in st.nnz])
-        rec.step("mac", [0] * st.steps)
-    else:
-        rec.step("ac", [0] * st.steps)
-        rec.step("mac", dense)
-        rec.mac_nnz += sum(st.nnz) * d_out
+    rec.step("ac", [n * d_out for n in st.nnz_bin])  # binary tokens: one AC per spike and output
+    rec.step("mac", [r * d_in * d_out for r in st.real])  # real tokens: dense MACs
+    rec.mac_nnz += (sum(st.nnz) - sum(st.nnz_bin)) * d_out
     rec.ann["mac"] += st.n_tok * d_in * d_out
     if module.bias is not None:
         rec.adds += st.n_tok * d_out * st.steps
@@ -341,21 +351,21 @@ def attention_counts(c: OpCounts, rec: LayerCounts, q: Tensor, k: Tensor, v: Ten
     sq, sk, sv = c.stats(q), c.stats(k), c.stats(v)
     steps, d = sq.steps, sq.width
     qn, kn = (t if s.binary else t.ne(0).to(torch.float32) for t, s in ((q, sq), (k, sk)))
-    pairs, seen_by, see_k = _allowed_pairs(c, allowed, sq.mask, kn)
-    hits = qn * see_k  # (..., B, S_q, d); integer-valued
-    co = hits.reshape(steps, -1).sum(1, dtype=torch.float64).round().to(torch.int64).tolist()
-    av = c.per_step(sv.nnz_tok * seen_by, None, sv.time)
-    dense = [pairs * d] * steps
-    rec.dense += 2 * sum(dense)
-    ac, mac = [0] * steps, [0] * steps
-    for binary, nnz in ((sq.binary and sk.binary, co), (sv.binary, av)):
-        if binary:
-            ac = [a + n for a, n in zip(ac, nnz)]
-        else:
-            mac = [a + n for a, n in zip(mac, dense)]
-            rec.mac_nnz += sum(nnz)
-    rec.step("ac", ac)
-    rec.step("mac", mac)
+    qb, kb, vb = sq.binary_tokens(), sk.binary_tokens(), sv.binary_tokens()
+    # one pass over the keys: see @ [nz(k) of binary keys | nz(k) | binary keys]
+    keys = torch.cat([kn * kb[..., None], kn, kb[..., None]], dim=-1)
+    pairs, seen_by, see_k = _allowed_pairs(c, allowed, sq.mask, keys)
+    sums = lambda t: t.reshape(steps, -1).sum(1, dtype=torch.float64).round().to(torch.int64).tolist()  # noqa: E731
+    co_bin = sums((qn * see_k[..., :d]).sum(-1) * qb)  # coincidences of binary (q_i, k_j) pairs
+    co_all = sums(qn * see_k[..., d : 2 * d])
+    pairs_bin = sums(see_k[..., 2 * d] * qb)  # allowed pairs with both tokens binary
+    av_bin = c.per_step(sv.nnz_tok * vb * seen_by, None, sv.time)
+    av_all = c.per_step(sv.nnz_tok * seen_by, None, sv.time)
+    v_real = c.per_step((1.0 - vb) * seen_by, None, sv.time)  # (query, real key) pairs
+    rec.dense += 2 * pairs * d * steps
+    rec.step("ac", [a + b for a, b in zip(co_bin, av_bin)])
+    rec.step("mac", [(pairs - pb + vr) * d for pb, vr in zip(pairs_bin, v_real)])
+    rec.mac_nnz += sum(co_all) - sum(co_bin) + sum(av_all) - sum(av_bin)
     rec.add_nonlinear("scale", scale_ops * pairs * n_heads * steps)  # scale_ops 2: 1/sqrt(d_h) and a learnable gain
     rec.add_nonlinear("softmax", pairs * n_heads * steps)
     rec.ann["mac"] += 2 * pairs * d

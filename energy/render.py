@@ -14,6 +14,7 @@ from strl.errors import ConfigError
 __all__ = ["FORMATS", "render", "layer_rows", "energy_rows"]
 
 FORMATS = ("table", "json", "csv", "md", "html")
+TEXT_COLUMNS = ("name", "kind", "profile", "op", "where", "dense_ann_priced_on")
 LAYER_COLUMNS = ("name", "kind", "neurons", "spikes", "firing_rate", "ac", "mac", "mac_nnz", "adds", "nonlinear", "neuron_updates")
 
 
@@ -92,7 +93,11 @@ def _rich(title: str, rows: list[dict[str, Any]]) -> str:
 
     table = Table(title=title)
     for key in rows[0] if rows else []:
-        table.add_column(str(key), justify="left" if key in ("name", "kind", "profile", "op", "where", "dense_ann_priced_on") else "right")
+        if key in TEXT_COLUMNS:  # never cut: a layer name is how a reader tells q, k, v and o apart
+            width = max(len(str(key)), *(len(_fmt(r[key])) for r in rows))
+            table.add_column(str(key), justify="left", no_wrap=True, min_width=width)
+        else:  # numbers fold onto a second line rather than lose digits
+            table.add_column(str(key), justify="right", overflow="fold")
     for row in rows:
         table.add_row(*(_fmt(v) for v in row.values()))
     buf = io.StringIO()

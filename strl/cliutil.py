@@ -100,7 +100,11 @@ def render_table(title: str, rows: list[dict[str, Any]]) -> str:
     """A rich table as plain text (columns from the first row's keys)."""
     table = Table(title=title)
     for key in rows[0] if rows else []:
-        table.add_column(str(key), justify="right" if not isinstance(rows[0][key], str) else "left")
+        if isinstance(rows[0][key], str):  # names are never cut
+            width = max(len(str(key)), *(len(str(r[key])) for r in rows))
+            table.add_column(str(key), justify="left", no_wrap=True, min_width=width)
+        else:  # numbers fold rather than lose digits
+            table.add_column(str(key), justify="right", overflow="fold")
     for row in rows:
         table.add_row(*(f"{v:.4f}" if isinstance(v, float) else ("-" if v is None else str(v)) for v in row.values()))
     console = Console(width=160, record=True, file=io.StringIO(), force_terminal=False)  # recorded, not printed

@@ -148,3 +148,35 @@ def test_installed_command_end_to_end(ckpts: dict[str, Path]) -> None:
                           timeout=120)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["energy"]["truenorth"]["joules_per_decision"] > 0
+
+
+@pytest.mark.parametrize("kind", ["strl", "dt"])
+def test_counts_do_not_depend_on_the_batch_size(ckpts: dict[str, Path], tmp_path: Path, kind: str) -> None:
+    """`--batch-size 1` and `--batch-size 64` count the same split identically (binary or real is
+    decided per token, issue 14; a length-1 trajectory, which the maze splits do not hold, is the
+    case of test_energy_hooks' batch-equals-sum test)."""
+    out = {}
+    for b in (1, 64):
+        path = tmp_path / f"{kind}-{b}.json"
+        assert main(["report", str(ckpts[kind]), "--max-trajectories", "40", "--cache-dir", str(ckpts["cache"]), "--batch-size", str(b),
+                     "--format", "json", "-o", str(path)]) == 0
+        out[b] = json.loads(path.read_text())
+    assert out[1]["totals"] == out[64]["totals"]
+    assert [la | {"calls": 0} for la in out[1]["layers"]] == [la | {"calls": 0} for la in out[64]["layers"]]
+
+
+def test_table_never_cuts_a_layer_name(report_json: dict, ckpts: dict[str, Path], tmp_path: Path) -> None:
+    """Issue 14: `blocks.0.att…` for q, k, v and o alike told a reader nothing; names stay whole."""
+    out = tmp_path / "t.txt"
+    assert main(_run(ckpts, "--baseline", str(ckpts["dt"]), "--format", "table", "-o", str(out))) == 0
+    text = out.read_text()
+    assert "…" not in text
+    for layer in report_json["layers"]:
+        assert layer["name"] in text, layer["name"]
+    # a table far wider than the console (the paper-size model on every profile): still whole
+    from energy.render import _rich
+
+    names = [f"blocks.{i}.attn.{p}_proj" for i in range(6) for p in "qkvo"]
+    rows = [{"name": n, "kind": "linear", **{f"J_profile_{j}": 123456789.123 * (k + 1) for j in range(24)}} for k, n in enumerate(names)]
+    wide = _rich("wide", rows)
+    assert "…" not in wide and all(n in wide for n in names)

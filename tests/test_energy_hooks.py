@@ -37,12 +37,28 @@ def test_linear_with_spike_input_counts_ac() -> None:
 
 def test_linear_with_real_input_counts_mac_and_nnz_mac() -> None:
     lin = _linear(4, 3, bias=True)
-    x = torch.tensor([[0.5, 0, 2, 1], [1, 1, 1, 1]])  # not binary: numel 8, nnz 7
+    x = torch.tensor([[0.5, 0, 2, 1], [1.5, 1, 1, 1]])  # not binary: numel 8, nnz 7
     with count_ops(lin) as c:
         lin(x)
     r = c.layers[ROOT_NAME]
     assert (r.ac, r.mac, r.mac_nnz, r.adds) == (0, 8 * 3, 7 * 3, 2 * 3)  # bias: one add per output
     assert r.ann == {"mac": 24, "mac_attention": 0, "add": 6, "nonlinear": 0}
+
+
+def test_linear_decides_binary_per_token() -> None:
+    """A binary token in a real tensor is ACs, the real token MACs: counts never depend on which
+    tokens share the call (issue 14)."""
+    lin = _linear(4, 3)
+    x = torch.tensor([[0.5, 0, 2, 1], [1, 0, 1, 1]])  # token 0 real (nnz 3), token 1 binary (nnz 3)
+    with count_ops(lin) as c:
+        lin(x)
+    r = c.layers[ROOT_NAME]
+    assert (r.ac, r.mac, r.mac_nnz, r.dense) == (3 * 3, 4 * 3, 3 * 3, 8 * 3)
+    with count_ops(lin) as one:
+        lin(x[:1])
+        lin(x[1:])
+    r1 = one.layers[ROOT_NAME]
+    assert (r1.ac, r1.mac, r1.mac_nnz, r1.dense) == (r.ac, r.mac, r.mac_nnz, r.dense)
 
 
 def test_linear_then_lif_hand_worked_micro_steps() -> None:
@@ -145,13 +161,13 @@ def _ints(c: OpCounts) -> dict:
 @pytest.mark.parametrize("kind", ["strl", "dt"])
 def test_batch_equals_sum_of_trajectories_and_padding_changes_nothing(kind: str) -> None:
     model = _model(kind)
-    lengths = [5, 9, 3]
+    lengths = [5, 9, 1, 3]  # a length-1 trajectory: its softmax(.) V output is a V row (binary), alone or not
     batch = _batch(lengths, 12)
     together = _count(model, [batch])
     alone = _count(model, [_rows(batch, i, n) for i, n in enumerate(lengths)])  # unpadded, one at a time
-    padded = _count(model, [_rows(batch, i, 12) for i in range(3)])  # padded to 12, one at a time
+    padded = _count(model, [_rows(batch, i, 12) for i in range(len(lengths))])  # padded to 12, one at a time
     assert _ints(together) == _ints(alone) == _ints(padded)
-    assert together.tokens == sum(lengths) and together.trajectories == 3
+    assert together.tokens == sum(lengths) and together.trajectories == len(lengths)
     assert _ints(_count(model, [batch])) == _ints(together)  # counted twice: the same
     for name, rec in together.layers.items():
         assert rec.to_dict() | {"calls": 0} == alone.layers[name].to_dict() | {"calls": 0}, name
@@ -162,7 +178,10 @@ def test_strl_structure_counts(attention: str) -> None:
     model = _model("strl", attention)
     cfg = model.cfg
     lengths = [4, 7]
+    seen: dict[str, tuple] = {}
+    hook = model.blocks[0].attn.o_proj.register_forward_pre_hook(lambda mod, args: seen.__setitem__("o_proj", args))
     c = _count(model, [_batch(lengths, 8)])
+    hook.remove()
     tokens = sum(lengths)
     pairs = sum(n * (n + 1) // 2 for n in lengths) if attention == "causal" else sum(n * n for n in lengths)
     for name, rec in c.layers.items():
@@ -176,7 +195,15 @@ def test_strl_structure_counts(attention: str) -> None:
             assert rec.nonlinear == {"layernorm": tokens * cfg.d_model * cfg.t_steps}
     q = c.layers["blocks.0.attn.q_proj"]  # fed by the encoding LIF: spikes, so AC = spikes x d
     assert q.mac == 0 and q.ac == c.layers["encode"].spikes * cfg.d_model
-    assert c.layers["blocks.0.attn.o_proj"].mac == tokens * cfg.d_model**2 * cfg.t_steps  # softmax(.) V is real
+    # softmax(.) V is real except where a query sees one key (a causal first token: its output is
+    # that V row, spikes) or only identical spike rows: W_O counts each token by its own kind
+    o = c.layers["blocks.0.attn.o_proj"]
+    x = seen["o_proj"][0]  # (T_s, B, S, d)
+    valid = _batch(lengths, 8)["mask"].expand(x.shape[:-1])
+    binary = ((x * x) == x).all(-1) & valid
+    assert o.mac == int((valid & ~binary).sum()) * cfg.d_model**2 and o.ac == int(x[binary].sum()) * cfg.d_model
+    if attention == "causal":
+        assert int(binary.sum()) >= len(lengths) * cfg.t_steps  # every first token, every micro-step
     assert c.layers["embed"].adds == 4 * tokens * cfg.d_model
     assert c.layers[ROOT_NAME].adds == (cfg.t_steps - 1) * tokens * cfg.d_model
     assert c.uncounted == {}
@@ -286,8 +313,10 @@ def test_binary_test_is_exact_and_only_looks_at_valid_tokens(odd: float) -> None
         c.set_mask(torch.tensor([[True, True, True]]))
         lin(x)
     r = c.layers[ROOT_NAME]
-    assert r.ac == (2 + 2) * 2  # first call: binary on its valid tokens -> AC = nnz x d_out
-    assert (r.mac, r.mac_nnz) == (3 * 3 * 2, (2 + 2 + 3) * 2)  # second call: one entry is not 0/1 -> MAC
+    # first call: the odd token is padding, the valid ones binary -> AC = nnz x d_out;
+    # second call: the same two tokens again as ACs, and the odd token (not 0/1 by one ulp) a real one -> MAC
+    assert r.ac == 2 * (2 + 2) * 2
+    assert (r.mac, r.mac_nnz) == (3 * 2, 3 * 2)
 
 
 @pytest.mark.parametrize(("kind", "attention"), [("strl", "causal"), ("strl", "bidirectional"), ("dt", "causal")])
