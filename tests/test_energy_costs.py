@@ -38,7 +38,9 @@ def test_builtin_profiles_match_design_section_6() -> None:
     assert (pj["cmos45-int8"]["ac"], pj["cmos45-int8"]["mac"], pj["cmos45-int8"]["weight_read"]) == (0.03, 0.23, 5.0 / 4)
     loihi = pj["loihi"]
     assert (loihi["ac"], loihi["neuron_update_active"], loihi["neuron_update_inactive"], loihi["spike"]) == (23.6, 81.0, 52.0, 1.7)
-    assert (pj["truenorth"]["ac"], pj["truenorth"]["spike"]) == (26.0, 2.3)
+    # DESIGN section 6: the 26 pJ is all-in; the unsourced 2.3 pJ per hop counted routing twice
+    assert (pj["truenorth"]["ac"], pj["truenorth"]["spike"]) == (26.0, 0.0)
+    assert "pre-silicon" in p["loihi"].description and "46 pJ" in p["truenorth"].description
     for name in ("loihi", "truenorth"):  # MAC work is host work, never free
         assert p[name].host == "cmos45-fp32" and p[name].ops["mac"].host and p[name].ops["nonlinear"].host
     for prof in p.values():
