@@ -12,7 +12,8 @@ dense size. Per call and per micro-step:
 Binary or real is decided per token (issue 14), so a count never depends on which trajectories
 share a batch (a length-1 trajectory makes its own softmax(.) V output binary, and only its own).
     LIF           neurons * T_s updates (active = non-zero input current), spikes (= hard resets)
-    LayerNorm     one nonlinear op per element;  GELU likewise
+    LayerNorm     one nonlinear op per element;  GELU and the ANN twin's ReLU likewise (an activation,
+                  as the dense-ANN equivalent of a LIF counts it)
     residual add  numel adds; the token embedding's 5-term sum 4 adds per element
     Embedding     a lookup, counted as onehot @ W: AC = d_out per index
 Only valid tokens count: the model's `mask` argument (B, S) is captured by a pre-hook on the
@@ -39,12 +40,13 @@ from torch import Tensor, nn
 
 from strl.dt import CausalSelfAttention, DecisionTransformer, GPT2Block
 from strl.lif import LIF
-from strl.model import STRL, AttentionCore, ResidualAdd, SpikingMLP, SpikingSelfAttention, STRLBlock, TokenEmbedding, attention_mask
+from strl.model import (STRL, AttentionCore, ReLUNeuron, ResidualAdd, SpikingMLP, SpikingSelfAttention, STRLBlock, TokenEmbedding,
+                        attention_mask)
 
 __all__ = ["LayerCounts", "OpCounts", "TensorStats", "CountingError", "count_ops", "COUNTERS", "ROOT_NAME", "NONLINEAR_OPS", "ANN_FIELDS"]
 
 ROOT_NAME = "model"  # the dotted path reported for the root module's own ops
-NONLINEAR_OPS = ("softmax", "scale", "layernorm", "gelu", "mean", "dropout")
+NONLINEAR_OPS = ("softmax", "scale", "layernorm", "gelu", "relu", "mean", "dropout")
 STEP_FIELDS = ("ac", "mac", "spikes", "neuron_updates")
 ANN_FIELDS = ("mac", "mac_attention", "add", "nonlinear")  # the op as a dense ANN would run it, one pass
 
@@ -440,6 +442,7 @@ COUNTERS: dict[type[nn.Module], tuple[str, Counter]] = {
     LIF: ("lif", _lif),
     nn.LayerNorm: ("layernorm", _elementwise("layernorm")),
     nn.GELU: ("gelu", _elementwise("gelu")),
+    ReLUNeuron: ("relu", _elementwise("relu")),
     nn.Dropout: ("dropout", _dropout),
     nn.Identity: ("identity", _no_ops),
     ResidualAdd: ("residual", _elementwise("add")),

@@ -11,10 +11,10 @@ from typing import Any
 from energy.report import EnergyReport
 from strl.errors import ConfigError
 
-__all__ = ["FORMATS", "render", "layer_rows", "energy_rows"]
+__all__ = ["FORMATS", "render", "layer_rows", "energy_rows", "literature_rows"]
 
 FORMATS = ("table", "json", "csv", "md", "html")
-TEXT_COLUMNS = ("name", "kind", "profile", "op", "where", "dense_ann_priced_on")
+TEXT_COLUMNS = ("name", "kind", "profile", "op", "where", "dense_ann_priced_on", "convention")
 LAYER_COLUMNS = ("name", "kind", "neurons", "spikes", "firing_rate", "ac", "mac", "mac_nnz", "adds", "nonlinear", "neuron_updates")
 
 
@@ -52,6 +52,20 @@ def energy_rows(report: EnergyReport) -> list[dict[str, Any]]:
     return rows
 
 
+def literature_rows(report: EnergyReport) -> list[dict[str, Any]]:
+    """The SNN papers' formula on the same counts, beside the honest cmos45-fp32 figure."""
+    lit = report.literature
+    if not lit:
+        return []
+    honest = report.energy.get("cmos45-fp32", {}).get("joules_per_decision")
+    return [{
+        "convention": "literature (" + lit["formula"] + ")", "J_per_decision": lit["joules_per_decision"],
+        "ann_J_per_decision": lit["ann_joules_per_decision"], "ratio_vs_dense_ann": lit["model_over_ann"],
+        "baseline_J_per_decision": lit.get("baseline_joules_per_decision"), "ratio_vs_baseline": lit.get("model_over_baseline"),
+        "honest_cmos45_fp32_J_per_decision": honest,
+    }]
+
+
 def breakdown_rows(report: EnergyReport) -> list[dict[str, Any]]:
     rows = []
     for p, e in report.energy.items():
@@ -83,6 +97,13 @@ def _header(report: EnergyReport) -> list[str]:
                      + ", ".join(f"{u['name']} ({u['type']}, {u['calls']} calls)" for u in report.uncounted))
     for name, prof in report.profiles.items():
         lines.append(f"profile {name}: {prof['description']}; assumptions: " + "; ".join(prof["assumptions"]))
+    for side, pol in (("model", report.policy), ("baseline", (report.ann_baseline.get("checkpoint") or {}).get("policy"))):
+        if pol:
+            acc = "not evaluated" if pol.get("accuracy") is None else f"{100 * pol['accuracy']:.2f}% per step ({pol.get('split')})"
+            succ = "" if pol.get("closed_loop_success") is None else f", closed-loop success {100 * pol['closed_loop_success']:.0f}%"
+            lines.append(f"{side}: {pol['label']}, {acc}{succ}")
+    if report.literature:
+        lines.append(f"literature convention: {report.literature['citation']}")
     lines += [f"note: {n}" for n in report.notes]
     return lines
 
@@ -132,7 +153,9 @@ def render(report: EnergyReport, fmt: str) -> str:
         return pd.DataFrame(layer_rows(report)).to_csv(index=False)
     sections = [("per layer (counts over the split; J_<profile> joules)", layer_rows(report)),
                 ("energy per decision: model against the ANN baselines", energy_rows(report)),
-                ("energy by op kind", breakdown_rows(report))]
+                ("energy by op kind", breakdown_rows(report)),
+                ("the SNN papers' convention on the same counts (not the honest figure)", literature_rows(report))]
+    sections = [(t, r) for t, r in sections if r]
     header = _header(report)
     if fmt == "table":
         return "\n".join(header) + "\n" + "".join(_rich(t, r) for t, r in sections)

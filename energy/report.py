@@ -8,6 +8,11 @@ host (CMOS) profile, since an ANN's MACs cannot run on the chip.
 
 `device` (`strl.device`: cpu, cuda, auto) is where the counting forward passes run; the counts
 are exact integers, the same on every device (the hooks return Python numbers).
+
+Each side carries its policy's measured quality (`policy`: held-out accuracy and closed-loop
+success from its checkpoint), so joules are never read without what they buy; `literature`
+holds the SNN papers' formula for the same counts (`energy.literature`) beside the honest ones.
+Schema 2 (issue 14): per-token binary counting, `policy`, `literature`, `model.neuron`.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from torch import nn
 
 from energy.costs import CostProfile, op_counts, price
 from energy.hooks import OpCounts, count_ops
+from energy.literature import E_MAC_PJ, literature_energy
 from strl.checkpoint import Checkpoint, load_checkpoint
 from strl.device import model_device, move_batch, resolve_device
 from strl.errors import ConfigError, DataError
@@ -30,7 +36,7 @@ from strl.trajectories import Trajectories, iter_batches, model_inputs
 
 __all__ = ["SCHEMA_VERSION", "EnergyReport", "measure", "build_report", "energy_entry", "ann_op_counts", "layer_op_counts"]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 HIDDEN_KINDS = ("container", "identity")  # pure containers: their children count themselves
 
 
@@ -55,6 +61,8 @@ class EnergyReport:
     profiles: dict[str, dict[str, Any]]
     notes: list[str] = field(default_factory=list)
     dataset: dict[str, Any] = field(default_factory=dict)  # name, state_dim, split counted (absent in older reports)
+    policy: dict[str, Any] = field(default_factory=dict)  # label, held-out accuracy, closed-loop success of the checkpoint
+    literature: dict[str, Any] = field(default_factory=dict)  # the SNN papers' formula on these counts (energy.literature)
     schema_version: int = SCHEMA_VERSION
 
     def __post_init__(self) -> None:
@@ -75,7 +83,8 @@ class EnergyReport:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "EnergyReport":
         names = {f.name for f in fields(cls)}
-        unknown, missing = set(d) - names, {f.name for f in fields(cls) if f.name not in ("notes", "dataset")} - set(d)
+        optional = ("notes", "dataset", "policy", "literature")
+        unknown, missing = set(d) - names, {f.name for f in fields(cls) if f.name not in optional} - set(d)
         if unknown or missing:
             raise DataError(f"not an energy report (unknown keys {sorted(unknown)}, missing {sorted(missing)})")
         return cls(**d)
@@ -132,8 +141,24 @@ def _ratio(a: float | None, b: float | None) -> float | None:
 
 
 def _model_summary(cfg) -> dict[str, Any]:
-    keys = ("kind", "d_model", "n_layers", "n_heads", "d_hidden", "t_steps", "attention", "alpha", "theta")
+    keys = ("kind", "d_model", "n_layers", "n_heads", "d_hidden", "t_steps", "attention", "alpha", "theta", "neuron",
+            "attention_scale", "prev_action_input")
     return {k: getattr(cfg, k) for k in keys}
+
+
+def model_label(cfg) -> str:
+    """How a report names a model: STRL, the ANN twin (STRL with ReLU, one pass) or the DT."""
+    if cfg.kind == "dt":
+        return "DT"
+    return "ANN twin (STRL, ReLU, one pass)" if cfg.neuron == "relu" else "STRL"
+
+
+def policy_summary(ckpt: Checkpoint) -> dict[str, Any]:
+    """The checkpoint's own measured quality (final evaluation, when it ran): accuracy and success."""
+    m = ckpt.metrics
+    test, closed = m.get("test") or {}, m.get("closed_loop") or {}
+    return {"label": model_label(ckpt.model_config), "split": test.get("split", "test" if test else None),
+            "accuracy": test.get("accuracy"), "closed_loop_success": closed.get("success_rate")}
 
 
 def _counted(ckpt, traj, batch_size: int, progress: bool, device: torch.device) -> tuple[OpCounts, dict[str, Any]]:
@@ -168,8 +193,10 @@ def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostPr
             used[p.host] = profiles[p.host]
     ann = {"dense_same_network": _ann_side(totals["ann"], chosen, profiles, tokens, n_traj, energy), "checkpoint": None}
     ann["dense_same_network"]["description"] = (
-        f"the same {ckpt.kind.upper()} network as a dense ANN: every synaptic op a MAC, one pass instead of T_s = "
-        f"{ckpt.model_config.t_steps if ckpt.kind == 'strl' else 1}, each LIF an activation")
+        f"the same {model_label(ckpt.model_config)} network as a dense ANN, priced, not trained: every synaptic op a MAC, "
+        f"one pass instead of T_s = {ckpt.model_config.t_steps if ckpt.kind == 'strl' else 1}, each LIF an activation")
+    spiking = ckpt.kind == "strl" and ckpt.model_config.neuron == "lif"
+    literature = literature_energy(layers, int(totals["ann"]["mac"]), tokens, spiking)
     if base is not None:
         _, _, btraj = _split(base, split, max_trajectories, cache_dir)
         bcounts, btotals = _counted(base, btraj, batch_size, progress, dev)
@@ -177,7 +204,11 @@ def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostPr
         side.update(checkpoint=str(baseline), kind=base.kind, tokens=bcounts.tokens, trajectories=bcounts.trajectories,
                     totals={k: v for k, v in btotals.items() if k != "ann"},
                     uncounted=list(bcounts.uncounted.values()), same_trajectories=bcounts.tokens == tokens,
-                    description=f"the {base.kind.upper()} checkpoint, priced as an ANN (every synaptic op a MAC)")
+                    description=f"the {model_label(base.model_config)} checkpoint, trained, priced as an ANN (every synaptic op a MAC)",
+                    policy=policy_summary(base))
+        blit = btotals["ann"]["mac"] * E_MAC_PJ * 1e-12 / bcounts.tokens if bcounts.tokens else None  # the formula's ANN side
+        literature["baseline_joules_per_decision"] = blit
+        literature["model_over_baseline"] = _ratio(literature["joules_per_decision"], blit)
         ann["checkpoint"] = side
     return EnergyReport(
         checkpoint=str(checkpoint), kind=ckpt.kind, model=_model_summary(ckpt.model_config), split=split,
@@ -185,7 +216,7 @@ def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostPr
         layers=layers, totals={k: v for k, v in totals.items() if k != "ann"} | {"ann_dense": totals["ann"]},
         per_decision=_per(totals, tokens), per_trajectory=_per(totals, n_traj), energy=energy, ann_baseline=ann,
         uncounted=list(counts.uncounted.values()), profiles={n: p.to_dict() for n, p in used.items()},
-        notes=_notes(ckpt, layers, energy, ann), dataset=data,
+        notes=_notes(ckpt, layers, energy, ann), dataset=data, policy=policy_summary(ckpt), literature=literature,
     )
 
 
@@ -220,7 +251,7 @@ def _notes(ckpt, layers: list[dict[str, Any]], energy: dict[str, Any], ann: dict
     if ann["checkpoint"] and not ann["checkpoint"]["same_trajectories"]:
         notes.append("the baseline was counted on other trajectories (its checkpoint names another dataset): compare per decision only")
     mac_layers = [la["name"] for la in layers if la["kind"] == "linear" and la["mac"] > 0]
-    if ckpt.kind == "strl" and mac_layers:
+    if ckpt.kind == "strl" and ckpt.model_config.neuron == "lif" and mac_layers:
         notes.append(f"{len(mac_layers)} Linear layers of the spiking model see real-valued inputs and run as MACs "
                      f"(embeddings, post-LayerNorm Z, softmax(QK^T)V, block inputs Z + Y): {', '.join(mac_layers)}")
     for name, side in (("dense ANN", ann["dense_same_network"]), ("baseline", ann["checkpoint"])):

@@ -63,12 +63,14 @@ def data_main(argv: Sequence[str] | None = None) -> int:
 def train_main(argv: Sequence[str] | None = None) -> int:
     p = make_parser("strl-train", "Train STRL or the Decision Transformer on the maze benchmark.")
     _add_data_options(p)
-    p.add_argument("--model", choices=["strl", "dt"], default="strl", help="which model")
+    p.add_argument("--model", choices=["strl", "dt", "ann"], default="strl",
+                   help="strl, the Decision Transformer, or ann: STRL's ANN twin (each LIF a ReLU, one pass; the energy baseline)")
     p.add_argument("--attention", choices=["causal", "bidirectional"], default="causal", help="attention mask")
     p.add_argument("--no-prev-action", action="store_true",
                    help="STRL variant: tokens without the previous action a_{t-1} (not the paper's model)")
-    p.add_argument("--attention-scale", choices=["fixed", "learnable"], default="fixed",
-                   help="STRL variant: a learnable gain per head on Q K^T / sqrt(d_h) (learnable; not the paper's model)")
+    p.add_argument("--attention-scale", choices=["fixed", "learnable"], default=None,
+                   help="STRL variant: a learnable gain per head on Q K^T / sqrt(d_h) (learnable; not the paper's model; "
+                        "default: the preset's)")
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimiser steps")
     add_batch_size(p, None, "trajectories per optimiser step (default: the preset's)")
@@ -102,8 +104,10 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                          maze2d_only=bool(maze2d_path) and not grid, epochs=args.epochs, max_steps=args.max_steps,
                          batch_size=args.batch_size, lr=args.lr, seed=args.seed, rollouts=args.rollouts,
                          rollout_t_max=args.rollout_t_max, lif_kernel=args.lif_kernel)
-        model_cfg, train_cfg = replace(run.model, prev_action_input=not args.no_prev_action,
-                                       attention_scale=args.attention_scale), run.train
+        over = {"prev_action_input": False} if args.no_prev_action else {}
+        if args.attention_scale is not None:
+            over["attention_scale"] = args.attention_scale
+        model_cfg, train_cfg = replace(run.model, **over), run.train
         result = train(model_cfg, data_cfg, train_cfg, args.out, dataset=dataset, cache_dir=args.cache_dir, resume=not args.no_resume,
                        device=device, precision=args.precision)
         print(f"strl-train: best checkpoint {result.best}", file=sys.stderr)

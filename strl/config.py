@@ -39,6 +39,9 @@ class ModelConfig:
     previous action (`prev_action_input=False`), and a learnable gain per head on the attention
     logits (`attention_scale="learnable"`: with binary Q and K, Q K^T / sqrt(d_h) is at most
     sqrt(d_h), which may keep softmax from focusing on one key; not in the paper).
+    The ANN twin (issue 14, `neuron="relu"`, `run_config(kind="ann")`): the same STRL architecture
+    with each LIF replaced by a ReLU, one pass (t_steps = 1): the trained dense baseline that
+    the energy report compares a spiking policy with.
     """
 
     kind: Literal["strl", "dt"] = "strl"
@@ -61,6 +64,7 @@ class ModelConfig:
     # Variants beside the paper's model (issue 13), off by default:
     prev_action_input: bool = True  # False: STRL's token drops W_a onehot(a_{t-1}) (isolates the leak it carries)
     attention_scale: Literal["fixed", "learnable"] = "fixed"  # "learnable": a gain per head on Q K^T / sqrt(d_h), a deviation
+    neuron: Literal["lif", "relu"] = "lif"  # "relu": the ANN twin (one pass, t_steps 1), not a spiking model
 
     def __post_init__(self) -> None:
         if self.kind not in ("strl", "dt"):
@@ -71,8 +75,12 @@ class ModelConfig:
             raise ConfigError(f"surrogate must be 'sigmoid' or 'arctan', got {self.surrogate!r}")
         if self.attention_scale not in ("fixed", "learnable"):
             raise ConfigError(f"attention_scale must be 'fixed' or 'learnable', got {self.attention_scale!r}")
-        if self.kind == "dt" and (not self.prev_action_input or self.attention_scale != "fixed"):
-            raise ConfigError("prev_action_input and attention_scale are STRL variants; the DT has neither")
+        if self.kind == "dt" and (not self.prev_action_input or self.attention_scale != "fixed" or self.neuron != "lif"):
+            raise ConfigError("prev_action_input, attention_scale and neuron are STRL variants; the DT has none of them")
+        if self.neuron not in ("lif", "relu"):
+            raise ConfigError(f"neuron must be 'lif' or 'relu', got {self.neuron!r}")
+        if self.neuron == "relu" and self.t_steps != 1:
+            raise ConfigError(f"the ANN twin (neuron='relu') runs one pass: t_steps must be 1, got {self.t_steps}")
         if self.d_model % self.n_heads:
             raise ConfigError(f"d_model={self.d_model} is not divisible by n_heads={self.n_heads}")
         if not 0.0 <= self.alpha < 1.0:
@@ -116,6 +124,7 @@ class DataConfig:
     @property
     def state_dim(self) -> int:
         return 2 if self.obs == "xy" else 6
+
 
 
 @dataclass(frozen=True)
@@ -215,13 +224,16 @@ def run_config(preset: str, *, kind: str = "strl", attention: str = "causal", da
     kzl/decision-transformer), none for STRL; `max_len` = the data's `t_max` (one position per
     trajectory step); `state_dim` of the data (default: the grid observation's); on maze2d
     alone the `paper` preset trains 20 epochs (paper section 5, D4RL results). The DT takes none
-    of the STRL-only variants (`prev_action_input`, `attention_scale`) a preset may set. `model`
-    holds ModelConfig overrides and `train` TrainConfig overrides; a None value keeps the preset's."""
+    of the STRL-only variants (`prev_action_input`, `attention_scale`) a preset may set. kind
+    "ann" is the ANN twin: the preset's STRL with `neuron="relu"` and one pass (t_steps 1).
+    `model` holds ModelConfig overrides and `train` TrainConfig overrides; a None value keeps the preset's."""
     p = get_preset(preset)
     data = p.data if data is None else data
     over = {k: v for k, v in train.items() if v is not None}
     if maze2d_only and preset == "paper":
         over.setdefault("epochs", 20)
+    if kind == "ann":
+        kind, model = "strl", {"neuron": "relu", "t_steps": 1, **(model or {})}
     base = p.model if kind == "strl" else replace(p.model, kind="dt", prev_action_input=True, attention_scale="fixed")
     cfg = replace(base, kind=kind, attention=attention, state_dim=data.state_dim if state_dim is None else state_dim,
                   dropout=0.1 if kind == "dt" else 0.0, max_len=data.t_max, **(model or {}))

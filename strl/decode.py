@@ -60,8 +60,9 @@ class STRLDecoder:
         self.model = model
         shape = (cfg.t_steps, episodes, cfg.max_len, cfg.d_model)
         self.device = model_device(model)
-        self.keys = [torch.zeros(shape, dtype=torch.bool, device=self.device) for _ in model.blocks]
-        self.values = [torch.zeros(shape, dtype=torch.bool, device=self.device) for _ in model.blocks]
+        self.dtype = torch.bool if model.cfg.neuron == "lif" else torch.float32  # the ANN twin's K, V are real
+        self.keys = [torch.zeros(shape, dtype=self.dtype, device=self.device) for _ in model.blocks]
+        self.values = [torch.zeros(shape, dtype=self.dtype, device=self.device) for _ in model.blocks]
 
     def step(self, pos: int, rows: Tensor, states: Tensor, prev_actions: Tensor, rtg: Tensor, timesteps: Tensor) -> Tensor:
         """Logits (n, |A|) of the token at window position `pos` for episodes `rows` (inputs (n, 1, ...),
@@ -73,8 +74,8 @@ class STRLDecoder:
         for block, kc, vc in zip(m.blocks, self.keys, self.values):  # mirrors STRLBlock.forward
             a = block.attn
             q = a.q_lif(a.q_proj(x))
-            kc[:, rows, pos] = a.k_lif(a.k_proj(x))[:, :, 0].bool()
-            vc[:, rows, pos] = a.v_lif(a.v_proj(x))[:, :, 0].bool()
+            kc[:, rows, pos] = a.k_lif(a.k_proj(x))[:, :, 0].to(self.dtype)
+            vc[:, rows, pos] = a.v_lif(a.v_proj(x))[:, :, 0].to(self.dtype)
             k, v = (c[:, rows, : pos + 1].to(x.dtype) for c in (kc, vc))
             z = block.norm(block.res1(x, a.o_lif(a.o_proj(a.core(q, k, v, allowed)))))
             x = block.res2(z, block.mlp(z))

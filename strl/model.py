@@ -23,10 +23,20 @@ from strl.config import ModelConfig
 from strl.errors import ConfigError
 from strl.lif import LIF
 
-__all__ = ["STRL", "TokenEmbedding", "AttentionCore", "ResidualAdd", "attention_mask", "make_lif"]
+__all__ = ["STRL", "TokenEmbedding", "AttentionCore", "ResidualAdd", "ReLUNeuron", "attention_mask", "make_lif"]
 
 
-def make_lif(cfg: ModelConfig) -> LIF:
+class ReLUNeuron(nn.Module):
+    """The ANN twin's neuron (`ModelConfig.neuron="relu"`): max(0, x) where STRL has a LIF."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return torch.relu(x)
+
+
+def make_lif(cfg: ModelConfig) -> nn.Module:
+    """The model's neuron: the paper's LIF, or a ReLU in the ANN twin."""
+    if cfg.neuron == "relu":
+        return ReLUNeuron()
     return LIF(cfg.alpha, cfg.theta, cfg.surrogate, cfg.surrogate_slope)
 
 

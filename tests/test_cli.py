@@ -72,3 +72,25 @@ def test_bad_options_are_one_line(tmp_path: Path) -> None:
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
     out = run("strl-data", "--mazes", "1", "--cache-dir", str(tmp_path))
     assert out.returncode == 2 and "n_mazes" in out.stderr
+
+
+def test_ann_twin_trains_and_is_the_energy_baseline(tmp_path: Path) -> None:
+    """Issue 14: `strl-train --model ann` trains STRL's ANN twin like any model; `strl-energy report
+    STRL.pt --baseline ann.pt` prices it as the trained baseline, its accuracy beside its joules;
+    strl-export refuses it in one line (it has no spiking neurons)."""
+    cache = str(tmp_path / "cache")
+    common = ("--preset", "tiny", "--mazes", "40", "--cache-dir", cache, "--max-steps", "2", "--rollouts", "2",
+              "--rollout-t-max", "10", "--format", "json")
+    for model in ("strl", "ann"):
+        out = run("strl-train", "--model", model, *common, "--out", str(tmp_path / model))
+        assert out.returncode == 0, out.stderr
+    twin = json.loads(run("strl-train", "--model", "ann", *common, "--out", str(tmp_path / "ann")).stdout)
+    rep = run("strl-energy", "report", str(tmp_path / "strl/best.pt"), "--baseline", str(tmp_path / "ann/best.pt"),
+              "--cache-dir", cache, "--max-trajectories", "4", "--format", "json")
+    assert rep.returncode == 0, rep.stderr
+    base = json.loads(rep.stdout)["ann_baseline"]["checkpoint"]
+    assert base["policy"]["label"].startswith("ANN twin") and base["policy"]["accuracy"] == twin["test"]["accuracy"]
+    assert base["totals"]["spikes"] == 0 and base["totals"]["mac"] > 0
+    exp = run("strl-export", "--to", "nir", str(tmp_path / "ann/best.pt"), "-o", str(tmp_path / "x.nir"))
+    assert exp.returncode == 2 and "ANN twin" in exp.stderr and len(exp.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "x.nir").exists()

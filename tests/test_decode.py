@@ -22,10 +22,12 @@ from strl.trajectories import PolicyWindow
 
 
 def _model(model_cfg: ModelConfig, dataset: MazeDataset, kind: str, **over: object) -> torch.nn.Module:
-    # theta 0.3: an untrained STRL then spikes in every layer, so the caches carry information
-    cfg = replace(model_cfg, kind=kind, state_dim=dataset.state_dim, theta=0.3 if kind == "strl" else model_cfg.theta, **over)
+    # theta 0.3: an untrained STRL then spikes in every layer, so the caches carry information;
+    # kind "ann": STRL's ANN twin (ReLU, one pass: its cached K, V are real)
+    twin = {"kind": "strl", "neuron": "relu", "t_steps": 1} if kind == "ann" else {"kind": kind}
+    cfg = replace(model_cfg, state_dim=dataset.state_dim, theta=0.3 if kind == "strl" else model_cfg.theta, **twin, **over)
     torch.manual_seed(5)
-    return (STRL if kind == "strl" else DecisionTransformer)(cfg)
+    return (STRL if cfg.kind == "strl" else DecisionTransformer)(cfg)
 
 
 def _check(model: torch.nn.Module, dataset: MazeDataset, t_max: int, mazes: int = 6) -> dict:
@@ -35,7 +37,7 @@ def _check(model: torch.nn.Module, dataset: MazeDataset, t_max: int, mazes: int 
     return res.decoding_check
 
 
-@pytest.mark.parametrize("kind", ["strl", "dt"])
+@pytest.mark.parametrize("kind", ["strl", "dt", "ann"])
 def test_incremental_matches_the_recompute_on_every_step(model_cfg: ModelConfig, dataset: MazeDataset, kind: str) -> None:
     check = _check(_model(model_cfg, dataset, kind, max_len=40), dataset, t_max=40)
     assert check["steps"] == 40  # every step of the rollout was decoded both ways

@@ -113,7 +113,7 @@ def test_every_format_parses_and_plots_are_pngs(ckpts: dict[str, Path], report_j
     md = render(saved, "md")
     assert "| name | kind |" in md and "|---|" in md and "| profile |" in md
     page = render(saved, "html")
-    assert page.startswith("<!DOCTYPE html>") and page.count("<table") == 3
+    assert page.startswith("<!DOCTYPE html>") and page.count("<table") == 4  # layers, energy, op kinds, literature
 
 
 def test_dt_checkpoint_is_all_mac_but_its_lookups(ckpts: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
@@ -180,3 +180,22 @@ def test_table_never_cuts_a_layer_name(report_json: dict, ckpts: dict[str, Path]
     rows = [{"name": n, "kind": "linear", **{f"J_profile_{j}": 123456789.123 * (k + 1) for j in range(24)}} for k, n in enumerate(names)]
     wide = _rich("wide", rows)
     assert "…" not in wide and all(n in wide for n in names)
+
+
+def test_literature_convention_beside_the_honest_count(report_json: dict) -> None:
+    """Issue 14: the SNN papers' E = E_MAC FLOPs(first layer) + E_AC SOPs(rest), recomputed here from
+    the report's own layers, with its formula and citation, next to the honest count."""
+    lit = report_json["literature"]
+    assert "Spikformer" in lit["citation"] and "E_MAC" in lit["formula"]
+    syn = [la for la in report_json["layers"] if la["kind"] in ("linear", "embedding", "attention")]
+    first = sum(la["dense"] for la in syn if la["name"].startswith("embed"))
+    sops = sum(la["ac"] + la["mac_nnz"] for la in syn if not la["name"].startswith("embed"))
+    assert lit["first_layer_flops"] == first and lit["sops"] == sops and first > 0 and sops > 0
+    tokens = report_json["tokens"]
+    assert lit["joules_per_decision"] == pytest.approx((4.6 * first + 0.9 * sops) * 1e-12 / tokens)
+    ann = report_json["totals"]["ann_dense"]["mac"]
+    assert lit["ann_joules_per_decision"] == pytest.approx(4.6e-12 * ann / tokens)
+    base = report_json["ann_baseline"]["checkpoint"]
+    assert lit["baseline_joules_per_decision"] == pytest.approx(4.6e-12 * base["counts"]["mac"] / base["tokens"])
+    assert report_json["schema_version"] == 2 and report_json["policy"]["label"] == "STRL"
+    assert base["policy"]["label"] == "DT"

@@ -328,3 +328,22 @@ def test_prefix_sum_shortcut_equals_explicit_product(kind: str, attention: str, 
     monkeypatch.setattr(OpCounts, "mask_pattern", lambda self, allowed, mask: None)
     slow = _count(model, [batch])
     assert _ints(fast) == _ints(slow)
+
+
+def test_ann_twin_counts_macs_and_relu_activations() -> None:
+    """The ANN twin: every Linear after the embedding lookups sees real inputs (MACs), a ReLU is one
+    activation per element, and its own counts equal its dense-ANN equivalent (one pass already)."""
+    cfg = replace(_model("strl").cfg, neuron="relu", t_steps=1)
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    c = _count(model, [_batch([5, 9, 1, 3], 12)])
+    assert c.uncounted == {}
+    tokens = 18
+    relu = [r for r in c.layers.values() if r.kind == "relu"]
+    assert len(relu) == 1 + 6 * cfg.n_layers
+    for name, r in c.layers.items():
+        if r.kind == "linear" and not name.startswith("embed"):
+            assert r.ac == 0 or name.endswith("o_proj"), name  # o_proj: a one-key query's softmax V may be binary
+    t = c.totals()
+    assert t["spikes"] == 0 and t["neuron_updates"] == 0
+    assert sum(r.nonlinear.get("relu", 0) for r in relu) == tokens * cfg.d_model * (1 + 5 * cfg.n_layers) + tokens * cfg.d_hidden * cfg.n_layers

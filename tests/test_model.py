@@ -64,9 +64,16 @@ def test_strl_spikes_are_binary(model_cfg: ModelConfig) -> None:
         assert set(o.unique().tolist()) <= {0.0, 1.0}
 
 
-@pytest.mark.parametrize("kind", ["strl", "dt"])
+def _kind(model_cfg: ModelConfig, kind: str, **over: object) -> ModelConfig:
+    """strl, dt, or ann: STRL's ANN twin (each LIF a ReLU, one pass)."""
+    if kind == "ann":
+        return replace(model_cfg, kind="strl", neuron="relu", t_steps=1, **over)
+    return replace(model_cfg, kind=kind, **over)
+
+
+@pytest.mark.parametrize("kind", ["strl", "dt", "ann"])
 def test_causal_future_does_not_leak(model_cfg: ModelConfig, kind: str) -> None:
-    model = build_model(replace(model_cfg, kind=kind)).eval()
+    model = build_model(_kind(model_cfg, kind)).eval()
     base = _inputs()
     ref = model(**base)
     t = 5
@@ -222,3 +229,23 @@ def test_cpu_preset_variants_apply_to_strl_only() -> None:
     assert strl.model.attention_scale == "learnable" and strl.model.prev_action_input is False
     assert dt.model.attention_scale == "fixed" and dt.model.prev_action_input and dt.model.dropout == 0.1
     assert strl.model.n_heads == dt.model.n_heads == 1 and strl.train.max_steps == 1320
+
+
+def test_ann_twin_is_strl_with_relu_and_one_pass(model_cfg: ModelConfig) -> None:
+    """Issue 14: the trained baseline is the same architecture with every LIF a ReLU, T_s = 1."""
+    from strl.config import run_config
+    from strl.model import ReLUNeuron
+
+    twin = build_model(_kind(model_cfg, "ann")).eval()
+    snn = build_model(model_cfg)
+    assert not any(isinstance(m, LIF) for m in twin.modules())
+    assert sum(isinstance(m, ReLUNeuron) for m in twin.modules()) == sum(isinstance(m, LIF) for m in snn.modules())
+    assert [n for n, _ in twin.named_parameters()] == [n for n, _ in snn.named_parameters()]  # the same weights
+    out = twin(**_inputs())
+    assert out.shape == (3, 12, 4) and torch.isfinite(out).all()
+    with pytest.raises(ValueError, match="one pass"):
+        replace(model_cfg, neuron="relu")  # t_steps 4
+    with pytest.raises(ValueError, match="STRL variants"):
+        replace(model_cfg, kind="dt", neuron="relu", t_steps=1)
+    cfg = run_config("cpu", kind="ann").model
+    assert (cfg.kind, cfg.neuron, cfg.t_steps, cfg.attention_scale) == ("strl", "relu", 1, "learnable")
