@@ -40,8 +40,17 @@ from torch import Tensor, nn
 
 from strl.dt import CausalSelfAttention, DecisionTransformer, GPT2Block
 from strl.lif import LIF
-from strl.model import (STRL, AttentionCore, ReLUNeuron, ResidualAdd, SpikingMLP, SpikingSelfAttention, STRLBlock, TokenEmbedding,
-                        attention_mask)
+from strl.model import (
+    STRL,
+    AttentionCore,
+    ReLUNeuron,
+    ResidualAdd,
+    SpikingMLP,
+    SpikingSelfAttention,
+    STRLBlock,
+    TokenEmbedding,
+    attention_mask,
+)
 
 __all__ = ["LayerCounts", "OpCounts", "TensorStats", "CountingError", "count_ops", "COUNTERS", "ROOT_NAME", "NONLINEAR_OPS", "ANN_FIELDS"]
 

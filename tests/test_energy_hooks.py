@@ -346,4 +346,5 @@ def test_ann_twin_counts_macs_and_relu_activations() -> None:
             assert r.ac == 0 or name.endswith("o_proj"), name  # o_proj: a one-key query's softmax V may be binary
     t = c.totals()
     assert t["spikes"] == 0 and t["neuron_updates"] == 0
-    assert sum(r.nonlinear.get("relu", 0) for r in relu) == tokens * cfg.d_model * (1 + 5 * cfg.n_layers) + tokens * cfg.d_hidden * cfg.n_layers
+    widths = cfg.d_model * (1 + 5 * cfg.n_layers) + cfg.d_hidden * cfg.n_layers  # encode; q, k, v, o, mlp2; mlp1
+    assert sum(r.nonlinear.get("relu", 0) for r in relu) == tokens * widths
