@@ -4,7 +4,8 @@ chosen preset, written as a folder of JSON.
 Rows (`GRID_MODELS`): STRL causal and bidirectional, STRL bidirectional without the previous-
 action input (the token at t+1 then no longer holds a_t: what is left of the leak is s_{t+1} -
 s_t), the DT, STRL causal and DT with the four wall bits observed, and STRL causal and
-bidirectional on the regenerated D4RL maze2d data (`maze2d-*`, scored on its validation split).
+bidirectional on the regenerated D4RL maze2d data (`maze2d-*`, scored on its validation split),
+and the trained ANN twins (`ann`, `ann-walls`: STRL with ReLU, one pass), the energy baseline.
 
 Layout of the results folder (the renderer reads only this):
     grid.json                         what was asked: preset, seeds, models, configs, precision
@@ -53,6 +54,9 @@ GRID_MODELS: dict[str, dict] = {
     "dt-walls": {"kind": "dt", "attention": "causal", "obs": "xy+walls"},
     "maze2d-strl-causal": {"kind": "strl", "attention": "causal", "obs": "xy", "data": "maze2d"},
     "maze2d-strl-bidirectional": {"kind": "strl", "attention": "bidirectional", "obs": "xy", "data": "maze2d"},
+    # the trained ANN twins (issue 14): STRL with each LIF a ReLU, one pass; the energy baseline of the rows above
+    "ann": {"kind": "ann", "attention": "causal", "obs": "xy"},
+    "ann-walls": {"kind": "ann", "attention": "causal", "obs": "xy+walls"},
 }
 MAZE2D_STEPS, MAZE2D_SEED = 1_000_000, 0  # the regenerated maze2d-umaze-v1 (D4RL's size; `strl-data maze2d`)
 

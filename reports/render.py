@@ -123,14 +123,27 @@ def interpretation(results: Results) -> str:
         lines.append("- maze2d (regenerated D4RL maze2d-umaze-v1, validation split, 300-step MuJoCo episodes): "
                      + ", ".join(f"{m} {pct(v[0])} per step, D4RL score {score[m][0]:.1f}" for m, v in m2.items())
                      + "; the paper reports 99.59% validation accuracy after 20 epochs and no closed-loop score.")
+    for model in ("strl-causal", "strl-causal-walls"):
+        twin = tables.twin_of(results, model)
+        reps = [r.energy for r in results.runs.get(model, []) if r.energy]
+        if not twin or not reps:
+            continue
+        per = {p: mean_std([rep["energy"][p]["joules_per_decision"] for rep in reps])[0] / tj
+               for p in reps[0]["energy"] if (tj := tables._twin_joules(results, twin, p))}
+        if per:
+            lines.append(f"- Against its trained ANN twin (`{twin}`: the same architecture with ReLU, one pass; "
+                         f"{pct(_acc(results, twin))} per step, {pct(_success(results, twin))} closed-loop success), {model} "
+                         f"({pct(_acc(results, model))}) costs " + ", ".join(f"{r:.2f}x on {p}" for p, r in per.items())
+                         + " per decision" + (" (more on every profile)." if min(per.values()) > 1 else
+                                              " (less on every profile)." if max(per.values()) < 1 else "."))
     ratios = [rep["energy"][p]["joules_per_decision"] / ann[p]["joules_per_decision"]
               for m, runs in results.runs.items() if results.grid["models"].get(m, {}).get("kind", "strl") == "strl"
               for r in runs if (rep := r.energy) for ann in [tables.dense_ann_energy(rep)] for p in rep["energy"] if p in ann]
     if ratios:
         word = "more" if min(ratios) > 1 else ("less" if max(ratios) < 1 else "more on some profiles and less on others")
         lines.append(f"- Energy: per decision, the STRL models cost {min(ratios):.2f}x to {max(ratios):.2f}x their own network run as a "
-                     f"dense ANN, i.e. {word} than the ANN (see the energy table for each profile and the DT). The dense ANN is "
-                     "priced, not trained: its accuracy is not measured here.")
+                     f"dense ANN, i.e. {word} than that ANN (see the energy table for each profile and the DT). That dense ANN "
+                     "is priced, not trained; the trained twin is the row above.")
     return "\n".join(lines)
 
 

@@ -11,7 +11,7 @@ from reports.paper import MAZE2D_FINAL, TABLE1_STRL_EPOCHS, TABLE2_TEST, TABLE3_
 from reports.results import Results
 
 __all__ = ["epoch_table", "test_table", "closed_loop_table", "baselines_table", "energy_table", "dense_ann_energy", "maze2d_table",
-           "maze2d_grid_table", "mean_std", "is_maze2d", "maze_models", "maze2d_models", "aligned_epochs"]
+           "maze2d_grid_table", "mean_std", "is_maze2d", "maze_models", "maze2d_models", "aligned_epochs", "twin_of"]
 
 
 def is_maze2d(results: Results, model: str) -> bool:
@@ -154,21 +154,44 @@ def dense_ann_energy(report: dict) -> dict:
     return report.get("ann_baseline", {}).get("dense_same_network", {}).get("energy", {})
 
 
+def twin_of(results: Results, model: str) -> str | None:
+    """The trained ANN twin row that prices `model`: `ann` for (x, y) grid rows, `ann-walls` with walls."""
+    spec = results.grid["models"].get(model, {})
+    if spec.get("kind") == "ann" or spec.get("data") == "maze2d":
+        return None
+    twin = "ann-walls" if spec.get("obs") == "xy+walls" else "ann"
+    return twin if results.runs.get(twin) else None
+
+
+def _twin_joules(results: Results, twin: str, profile: str) -> float | None:
+    """The trained twin's joules per decision on a profile, priced as an ANN (a neuromorphic profile's host)."""
+    vals = [dense_ann_energy(r.energy)[profile]["joules_per_decision"] for r in results.runs[twin]
+            if r.energy and profile in dense_ann_energy(r.energy)]
+    return mean_std(vals)[0] if vals else None
+
+
 def energy_table(results: Results) -> pd.DataFrame:
-    """Joules per decision per profile for each model and its dense-ANN twin (from energy.json)."""
+    """Joules per decision per profile for each model, beside the same network priced as a dense ANN
+    (untrained) and the trained ANN twin (`twin_of`, with its accuracy), from energy.json."""
     rows = []
     for model, runs in results.runs.items():
         reports = [r.energy for r in runs if r.energy]
         if not reports:
             continue
+        twin = twin_of(results, model)
         for profile in dict.fromkeys(p for rep in reports for p in rep["energy"]):
             ours = [rep["energy"][profile]["joules_per_decision"] for rep in reports if profile in rep["energy"]]
             ann = [dense_ann_energy(rep)[profile]["joules_per_decision"] for rep in reports if profile in dense_ann_energy(rep)]
             m, s = mean_std(ours)
             a, _ = mean_std(ann)
+            tj = _twin_joules(results, twin, profile) if twin else None
             rows.append({"model": model, "profile": profile, "J / decision": f"{m:.3e} ± {s:.1e}",
-                         "dense ANN J / decision": f"{a:.3e}" if ann else "-",
-                         "model / ANN": f"{m / a:.3f}" if ann and a else "-"})
+                         "test acc": fmt([r.test["accuracy"] for r in runs], True),
+                         "same net as dense ANN (untrained) J": f"{a:.3e}" if ann else "-",
+                         "model / dense ANN": f"{m / a:.3f}" if ann and a else "-",
+                         "trained ANN twin J": f"{tj:.3e}" if tj else "-",
+                         "twin test acc": fmt([r.test["accuracy"] for r in results.runs[twin]], True) if twin else "-",
+                         "model / trained twin": f"{m / tj:.3f}" if tj else "-"})
     return pd.DataFrame(rows)
 
 

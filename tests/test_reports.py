@@ -181,3 +181,19 @@ def test_grid_maze2d_rows_score_the_validation_split(tmp_path: Path) -> None:
     text = render(tmp_path / "out").read_text()
     assert "Table 3: maze2d" in text and f"{100 * tm['test']['accuracy']:.2f} ±" in text
     assert f"{tm['closed_loop']['normalized_score']:.4f} ±" in text
+
+
+def test_energy_table_prices_each_row_against_its_trained_twin(tmp_path: Path) -> None:
+    """Issue 14: a grid row's joules beside the trained ANN twin's (`ann`), whose accuracy is printed too."""
+    run_grid(GridSpec(models=("strl-causal", "ann"), **SMALL), tmp_path, cache_dir=tmp_path / "cache", progress=False,
+             energy=_fake_energy)
+    ckpt = torch.load(tmp_path / "ann/seed0/best.pt", weights_only=True)
+    assert ckpt["model_config"]["neuron"] == "relu" and ckpt["model_config"]["t_steps"] == 1
+    results = load_results(tmp_path)
+    table = tables.energy_table(results).set_index(["model", "profile"])
+    row = table.loc[("strl-causal", "loihi")]
+    twin_acc = json.loads((tmp_path / "ann/seed0/test_metrics.json").read_text())["test"]["accuracy"]
+    assert row["trained ANN twin J"] == f"{8e-9:.3e}" and row["model / trained twin"] == "0.250"
+    assert row["twin test acc"].startswith(f"{100 * twin_acc:.2f} ±")
+    assert table.loc[("ann", "loihi"), "trained ANN twin J"] == "-"  # the twin is not priced against itself
+    assert "Against its trained ANN twin" in render(tmp_path).read_text()
