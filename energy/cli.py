@@ -27,6 +27,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--baseline", type=Path, default=None, help="an ANN checkpoint (the DT) to compare against")
     p.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write PNG plots into this folder")
     add_batch_size(p, 64, "trajectories per forward pass (counts do not depend on it)")
+    p.add_argument("--dataflow", choices=["per-token", "per-op", "none", "profile"], default="per-token",
+                   help="weight reads (energy/dataflow.py): once per token, reused over the micro-steps (default); per synaptic op; "
+                        "none (compute only); or the profile's own price")
     add_cache_dir(p)
     add_device(p)
     args = p.parse_args(argv)
@@ -43,7 +46,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         chosen = resolve(args.profile, profiles)
         report = build_report(args.checkpoint, args.split, profiles, chosen, baseline=args.baseline,
                               max_trajectories=args.max_trajectories, batch_size=args.batch_size,
-                              cache_dir=args.cache_dir, progress=True, device=args.device)
+                              cache_dir=args.cache_dir, progress=True, device=args.device, dataflow=args.dataflow)
         emit(render(report, args.format), args.output)
         if args.plots is not None:
             from energy.plots import write_plots

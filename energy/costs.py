@@ -62,6 +62,7 @@ class CostProfile:
     assumptions: tuple[str, ...] = ()
     host: str | None = None
     origin: str = "builtin"
+    weight_bits: int | None = None  # the width weights are stored at (energy.dataflow prices their reads)
 
     def __post_init__(self) -> None:
         if self.kind not in PROFILE_KINDS:
@@ -76,7 +77,7 @@ class CostProfile:
 
     @classmethod
     def from_dict(cls, name: str, d: dict[str, Any], origin: str = "builtin") -> "CostProfile":
-        allowed = {"description", "kind", "ops", "assumptions", "host"}
+        allowed = {"description", "kind", "ops", "assumptions", "host", "weight_bits"}
         unknown = sorted(set(d) - allowed)
         if unknown:
             raise ValueError(f"unknown keys {unknown}")
@@ -87,12 +88,16 @@ class CostProfile:
             if not isinstance(v, dict) or set(v) - {"pj", "unit", "source", "host"}:
                 raise ValueError(f"op {k!r} must be a table of pj or host, unit, source")
             ops[k] = OpCost(v.get("pj"), str(v.get("unit", "")), str(v.get("source", "")), bool(v.get("host", False)))
+        bits = d.get("weight_bits")
+        if bits is not None and (not isinstance(bits, int) or bits < 1):
+            raise ValueError(f"weight_bits must be a positive integer, got {bits!r}")
         return cls(name, str(d.get("description", "")), str(d.get("kind", "")), ops,
-                   tuple(str(a) for a in d.get("assumptions", ())), d.get("host"), origin)
+                   tuple(str(a) for a in d.get("assumptions", ())), d.get("host"), origin, bits)
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "name": self.name, "description": self.description, "kind": self.kind, "host": self.host, "origin": self.origin,
+            "weight_bits": self.weight_bits,
             "assumptions": list(self.assumptions),
             "ops": {k: {"pj": c.pj, "host": c.host, "unit": c.unit, "source": c.source} for k, c in self.ops.items()},
         }
@@ -180,8 +185,12 @@ def op_counts(totals: dict[str, Any]) -> dict[str, int]:
     }
 
 
-def price(counts: dict[str, int], profile: CostProfile, profiles: dict[str, CostProfile]) -> dict[str, Any]:
-    """Joules per op kind, split into chip and host work: {op: {count, pj_per_op, joules, where}}."""
+def price(counts: dict[str, int], profile: CostProfile, profiles: dict[str, CostProfile],
+          weight_read: tuple[int, float] | None = None) -> dict[str, Any]:
+    """Joules per op kind, split into chip and host work: {op: {count, pj_per_op, joules, where}}.
+
+    `weight_read` (reads, pJ each), from the dataflow model (energy.dataflow), replaces the
+    profile's own weight_read line: CMOS work, on a neuromorphic profile its host's."""
     host = profiles[profile.host] if profile.host else None
     breakdown = {}
     for op in OP_KINDS:
@@ -191,6 +200,9 @@ def price(counts: dict[str, int], profile: CostProfile, profiles: dict[str, Cost
         else:
             pj, where = cost.pj, "chip" if profile.kind == "neuromorphic" else profile.name
         n = int(counts.get(op, 0))
+        if op == "weight_read" and weight_read is not None:
+            n, pj = weight_read
+            where = f"host ({host.name})" if host is not None else where
         breakdown[op] = {"count": n, "pj_per_op": pj, "joules": n * float(pj) * PJ_TO_J, "where": where}
     chip = sum(b["joules"] for b in breakdown.values() if not b["where"].startswith("host"))
     on_host = sum(b["joules"] for b in breakdown.values() if b["where"].startswith("host"))

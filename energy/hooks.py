@@ -82,6 +82,11 @@ class LayerCounts:
     ac: int = 0
     mac: int = 0
     mac_nnz: int = 0
+    # weights a token needs once, reused over its T_s micro-steps (the per-token dataflow,
+    # energy.dataflow): the rows of inputs non-zero in any micro-step x d_out for a token binary on
+    # every step (AC work), d_in x d_out for any other token (MAC work)
+    weight_reads_token_ac: int = 0
+    weight_reads_token_mac: int = 0
     adds: int = 0
     nonlinear: dict[str, int] = field(default_factory=dict)
     ann: dict[str, int] = field(default_factory=lambda: dict.fromkeys(ANN_FIELDS, 0))
@@ -118,6 +123,7 @@ class LayerCounts:
             "resets": self.resets, "inputs": self.inputs, "inputs_nnz": self.inputs_nnz,
             "input_sparsity": 1.0 - self.inputs_nnz / self.inputs if self.inputs else None,
             "dense": self.dense, "ac": self.ac, "mac": self.mac, "mac_nnz": self.mac_nnz, "adds": self.adds,
+            "weight_reads_token_ac": self.weight_reads_token_ac, "weight_reads_token_mac": self.weight_reads_token_mac,
             "nonlinear": self.nonlinear_total, "nonlinear_by_op": dict(self.nonlinear), "ann": dict(self.ann),
             "per_step": {k: list(v) for k, v in self.per_step.items()},
         }
@@ -240,7 +246,8 @@ class OpCounts:
 
     def totals(self) -> dict[str, Any]:
         """Sums over layers of every count, plus firing rate and activation sparsity of the LIF layers."""
-        keys = ("neurons", "neuron_updates", "neuron_updates_active", "spikes", "resets", "dense", "ac", "mac", "mac_nnz", "adds")
+        keys = ("neurons", "neuron_updates", "neuron_updates_active", "spikes", "resets", "dense", "ac", "mac", "mac_nnz", "adds",
+                "weight_reads_token_ac", "weight_reads_token_mac")
         out: dict[str, Any] = {k: sum(getattr(r, k) for r in self.layers.values()) for k in keys}
         by_op: dict[str, int] = {}
         ann = dict.fromkeys(ANN_FIELDS, 0)
@@ -296,10 +303,27 @@ def _linear(c: OpCounts, rec: LayerCounts, module: nn.Linear, args: tuple, kwarg
     rec.step("ac", [n * d_out for n in st.nnz_bin])  # binary tokens: one AC per spike and output
     rec.step("mac", [r * d_in * d_out for r in st.real])  # real tokens: dense MACs
     rec.mac_nnz += (sum(st.nnz) - sum(st.nnz_bin)) * d_out
+    rows_ac, tokens_mac = _token_reads(c, st, args[0])
+    rec.weight_reads_token_ac += rows_ac * d_out
+    rec.weight_reads_token_mac += tokens_mac * d_in * d_out
     rec.ann["mac"] += st.n_tok * d_in * d_out
     if module.bias is not None:
         rec.adds += st.n_tok * d_out * st.steps
         rec.ann["add"] += st.n_tok * d_out
+
+
+def _token_reads(c: OpCounts, st: TensorStats, x: Tensor) -> tuple[int, int]:
+    """(input rows non-zero in any micro-step, summed over valid tokens binary on every step;
+    valid tokens real on some step): the weights each token fetches once under reuse."""
+    if x.dtype == torch.bool:
+        x = x.to(torch.float32)
+    nz = x != 0
+    real = torch.zeros(st.nnz_tok.shape, dtype=torch.bool, device=x.device) if st.bin_tok is None else ~st.bin_tok
+    if st.time:
+        nz, real = nz.any(0), real.any(0)
+    rows = nz.sum(-1)  # token dims without the micro-step: (B, S) or (B, k S), as the mask
+    valid = torch.ones_like(real) if st.mask is None else st.mask.expand(rows.shape)
+    return int((rows * (valid & ~real)).sum()), int((valid & real).sum())
 
 
 def _embedding(c: OpCounts, rec: LayerCounts, module: nn.Embedding, args: tuple, kwargs: dict, out: Any) -> None:
@@ -312,6 +336,7 @@ def _embedding(c: OpCounts, rec: LayerCounts, module: nn.Embedding, args: tuple,
     rec.inputs_nnz += n_tok * steps
     rec.step("ac", ops)
     rec.step("mac", [0] * steps)
+    rec.weight_reads_token_ac += n_tok * module.embedding_dim  # one row per index, once
     rec.ann["mac"] += n_tok * module.embedding_dim
 
 

@@ -97,6 +97,11 @@ def _header(report: EnergyReport) -> list[str]:
                      + ", ".join(f"{u['name']} ({u['type']}, {u['calls']} calls)" for u in report.uncounted))
     for name, prof in report.profiles.items():
         lines.append(f"profile {name}: {prof['description']}; assumptions: " + "; ".join(prof["assumptions"]))
+    if report.dataflow:
+        df = report.dataflow
+        where = "; ".join(f"{p}: {m['level']} ({m['weight_bytes']} B at {m['weight_bits']} bit, {m['pj_per_read']:.3g} pJ per read)"
+                          for p, m in df.get("memory", {}).items())
+        lines.append(f"dataflow {df['name']} (energy/dataflow.py), {df['parameters']} parameters" + (f"; {where}" if where else ""))
     for side, pol in (("model", report.policy), ("baseline", (report.ann_baseline.get("checkpoint") or {}).get("policy"))):
         if pol:
             acc = "not evaluated" if pol.get("accuracy") is None else f"{100 * pol['accuracy']:.2f}% per step ({pol.get('split')})"

@@ -12,7 +12,9 @@ are exact integers, the same on every device (the hooks return Python numbers).
 Each side carries its policy's measured quality (`policy`: held-out accuracy and closed-loop
 success from its checkpoint), so joules are never read without what they buy; `literature`
 holds the SNN papers' formula for the same counts (`energy.literature`) beside the honest ones.
-Schema 2 (issue 14): per-token binary counting, `policy`, `literature`, `model.neuron`.
+Weight reads follow `dataflow` (`energy.dataflow`: per-token reuse by default, per-op, none, or
+the profile's own price), on both sides, at the memory level of each model's own weight bytes.
+Schema 2 (issue 14): per-token binary counting, `policy`, `literature`, `model.neuron`, `dataflow`.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import torch
 from torch import nn
 
 from energy.costs import CostProfile, op_counts, price
+from energy.dataflow import DATAFLOWS, memory_for, profile_width, weight_reads
 from energy.hooks import OpCounts, count_ops
 from energy.literature import E_MAC_PJ, literature_energy
 from strl.checkpoint import Checkpoint, load_checkpoint
@@ -62,6 +65,7 @@ class EnergyReport:
     notes: list[str] = field(default_factory=list)
     dataset: dict[str, Any] = field(default_factory=dict)  # name, state_dim, split counted (absent in older reports)
     policy: dict[str, Any] = field(default_factory=dict)  # label, held-out accuracy, closed-loop success of the checkpoint
+    dataflow: dict[str, Any] = field(default_factory=dict)  # name, and per profile where the weights live (energy.dataflow)
     literature: dict[str, Any] = field(default_factory=dict)  # the SNN papers' formula on these counts (energy.literature)
     schema_version: int = SCHEMA_VERSION
 
@@ -83,7 +87,7 @@ class EnergyReport:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "EnergyReport":
         names = {f.name for f in fields(cls)}
-        optional = ("notes", "dataset", "policy", "literature")
+        optional = ("notes", "dataset", "policy", "literature", "dataflow")
         unknown, missing = set(d) - names, {f.name for f in fields(cls) if f.name not in optional} - set(d)
         if unknown or missing:
             raise DataError(f"not an energy report (unknown keys {sorted(unknown)}, missing {sorted(missing)})")
@@ -119,8 +123,8 @@ def ann_op_counts(ann: dict[str, int]) -> dict[str, int]:
 
 
 def energy_entry(counts: dict[str, int], profile: CostProfile, profiles: dict[str, CostProfile], tokens: int,
-                 trajectories: int) -> dict[str, Any]:
-    priced = price(counts, profile, profiles)
+                 trajectories: int, weight_read: tuple[int, float] | None = None) -> dict[str, Any]:
+    priced = price(counts, profile, profiles, weight_read)
     return {
         "profile": profile.name,
         "joules_total": priced["joules_total"],
@@ -130,6 +134,26 @@ def energy_entry(counts: dict[str, int], profile: CostProfile, profiles: dict[st
         "joules_host": priced["joules_host"],
         "breakdown": priced["breakdown"],
     }
+
+
+def reads_priced(reads: tuple[int, int], profile: CostProfile, profiles: dict[str, CostProfile], n_params: int,
+                 dataflow: str) -> tuple[int, float] | None:
+    """The weight_read line under a dataflow: (reads, pJ each) of the CMOS-side work; None for
+    --dataflow profile (the profile's own price). On a neuromorphic chip ACs are all-in: only the
+    host's MAC reads are charged."""
+    if dataflow == "profile":
+        return None
+    ac_reads, mac_reads = reads
+    mem = memory_for(n_params, profile_width(profile, profiles))
+    return (mac_reads + (ac_reads if profile.kind == "cmos" else 0)), mem.pj_per_read
+
+
+def _layer_reads(layer: dict[str, Any], dataflow: str) -> tuple[int, int]:
+    if layer["kind"] not in ("linear", "embedding") or dataflow in ("none", "profile"):
+        return 0, 0
+    if dataflow == "per-op":
+        return layer["ac"], layer["mac"]
+    return layer["weight_reads_token_ac"], layer["weight_reads_token_mac"]
 
 
 def _ann_profile(profile: CostProfile, profiles: dict[str, CostProfile]) -> CostProfile:
@@ -173,11 +197,16 @@ def _per(totals: dict[str, Any], n: int) -> dict[str, float]:
 
 def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostProfile], chosen: list[CostProfile],
                  baseline: Path | None = None, max_trajectories: int | None = None, batch_size: int = 64,
-                 cache_dir: Path | None = None, progress: bool = False, device: str | torch.device = "cpu") -> EnergyReport:
+                 cache_dir: Path | None = None, progress: bool = False, device: str | torch.device = "cpu",
+                 dataflow: str = "per-token") -> EnergyReport:
     """Count the checkpoint (and the baseline) over a split of its own data (default: the
-    held-out split, `strl.sources.dataset_for`) on `device` and price on the chosen profiles."""
+    held-out split, `strl.sources.dataset_for`) on `device` and price on the chosen profiles,
+    weight reads by `dataflow` (energy.dataflow)."""
+    if dataflow not in DATAFLOWS:
+        raise ConfigError(f"unknown dataflow {dataflow!r}; choose one of {', '.join(DATAFLOWS)}")
     dev = resolve_device(device)
     ckpt = load_checkpoint(checkpoint)
+    n_params = _n_params(ckpt)
     base = load_checkpoint(baseline) if baseline is not None else None
     data, split, traj = _split(ckpt, split, max_trajectories, cache_dir)
     counts, totals = _counted(ckpt, traj, batch_size, progress, dev)
@@ -185,13 +214,17 @@ def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostPr
     layers = [r.to_dict() for r in counts.layers.values() if r.kind not in HIDDEN_KINDS]
     for layer in layers:
         ops = layer_op_counts(layer)
-        layer["energy_joules"] = {p.name: price(ops, p, profiles)["joules_total"] for p in chosen}
-    energy = {p.name: energy_entry(op_counts(totals), p, profiles, tokens, n_traj) for p in chosen}
+        layer["energy_joules"] = {p.name: price(ops, p, profiles, reads_priced(_layer_reads(layer, dataflow), p, profiles, n_params,
+                                                                               dataflow))["joules_total"] for p in chosen}
+    reads = weight_reads(totals, dataflow) if dataflow != "profile" else (0, 0)
+    energy = {p.name: energy_entry(op_counts(totals), p, profiles, tokens, n_traj, reads_priced(reads, p, profiles, n_params, dataflow))
+              for p in chosen}
     used = {p.name: p for p in chosen}
     for p in chosen:
         if p.host:
             used[p.host] = profiles[p.host]
-    ann = {"dense_same_network": _ann_side(totals["ann"], chosen, profiles, tokens, n_traj, energy), "checkpoint": None}
+    ann = {"dense_same_network": _ann_side(totals["ann"], chosen, profiles, tokens, n_traj, energy, n_params, dataflow),
+           "checkpoint": None}
     ann["dense_same_network"]["description"] = (
         f"the same {model_label(ckpt.model_config)} network as a dense ANN, priced, not trained: every synaptic op a MAC, "
         f"one pass instead of T_s = {ckpt.model_config.t_steps if ckpt.kind == 'strl' else 1}, each LIF an activation")
@@ -200,7 +233,7 @@ def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostPr
     if base is not None:
         _, _, btraj = _split(base, split, max_trajectories, cache_dir)
         bcounts, btotals = _counted(base, btraj, batch_size, progress, dev)
-        side = _ann_side(btotals["ann"], chosen, profiles, bcounts.tokens, bcounts.trajectories, energy)
+        side = _ann_side(btotals["ann"], chosen, profiles, bcounts.tokens, bcounts.trajectories, energy, _n_params(base), dataflow)
         side.update(checkpoint=str(baseline), kind=base.kind, tokens=bcounts.tokens, trajectories=bcounts.trajectories,
                     totals={k: v for k, v in btotals.items() if k != "ann"},
                     uncounted=list(bcounts.uncounted.values()), same_trajectories=bcounts.tokens == tokens,
@@ -217,16 +250,33 @@ def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostPr
         per_decision=_per(totals, tokens), per_trajectory=_per(totals, n_traj), energy=energy, ann_baseline=ann,
         uncounted=list(counts.uncounted.values()), profiles={n: p.to_dict() for n, p in used.items()},
         notes=_notes(ckpt, layers, energy, ann), dataset=data, policy=policy_summary(ckpt), literature=literature,
+        dataflow=_dataflow_summary(dataflow, chosen, profiles, n_params),
     )
 
 
+def _n_params(ckpt: Checkpoint) -> int:
+    """Every stored parameter of the model: the weight bytes its memory must hold."""
+    return int(sum(t.numel() for t in ckpt.state_dict.values()))
+
+
+def _dataflow_summary(dataflow: str, chosen: list[CostProfile], profiles: dict[str, CostProfile], n_params: int) -> dict[str, Any]:
+    out: dict[str, Any] = {"name": dataflow, "parameters": n_params, "memory": {}}
+    if dataflow != "profile":
+        for p in chosen:
+            out["memory"][p.name] = memory_for(n_params, profile_width(p, profiles)).to_dict()
+    return out
+
+
 def _ann_side(ann: dict[str, int], chosen: list[CostProfile], profiles: dict[str, CostProfile], tokens: int,
-              n_traj: int, snn_energy: dict[str, dict[str, Any]]) -> dict[str, Any]:
+              n_traj: int, snn_energy: dict[str, dict[str, Any]], n_params: int, dataflow: str) -> dict[str, Any]:
+    """An ANN priced on each profile's CMOS side, with the same dataflow (one pass: each weight
+    once per token, per-op and per-token agree)."""
     counts = ann_op_counts(ann)
+    reads = (0, 0) if dataflow in ("none", "profile") else (0, counts["weight_read"])
     energy = {}
     for p in chosen:
         on = _ann_profile(p, profiles)
-        entry = energy_entry(counts, on, profiles, tokens, n_traj)
+        entry = energy_entry(counts, on, profiles, tokens, n_traj, reads_priced(reads, on, profiles, n_params, dataflow))
         entry["priced_on"] = on.name
         entry["model_over_ann"] = _ratio(snn_energy[p.name]["joules_per_decision"], entry["joules_per_decision"])
         energy[p.name] = entry

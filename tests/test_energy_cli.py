@@ -68,18 +68,38 @@ def _pj(profiles: dict, name: str, op: str) -> float:
     return profiles[profiles[name]["host"]]["ops"][op]["pj"] if cost["host"] else cost["pj"]
 
 
-def test_energy_is_counts_times_costs_recomputed_independently(report_json: dict) -> None:
+HOROWITZ_64BIT_READ_PJ = ((8 * 1024, 10.0), (32 * 1024, 20.0), (1024 * 1024, 100.0))  # ISSCC 2014 fig. 1.1.9; DRAM 1.3 nJ
+
+
+def _read_pj(params: int, bits: int) -> float:
+    size = params * bits / 8
+    return next((pj for cap, pj in HOROWITZ_64BIT_READ_PJ if size <= cap), 1300.0) * bits / 64
+
+
+def _reads(t: dict, dataflow: str, cmos: bool) -> int:
+    """Weight reads charged under a dataflow: CMOS-priced work only (a neuromorphic chip's ACs are all-in)."""
+    ac, mac = {"per-token": (t["weight_reads_token_ac"], t["weight_reads_token_mac"]),
+               "per-op": (t["ac"] - t["ac_attention"], t["mac"] - t["mac_attention"]), "none": (0, 0)}[dataflow]
+    return mac + (ac if cmos else 0)
+
+
+def _check_energy(report_json: dict, dataflow: str) -> None:
     t, profiles, tokens = report_json["totals"], report_json["profiles"], report_json["tokens"]
     counts = {
         "ac": t["ac"] - t["ac_attention"], "ac_attention": t["ac_attention"], "mac": t["mac"], "add": t["adds"],
         "nonlinear": t["nonlinear"], "neuron_update_active": t["neuron_updates_active"],
         "neuron_update_inactive": t["neuron_updates"] - t["neuron_updates_active"], "spike": t["spikes"],
-        "weight_read": t["ac"] - t["ac_attention"] + t["mac"] - t["mac_attention"],
     }
+    params = report_json["dataflow"]["parameters"]
+    assert report_json["dataflow"]["name"] == dataflow
     assert set(report_json["energy"]) == {"cmos45-fp32", "cmos45-int8", "loihi", "truenorth"}
+    bits = {"cmos45-fp32": 32, "cmos45-int8": 8}
     for name, e in report_json["energy"].items():
-        joules = sum(counts[op] * _pj(profiles, name, op) for op in OPS) / 1e12  # pJ -> J
-        assert e["joules_total"] == pytest.approx(joules, rel=1e-12)
+        cmos = profiles[name]["kind"] == "cmos"
+        width = bits[name if cmos else profiles[name]["host"]]
+        reads = _reads(t, dataflow, cmos) * _read_pj(params, width)
+        joules = (sum(counts[op] * _pj(profiles, name, op) for op in OPS if op != "weight_read") + reads) / 1e12  # pJ -> J
+        assert e["joules_total"] == pytest.approx(joules, rel=1e-12), name
         assert e["joules_per_decision"] == pytest.approx(joules / tokens, rel=1e-12)
         assert e["joules_per_trajectory"] == pytest.approx(joules / report_json["trajectories"], rel=1e-12)
         host = sum(b["joules"] for b in e["breakdown"].values() if b["where"].startswith("host"))
@@ -89,11 +109,34 @@ def test_energy_is_counts_times_costs_recomputed_independently(report_json: dict
         on = e["priced_on"]
         assert profiles[on]["kind"] == "cmos"
         c = ann["counts"]
+        reads = 0 if dataflow == "none" else (c["mac"] - c["mac_attention"]) * _read_pj(params, bits[on])
         joules = (c["mac"] * _pj(profiles, on, "mac") + c["add"] * _pj(profiles, on, "add")
-                  + c["nonlinear"] * _pj(profiles, on, "nonlinear")
-                  + (c["mac"] - c["mac_attention"]) * _pj(profiles, on, "weight_read")) / 1e12
+                  + c["nonlinear"] * _pj(profiles, on, "nonlinear") + reads) / 1e12
         assert e["joules_total"] == pytest.approx(joules, rel=1e-12)
         assert e["model_over_ann"] == pytest.approx(report_json["energy"][name]["joules_per_decision"] / e["joules_per_decision"])
+
+
+def test_energy_is_counts_times_costs_recomputed_independently(report_json: dict) -> None:
+    """The default dataflow (per-token reuse, memory level by the model's weight bytes), rebuilt here."""
+    _check_energy(report_json, "per-token")
+    t = report_json["totals"]
+    assert 0 < t["weight_reads_token_ac"] < t["ac"] - t["ac_attention"]  # reuse over the micro-steps saves reads
+
+
+@pytest.mark.parametrize("dataflow", ["per-op", "none"])
+def test_other_dataflows_recomputed_independently(ckpts: dict[str, Path], tmp_path: Path, dataflow: str) -> None:
+    out = tmp_path / "r.json"
+    assert main(_run(ckpts, "--dataflow", dataflow, "--format", "json", "-o", str(out))) == 0
+    _check_energy(json.loads(out.read_text()), dataflow)
+
+
+def test_dataflow_profile_keeps_each_profiles_own_read_price(ckpts: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "r.json"
+    assert main(_run(ckpts, "--dataflow", "profile", "--format", "json", "-o", str(out))) == 0
+    rep = json.loads(out.read_text())
+    t = rep["totals"]
+    e = rep["energy"]["cmos45-int8"]["breakdown"]["weight_read"]
+    assert e["count"] == t["ac"] - t["ac_attention"] + t["mac"] - t["mac_attention"] and e["pj_per_op"] == 1.25
 
 
 def test_every_format_parses_and_plots_are_pngs(ckpts: dict[str, Path], report_json: dict, tmp_path: Path) -> None:

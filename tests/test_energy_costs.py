@@ -95,3 +95,20 @@ def test_unknown_profile_and_missing_file_are_refused(tmp_path: Path) -> None:
         resolve(["gpu"], builtin_profiles())
     with pytest.raises(ProfileError, match="no such profile file"):
         load_profiles([tmp_path / "absent.toml"])
+
+
+def test_memory_level_by_weight_bytes() -> None:
+    """energy.dataflow: the smallest of Horowitz's 8 KB / 32 KB / 1 MB SRAM or DRAM that holds the
+    weights, per 64-bit read scaled to the weight width."""
+    from energy.dataflow import memory_for, weight_reads
+
+    m = memory_for(2048, 32)  # 8 KB exactly
+    assert (m.level, m.weight_bytes, m.pj_per_read) == ("8 KB SRAM", 8192, 5.0)
+    assert memory_for(2049, 32).level == "32 KB SRAM" and memory_for(2049, 32).pj_per_read == 10.0
+    assert memory_for(30_000, 8).level == "32 KB SRAM" and memory_for(30_000, 8).pj_per_read == 2.5
+    assert memory_for(300_000, 32).level == "DRAM" and memory_for(300_000, 32).pj_per_read == 650.0
+    assert memory_for(200_000, 32).level == "1 MB SRAM"
+    t = {"ac": 10, "ac_attention": 4, "mac": 7, "mac_attention": 2, "weight_reads_token_ac": 3, "weight_reads_token_mac": 5}
+    assert weight_reads(t, "per-op") == (6, 5) and weight_reads(t, "per-token") == (3, 5) and weight_reads(t, "none") == (0, 0)
+    with pytest.raises(ValueError, match="unknown dataflow"):
+        weight_reads(t, "magic")

@@ -348,3 +348,18 @@ def test_ann_twin_counts_macs_and_relu_activations() -> None:
     assert t["spikes"] == 0 and t["neuron_updates"] == 0
     widths = cfg.d_model * (1 + 5 * cfg.n_layers) + cfg.d_hidden * cfg.n_layers  # encode; q, k, v, o, mlp2; mlp1
     assert sum(r.nonlinear.get("relu", 0) for r in relu) == tokens * widths
+
+
+def test_weights_fetched_once_per_token_under_reuse() -> None:
+    """The per-token dataflow's reads: a binary token fetches the rows of inputs that spike in any
+    micro-step (once for all steps), a real token all d_in x d_out weights; padding fetches nothing."""
+    lin = _linear(3, 2)
+    # (T_s=2, B=1, S=3, d=3): token 0 spikes on inputs {0} then {0, 2}: rows {0, 2};
+    # token 1 is real on step 1; token 2 is padding
+    x = torch.tensor([[[[1.0, 0, 0], [0, 0, 1], [1, 1, 1]]], [[[1.0, 0, 1], [0.5, 0, 0], [1, 1, 1]]]])
+    with count_ops(lin) as c:
+        c.set_mask(torch.tensor([[True, True, False]]))
+        lin(x)
+    r = c.layers[ROOT_NAME]
+    assert (r.weight_reads_token_ac, r.weight_reads_token_mac) == (2 * 2, 3 * 2)
+    assert r.ac == (1 + 2 + 1) * 2 and r.mac == 3 * 2  # per op: token 1 binary on step 0 (1 AC row), real on step 1

@@ -1,0 +1,79 @@
+"""The memory and dataflow model (issue 14): weight reads, explicit and selectable, priced by the
+size of the memory that holds the model's weights, the same on both sides of a comparison.
+
+Dataflows (`strl-energy report --dataflow`):
+    none       compute only: no weight reads (the convention of most SNN energy papers)
+    per-op     every synaptic op (AC or MAC) fetches its weight: no reuse across the T_s micro-steps
+    per-token  each token fetches the weights it needs once and reuses them over its micro-steps
+               (a weight-stationary accelerator): for a spike token the rows of the inputs that
+               spike in any micro-step, for a real token all d_in x d_out (energy.hooks counts both)
+    profile    the profile's own `weight_read` price per synaptic op (the schema-1 behaviour)
+A read costs what Horowitz (ISSCC 2014, fig. 1.1.9, 45 nm) gives for a 64-bit read of the
+smallest memory holding every parameter of the model at the profile's weight width: 8 KB SRAM
+10 pJ, 32 KB 20 pJ, 1 MB 100 pJ, beyond that DRAM 1.3 nJ (the low end of his 1.3-2.6 nJ), scaled
+by weight bits / 64. Reads are CMOS work: on a CMOS profile every synaptic read is charged; on a
+neuromorphic profile the chip's figures are all-in (memory inside), so only the host's MAC work
+is charged reads, at the host profile's width. The ANN sides are priced with the same dataflow
+(one pass: per-op and per-token agree there). Activation and spike traffic are not modelled yet.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from energy.costs import CostProfile
+
+__all__ = ["DATAFLOWS", "MEMORY_LEVELS", "DRAM_PJ_PER_64_BITS", "Memory", "memory_for", "weight_reads"]
+
+DATAFLOWS = ("per-token", "per-op", "none", "profile")
+# (capacity in bytes, pJ per 64-bit read, name): Horowitz, ISSCC 2014, fig. 1.1.9 (45 nm, 0.9 V)
+MEMORY_LEVELS: tuple[tuple[int, float, str], ...] = (
+    (8 * 1024, 10.0, "8 KB SRAM"),
+    (32 * 1024, 20.0, "32 KB SRAM"),
+    (1024 * 1024, 100.0, "1 MB SRAM"),
+)
+DRAM_PJ_PER_64_BITS = 1300.0  # Horowitz 2014: DRAM 1.3-2.6 nJ per 64-bit read; the low end
+
+
+@dataclass(frozen=True)
+class Memory:
+    """Where a model's weights live on one profile, and what one weight read costs there."""
+
+    level: str
+    weight_bits: int
+    weight_bytes: int
+    pj_per_read: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"level": self.level, "weight_bits": self.weight_bits, "weight_bytes": self.weight_bytes, "pj_per_read": self.pj_per_read}
+
+
+def memory_for(n_params: int, weight_bits: int) -> Memory:
+    """The smallest Horowitz memory level holding n_params weights of weight_bits each."""
+    if weight_bits < 1 or n_params < 0:
+        raise ValueError(f"weight_bits must be >= 1 and n_params >= 0, got {weight_bits}, {n_params}")
+    size = (n_params * weight_bits + 7) // 8
+    for capacity, pj64, name in MEMORY_LEVELS:
+        if size <= capacity:
+            return Memory(name, weight_bits, size, pj64 * weight_bits / 64)
+    return Memory("DRAM", weight_bits, size, DRAM_PJ_PER_64_BITS * weight_bits / 64)
+
+
+def weight_reads(totals: dict[str, Any], dataflow: str) -> tuple[int, int]:
+    """(reads of AC work, reads of MAC work) of a model's counts under a dataflow (not "profile")."""
+    if dataflow == "none":
+        return 0, 0
+    if dataflow == "per-op":
+        return int(totals["ac"]) - int(totals.get("ac_attention", 0)), int(totals["mac"]) - int(totals.get("mac_attention", 0))
+    if dataflow == "per-token":
+        return int(totals["weight_reads_token_ac"]), int(totals["weight_reads_token_mac"])
+    raise ValueError(f"unknown dataflow {dataflow!r}; choose one of {', '.join(DATAFLOWS)}")
+
+
+def profile_width(profile: CostProfile, profiles: dict[str, CostProfile]) -> int:
+    """The weight width a profile computes at (a neuromorphic profile: its host's)."""
+    owner = profiles[profile.host] if profile.kind == "neuromorphic" and profile.host else profile
+    if owner.weight_bits is None:
+        raise ValueError(f"profile {owner.name!r} gives no weight_bits: the dataflow model cannot price its weight reads")
+    return owner.weight_bits
