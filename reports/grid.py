@@ -34,7 +34,7 @@ from typing import Callable
 from energy.costs import load_profiles, resolve
 from energy.report import build_report
 from strl.baselines import blind_baselines
-from strl.config import DataConfig, get_preset, run_config, to_dict
+from strl.config import DataConfig, ModelConfig, TrainConfig, config_from_dict, get_preset, run_config, to_dict
 from strl.data import default_cache_dir, load_or_build
 from strl.device import check_precision, resolve_device
 from strl.errors import ConfigError
@@ -111,6 +111,9 @@ def _merge_grid(path: Path, grid: dict) -> None:
     """Write grid.json as the union of its models and the ones asked; refuse a different grid."""
     if path.is_file():
         old = json.loads(path.read_text())
+        for key, cls in (("model_config", ModelConfig), ("data_config", DataConfig), ("train_config", TrainConfig)):
+            if key in old:  # through the dataclass: a field added since (with its default) is no difference
+                old[key] = to_dict(config_from_dict(cls, old[key]))
         same = ("preset", "model_config", "data_config", "train_config", "precision")
         diff = [k for k in same if old.get(k) != grid[k]]
         if diff:

@@ -151,6 +151,9 @@ def test_grid_calls_over_disjoint_models_share_one_folder(tmp_path: Path) -> Non
     """Two runs into one folder (e.g. one per core) leave grid.json with the union of their
     models; a run with another preset, config or precision is refused, naming what differs."""
     run_grid(GridSpec(models=("dt",), **SMALL), tmp_path, cache_dir=tmp_path / "cache", progress=False, energy=None)
+    old = json.loads((tmp_path / "grid.json").read_text())
+    del old["model_config"]["neuron"]  # a folder written before a field existed: the field's default is no difference
+    (tmp_path / "grid.json").write_text(json.dumps(old))
     run_grid(GridSpec(models=("strl-bidirectional-noprev",), **SMALL), tmp_path, cache_dir=tmp_path / "cache", progress=False,
              energy=None)
     grid = json.loads((tmp_path / "grid.json").read_text())
