@@ -1,5 +1,5 @@
 # Two commands do all set-up on a fresh machine:
-#   make run    create .venv, install, train tiny STRL + DT, evaluate, print a table (runs/demo/)
+#   make run    create .venv, install, train tiny STRL, its ANN twin and the DT, evaluate, report energy, export (runs/demo/)
 #   make test   create .venv, install, run ruff (pyproject [tool.ruff]) and the test suite
 #   make lava-env  build .venv-lava (Python 3.10, lava-nc 0.10.0, numpy<2, no torch) for the live
 #                  bit-exactness tests of export/fixed_point.py; skipped (exit 0) without Python 3.10
@@ -36,7 +36,8 @@ $(STAMP): pyproject.toml
 
 run: $(STAMP)
 	$(BIN)/python -m strl.demo --out $(RUN_DIR)
-	$(BIN)/strl-energy report $(RUN_DIR)/strl-causal/best.pt --baseline $(RUN_DIR)/dt/best.pt --cache-dir $(RUN_DIR)/cache --plots $(RUN_DIR)/energy
+	$(BIN)/strl-energy report $(RUN_DIR)/strl-causal/best.pt --baseline $(RUN_DIR)/ann/best.pt --cache-dir $(RUN_DIR)/cache --plots $(RUN_DIR)/energy
+	$(BIN)/strl-energy report $(RUN_DIR)/strl-causal/best.pt --baseline $(RUN_DIR)/dt/best.pt --cache-dir $(RUN_DIR)/cache --format md -o $(RUN_DIR)/energy/vs-dt.md
 	$(BIN)/strl-export --to nir $(RUN_DIR)/strl-causal/best.pt -o $(RUN_DIR)/export/strl.nir --force
 	$(BIN)/strl-export --to fixed-point $(RUN_DIR)/strl-causal/best.pt -o $(RUN_DIR)/export/fixed-point --force --verify --cache-dir $(RUN_DIR)/cache
 

@@ -1,5 +1,6 @@
-"""The main job behind `make run`: a small maze dataset, tiny STRL (causal and bidirectional)
-and tiny DT trained and evaluated, and a side-by-side table; everything under --out."""
+"""The main job behind `make run`: a small maze dataset, tiny STRL (causal and bidirectional),
+its trained ANN twin (ReLU, one pass: the energy baseline) and tiny DT trained and evaluated,
+and a side-by-side table; everything under --out."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ __all__ = ["main", "MODELS"]
 MODELS: dict[str, dict[str, str]] = {
     "strl-causal": {"kind": "strl", "attention": "causal"},
     "strl-bidirectional": {"kind": "strl", "attention": "bidirectional"},
+    "ann": {"kind": "ann", "attention": "causal"},
     "dt": {"kind": "dt", "attention": "causal"},
 }
 
