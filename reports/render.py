@@ -106,8 +106,9 @@ def interpretation(results: Results) -> str:
                      + ". The paper's DT figure, 79.82%, is a causal number: it is the one to compare a causal STRL with. "
                      "Without the walls in view, an unseen layout is only partly predictable from position and history.")
     if walls is not None or dt_walls is not None:
-        lines.append(f"- With the four neighbouring wall bits observed (`--obs xy+walls`): causal STRL {pct(walls)}, DT {pct(dt_walls)}; "
-                     f"the blind table baseline on that observation {pct(base_w.get('table'))}.")
+        lines.append(f"- With the four neighbouring wall bits observed (`--obs xy+walls`): causal STRL {pct(walls)}, DT {pct(dt_walls)} "
+                     f"per step (the blind table baseline, which sees position and previous action only, {pct(base_w.get('table'))}): "
+                     "with the walls in view a causal policy has what it needs, and closed loop shows it.")
     succ = {m: _success(results, m) for m in tables.maze_models(results)}
     if succ:
         text = ("- Closed loop (the policy drives the maze itself, held-out layouts): success "

@@ -94,7 +94,8 @@ def test_table(results: Results) -> pd.DataFrame:
         runs = results.runs[model]
         spec = results.grid["models"].get(model, {})
         rows.append({
-            "model": model, "attention": spec.get("attention", "-"), "observation": spec.get("obs", "-"),
+            "model": model, "neuron": "ReLU (ANN twin)" if spec.get("kind") == "ann" else ("-" if spec.get("kind") == "dt" else "LIF"),
+            "attention": spec.get("attention", "-"), "observation": spec.get("obs", "-"),
             "previous action": "no" if spec.get("model", {}).get("prev_action_input") is False else "yes", "seeds": len(runs),
             "test loss": fmt([r.test["loss"] for r in runs]), "test acc": fmt([r.test["accuracy"] for r in runs], True),
             "test acc range": spread([r.test["accuracy"] for r in runs], True),
