@@ -186,11 +186,14 @@ def op_counts(totals: dict[str, Any]) -> dict[str, int]:
 
 
 def price(counts: dict[str, int], profile: CostProfile, profiles: dict[str, CostProfile],
-          weight_read: tuple[int, float] | None = None) -> dict[str, Any]:
+          weight_read: tuple[int, float] | None = None, host_ac: int = 0) -> dict[str, Any]:
     """Joules per op kind, split into chip and host work: {op: {count, pj_per_op, joules, where}}.
 
     `weight_read` (reads, pJ each), from the dataflow model (energy.dataflow), replaces the
-    profile's own weight_read line: CMOS work, on a neuromorphic profile its host's."""
+    profile's own weight_read line: CMOS work, on a neuromorphic profile its host's. `host_ac`
+    of the ACs are host work by the partition (strl.partition: the embedding's lookups, a
+    graded layer's binary tokens): on a neuromorphic profile they are priced at the host's AC,
+    on their own line `ac_host`."""
     host = profiles[profile.host] if profile.host else None
     breakdown = {}
     for op in OP_KINDS:
@@ -200,6 +203,12 @@ def price(counts: dict[str, int], profile: CostProfile, profiles: dict[str, Cost
         else:
             pj, where = cost.pj, "chip" if profile.kind == "neuromorphic" else profile.name
         n = int(counts.get(op, 0))
+        if op == "ac":  # every breakdown has the line; on a CMOS profile all ACs are alike and it is empty
+            moved = host_ac if host is not None else 0
+            n -= moved
+            on = host or profile
+            breakdown["ac_host"] = {"count": moved, "pj_per_op": on.ops["ac"].pj, "joules": moved * float(on.ops["ac"].pj) * PJ_TO_J,
+                                    "where": f"host ({host.name})" if host is not None else profile.name}
         if op == "weight_read" and weight_read is not None:
             n, pj = weight_read
             where = f"host ({host.name})" if host is not None else where

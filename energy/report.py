@@ -28,12 +28,13 @@ import torch
 from torch import nn
 
 from energy.costs import CostProfile, op_counts, price
-from energy.dataflow import DATAFLOWS, memory_for, profile_width, weight_reads
+from energy.dataflow import DATAFLOWS, memory_for, profile_width
 from energy.hooks import OpCounts, count_ops
 from energy.literature import E_MAC_PJ, literature_energy
 from strl.checkpoint import Checkpoint, load_checkpoint
 from strl.device import model_device, move_batch, resolve_device
 from strl.errors import ConfigError, DataError
+from strl.partition import partition, runs_on_host
 from strl.sources import dataset_for
 from strl.trajectories import Trajectories, iter_batches, model_inputs
 
@@ -123,8 +124,8 @@ def ann_op_counts(ann: dict[str, int]) -> dict[str, int]:
 
 
 def energy_entry(counts: dict[str, int], profile: CostProfile, profiles: dict[str, CostProfile], tokens: int,
-                 trajectories: int, weight_read: tuple[int, float] | None = None) -> dict[str, Any]:
-    priced = price(counts, profile, profiles, weight_read)
+                 trajectories: int, weight_read: tuple[int, float] | None = None, host_ac: int = 0) -> dict[str, Any]:
+    priced = price(counts, profile, profiles, weight_read, host_ac)
     return {
         "profile": profile.name,
         "joules_total": priced["joules_total"],
@@ -138,22 +139,37 @@ def energy_entry(counts: dict[str, int], profile: CostProfile, profiles: dict[st
 
 def reads_priced(reads: tuple[int, int], profile: CostProfile, profiles: dict[str, CostProfile], n_params: int,
                  dataflow: str) -> tuple[int, float] | None:
-    """The weight_read line under a dataflow: (reads, pJ each) of the CMOS-side work; None for
-    --dataflow profile (the profile's own price). On a neuromorphic chip ACs are all-in: only the
-    host's MAC reads are charged."""
+    """The weight_read line under a dataflow from (reads of chip work, reads of host work): (reads,
+    pJ each) of the CMOS-side work; None for --dataflow profile (the profile's own price). A
+    neuromorphic chip's figures are all-in: only its host's reads are charged."""
     if dataflow == "profile":
         return None
-    ac_reads, mac_reads = reads
+    chip_reads, host_reads = reads
     mem = memory_for(n_params, profile_width(profile, profiles))
-    return (mac_reads + (ac_reads if profile.kind == "cmos" else 0)), mem.pj_per_read
+    return (host_reads + (chip_reads if profile.kind == "cmos" else 0)), mem.pj_per_read
 
 
 def _layer_reads(layer: dict[str, Any], dataflow: str) -> tuple[int, int]:
+    """(reads of AC work, reads of MAC work) of one report layer under a dataflow."""
     if layer["kind"] not in ("linear", "embedding") or dataflow in ("none", "profile"):
         return 0, 0
     if dataflow == "per-op":
         return layer["ac"], layer["mac"]
     return layer["weight_reads_token_ac"], layer["weight_reads_token_mac"]
+
+
+def _placed(cfg, layer: dict[str, Any], dataflow: str) -> tuple[int, tuple[int, int]]:
+    """(ACs that are host work by the partition, (reads of chip work, reads of host work)) of a layer."""
+    ac_reads, mac_reads = _layer_reads(layer, dataflow)
+    synaptic = layer["kind"] in ("linear", "embedding")
+    if synaptic and runs_on_host(cfg, layer["name"]):
+        return layer["ac"], (0, ac_reads + mac_reads)
+    return 0, (ac_reads, mac_reads)
+
+
+def _placed_total(cfg, layers: list[dict[str, Any]], dataflow: str) -> tuple[int, tuple[int, int]]:
+    parts = [_placed(cfg, la, dataflow) for la in layers]
+    return sum(p[0] for p in parts), (sum(p[1][0] for p in parts), sum(p[1][1] for p in parts))
 
 
 def _ann_profile(profile: CostProfile, profiles: dict[str, CostProfile]) -> CostProfile:
@@ -212,13 +228,17 @@ def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostPr
     counts, totals = _counted(ckpt, traj, batch_size, progress, dev)
     tokens, n_traj = counts.tokens, counts.trajectories
     layers = [r.to_dict() for r in counts.layers.values() if r.kind not in HIDDEN_KINDS]
+    cfg = ckpt.model_config
+    place = partition(cfg)
     for layer in layers:
         ops = layer_op_counts(layer)
-        layer["energy_joules"] = {p.name: price(ops, p, profiles, reads_priced(_layer_reads(layer, dataflow), p, profiles, n_params,
-                                                                               dataflow))["joules_total"] for p in chosen}
-    reads = weight_reads(totals, dataflow) if dataflow != "profile" else (0, 0)
-    energy = {p.name: energy_entry(op_counts(totals), p, profiles, tokens, n_traj, reads_priced(reads, p, profiles, n_params, dataflow))
-              for p in chosen}
+        layer["placement"] = place.get(layer["name"], "host")
+        h_ac, reads = _placed(cfg, layer, dataflow)
+        layer["energy_joules"] = {
+            p.name: price(ops, p, profiles, reads_priced(reads, p, profiles, n_params, dataflow), h_ac)["joules_total"] for p in chosen}
+    host_ac, reads = _placed_total(cfg, layers, dataflow)
+    energy = {p.name: energy_entry(op_counts(totals), p, profiles, tokens, n_traj, reads_priced(reads, p, profiles, n_params, dataflow),
+                                   host_ac) for p in chosen}
     used = {p.name: p for p in chosen}
     for p in chosen:
         if p.host:

@@ -51,6 +51,7 @@ from export.loihi import ACT_SHIFT, DECAY_UNITY
 from export.output import atomic_output, check_targets
 from strl.lif import LIF
 from strl.model import STRL
+from strl.partition import CHIP, GRADED, host_units, partition
 
 __all__ = [
     "DT_S",
@@ -216,9 +217,24 @@ def build_graph(model: STRL, weights: Callable[[str, nn.Linear], Any] | None = N
            {"to_host.head.mean": x}, {"to_host.head.mean": d, "from_host.head.mean": d})
     head = b.node("head", mk_linear("head", model.head), "from_host.head.mean")
     b.node("logits", nir.Output(output_type={"output": np.array([cfg.n_actions])}), head)
+    _check_partition(cfg, b)
     metadata = _graph_metadata(model, b.host_ops, quantized)
     graph = nir.NIRGraph(nodes=b.nodes, edges=b.edges, metadata=metadata)
     return ExportedGraph(graph, tuple(b.host_ops), quantized)
+
+
+def _check_partition(cfg: Any, b: "_Builder") -> None:
+    """The graph follows strl.partition, the one partition the energy model prices too: its host
+    ops are the partition's host units, its NIR nodes the chip and graded modules."""
+    import nir
+
+    place = partition(cfg)
+    if [op.name for op in b.host_ops] != [name for name, _ in host_units(cfg)]:
+        raise AssertionError(f"host ops {[op.name for op in b.host_ops]} differ from strl.partition's host units")
+    compute = [n for n, node in b.nodes.items() if not isinstance(node, (nir.Input, nir.Output))]
+    off = [n for n in compute if place.get(n) not in (CHIP, GRADED)]
+    if off:
+        raise AssertionError(f"NIR nodes {off} are not chip or graded modules in strl.partition")
 
 
 def _graph_metadata(model: STRL, host_ops: list[HostOp], quantized: bool) -> dict[str, Any]:
@@ -233,6 +249,7 @@ def _graph_metadata(model: STRL, host_ops: list[HostOp], quantized: bool) -> dic
         "quantized": "yes" if quantized else "no",
         "model_config": json.dumps({k: getattr(cfg, k) for k in cfg.__dataclass_fields__}, sort_keys=True),
         "host_ops": json.dumps([op.to_dict() for op in host_ops]),
+        "partition": json.dumps(partition(model.cfg)),  # strl.partition: chip, graded (real-valued input) or host per module
     }
 
 

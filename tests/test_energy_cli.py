@@ -76,11 +76,24 @@ def _read_pj(params: int, bits: int) -> float:
     return next((pj for cap, pj in HOROWITZ_64BIT_READ_PJ if size <= cap), 1300.0) * bits / 64
 
 
-def _reads(t: dict, dataflow: str, cmos: bool) -> int:
+def _host_layer(layer: dict) -> bool:
+    """The partition (strl.partition) as the tests state it: the embedding is host work, and so is
+    every layer fed by a host op (o_proj, fc1, the projections of blocks after the first, the head)."""
+    name = layer["name"]
+    graded = name.endswith(("o_proj", "fc1")) or name == "head" or (name.startswith("blocks.") and not name.startswith("blocks.0.")
+                                                                    and name.endswith(("q_proj", "k_proj", "v_proj")))
+    return layer["kind"] in ("linear", "embedding") and (name.startswith("embed") or graded)
+
+
+def _reads(report: dict, dataflow: str, cmos: bool) -> int:
     """Weight reads charged under a dataflow: CMOS-priced work only (a neuromorphic chip's ACs are all-in)."""
-    ac, mac = {"per-token": (t["weight_reads_token_ac"], t["weight_reads_token_mac"]),
-               "per-op": (t["ac"] - t["ac_attention"], t["mac"] - t["mac_attention"]), "none": (0, 0)}[dataflow]
-    return mac + (ac if cmos else 0)
+    total = 0
+    for la in report["layers"]:
+        if la["kind"] not in ("linear", "embedding") or dataflow == "none":
+            continue
+        ac, mac = (la["weight_reads_token_ac"], la["weight_reads_token_mac"]) if dataflow == "per-token" else (la["ac"], la["mac"])
+        total += ac + mac if cmos or _host_layer(la) else mac
+    return total
 
 
 def _check_energy(report_json: dict, dataflow: str) -> None:
@@ -94,11 +107,17 @@ def _check_energy(report_json: dict, dataflow: str) -> None:
     assert report_json["dataflow"]["name"] == dataflow
     assert set(report_json["energy"]) == {"cmos45-fp32", "cmos45-int8", "loihi", "truenorth"}
     bits = {"cmos45-fp32": 32, "cmos45-int8": 8}
+    host_ac = sum(la["ac"] for la in report_json["layers"] if _host_layer(la))
+    assert host_ac > 0
     for name, e in report_json["energy"].items():
         cmos = profiles[name]["kind"] == "cmos"
         width = bits[name if cmos else profiles[name]["host"]]
-        reads = _reads(t, dataflow, cmos) * _read_pj(params, width)
+        reads = _reads(report_json, dataflow, cmos) * _read_pj(params, width)
         joules = (sum(counts[op] * _pj(profiles, name, op) for op in OPS if op != "weight_read") + reads) / 1e12  # pJ -> J
+        if not cmos:  # the partition's host ACs at the host's price instead of the chip's
+            host = profiles[name]["host"]
+            joules += host_ac * (profiles[host]["ops"]["ac"]["pj"] - profiles[name]["ops"]["ac"]["pj"]) / 1e12
+            assert e["breakdown"]["ac_host"]["count"] == host_ac
         assert e["joules_total"] == pytest.approx(joules, rel=1e-12), name
         assert e["joules_per_decision"] == pytest.approx(joules / tokens, rel=1e-12)
         assert e["joules_per_trajectory"] == pytest.approx(joules / report_json["trajectories"], rel=1e-12)

@@ -300,3 +300,27 @@ def test_atomic_output_contract(tmp_path: Path) -> None:
     with pytest.raises(OutputError, match="directory"):
         with atomic_output(tmp_path, force=True) as tmp:
             pass
+
+
+def test_exporter_and_energy_model_share_one_partition(trained_run: Path, tmp_path: Path) -> None:
+    """Issue 14: the NIR graph's host boundaries and the energy model's host work are one partition
+    (strl.partition): the graph records it, its host ops are the partition's host units, and the
+    energy report prices the same modules on the host (the embedding's lookups included)."""
+    from energy.costs import load_profiles, resolve
+    from energy.report import build_report
+    from export.nir import build_graph
+    from strl.partition import HOST, host_units, partition
+
+    ckpt_path = trained_run / "best.pt"
+    ckpt = load_checkpoint(ckpt_path)
+    graph = build_graph(ckpt.build_model()).graph
+    place = partition(ckpt.model_config)
+    assert json.loads(graph.metadata["partition"]) == place
+    covered = {m for _, mods in host_units(ckpt.model_config) for m in mods}
+    assert covered == {m for m, p in place.items() if p == HOST}
+    profiles = load_profiles()
+    rep = build_report(ckpt_path, None, profiles, resolve(["loihi"], profiles), max_trajectories=3)
+    by_name = {la["name"]: la for la in rep.layers}
+    assert by_name["embed.timestep"]["placement"] == HOST and by_name["encode"]["placement"] == "chip"
+    lookups = sum(la["ac"] for la in rep.layers if la["name"].startswith("embed"))
+    assert lookups > 0 and rep.energy["loihi"]["breakdown"]["ac_host"]["count"] >= lookups
