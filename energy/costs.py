@@ -186,14 +186,16 @@ def op_counts(totals: dict[str, Any]) -> dict[str, int]:
 
 
 def price(counts: dict[str, int], profile: CostProfile, profiles: dict[str, CostProfile],
-          weight_read: tuple[int, float] | None = None, host_ac: int = 0) -> dict[str, Any]:
+          weight_read: tuple[int, float] | None = None, host_ac: int = 0,
+          activation_read: tuple[int, float] | None = None) -> dict[str, Any]:
     """Joules per op kind, split into chip and host work: {op: {count, pj_per_op, joules, where}}.
 
     `weight_read` (reads, pJ each), from the dataflow model (energy.dataflow), replaces the
     profile's own weight_read line: CMOS work, on a neuromorphic profile its host's. `host_ac`
     of the ACs are host work by the partition (strl.partition: the embedding's lookups, a
     graded layer's binary tokens): on a neuromorphic profile they are priced at the host's AC,
-    on their own line `ac_host`."""
+    on their own line `ac_host`. `activation_read` (bits, pJ per bit) is the activation traffic
+    of the dataflow model, CMOS work (a neuromorphic profile's host), on its own line."""
     host = profiles[profile.host] if profile.host else None
     breakdown = {}
     for op in OP_KINDS:
@@ -213,6 +215,9 @@ def price(counts: dict[str, int], profile: CostProfile, profiles: dict[str, Cost
             n, pj = weight_read
             where = f"host ({host.name})" if host is not None else where
         breakdown[op] = {"count": n, "pj_per_op": pj, "joules": n * float(pj) * PJ_TO_J, "where": where}
+    bits, pj_bit = activation_read or (0, 0.0)
+    breakdown["activation_read"] = {"count": int(bits), "pj_per_op": pj_bit, "joules": bits * pj_bit * PJ_TO_J,
+                                    "where": f"host ({host.name})" if host is not None else profile.name}
     chip = sum(b["joules"] for b in breakdown.values() if not b["where"].startswith("host"))
     on_host = sum(b["joules"] for b in breakdown.values() if b["where"].startswith("host"))
     return {"breakdown": breakdown, "joules_chip": chip, "joules_host": on_host, "joules_total": chip + on_host}

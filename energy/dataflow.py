@@ -14,7 +14,14 @@ smallest memory holding every parameter of the model at the profile's weight wid
 by weight bits / 64. Reads are CMOS work: on a CMOS profile every synaptic read is charged; on a
 neuromorphic profile the chip's figures are all-in (memory inside), so only the host's MAC work
 is charged reads, at the host profile's width. The ANN sides are priced with the same dataflow
-(one pass: per-op and per-token agree there). Activation and spike traffic are not modelled yet.
+(one pass: per-op and per-token agree there).
+Activation traffic (per-token and per-op alike; none under `none` and `profile`): every synaptic
+layer and the attention core read their inputs per valid token and micro-step from a local
+activation buffer, priced as Horowitz's 8 KB SRAM (10 pJ per 64 bits): a real value is one word
+at the profile's width, a spike one bit (a bitmap); the attention core reads each query once and
+k_j, v_j once per query that sees key j. Writes are not charged separately (each is read by its
+consumer). On a neuromorphic profile only the host's reads are charged (spikes move inside the
+chip's all-in figures).
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ from typing import Any
 
 from energy.costs import CostProfile
 
-__all__ = ["DATAFLOWS", "MEMORY_LEVELS", "DRAM_PJ_PER_64_BITS", "Memory", "memory_for", "weight_reads"]
+__all__ = ["DATAFLOWS", "MEMORY_LEVELS", "DRAM_PJ_PER_64_BITS", "ACTIVATION_PJ_PER_BIT", "Memory", "memory_for", "weight_reads"]
 
 DATAFLOWS = ("per-token", "per-op", "none", "profile")
 # (capacity in bytes, pJ per 64-bit read, name): Horowitz, ISSCC 2014, fig. 1.1.9 (45 nm, 0.9 V)
@@ -34,6 +41,7 @@ MEMORY_LEVELS: tuple[tuple[int, float, str], ...] = (
     (1024 * 1024, 100.0, "1 MB SRAM"),
 )
 DRAM_PJ_PER_64_BITS = 1300.0  # Horowitz 2014: DRAM 1.3-2.6 nJ per 64-bit read; the low end
+ACTIVATION_PJ_PER_BIT = 10.0 / 64  # the activation buffer: Horowitz 2014's 8 KB SRAM, 10 pJ per 64-bit read
 
 
 @dataclass(frozen=True)

@@ -57,7 +57,7 @@ __all__ = ["LayerCounts", "OpCounts", "TensorStats", "CountingError", "count_ops
 ROOT_NAME = "model"  # the dotted path reported for the root module's own ops
 NONLINEAR_OPS = ("softmax", "scale", "layernorm", "gelu", "relu", "mean", "dropout")
 STEP_FIELDS = ("ac", "mac", "spikes", "neuron_updates")
-ANN_FIELDS = ("mac", "mac_attention", "add", "nonlinear")  # the op as a dense ANN would run it, one pass
+ANN_FIELDS = ("mac", "mac_attention", "add", "nonlinear", "act_values")  # the op as a dense ANN would run it, one pass
 
 
 class CountingError(RuntimeError):
@@ -87,6 +87,10 @@ class LayerCounts:
     # every step (AC work), d_in x d_out for any other token (MAC work)
     weight_reads_token_ac: int = 0
     weight_reads_token_mac: int = 0
+    # activation traffic (energy.dataflow): inputs a synaptic layer or the attention core reads,
+    # per valid token and micro-step, as real values (one word each) or spike bits (a bitmap)
+    act_values: int = 0
+    act_bits: int = 0
     adds: int = 0
     nonlinear: dict[str, int] = field(default_factory=dict)
     ann: dict[str, int] = field(default_factory=lambda: dict.fromkeys(ANN_FIELDS, 0))
@@ -124,6 +128,7 @@ class LayerCounts:
             "input_sparsity": 1.0 - self.inputs_nnz / self.inputs if self.inputs else None,
             "dense": self.dense, "ac": self.ac, "mac": self.mac, "mac_nnz": self.mac_nnz, "adds": self.adds,
             "weight_reads_token_ac": self.weight_reads_token_ac, "weight_reads_token_mac": self.weight_reads_token_mac,
+            "act_values": self.act_values, "act_bits": self.act_bits,
             "nonlinear": self.nonlinear_total, "nonlinear_by_op": dict(self.nonlinear), "ann": dict(self.ann),
             "per_step": {k: list(v) for k, v in self.per_step.items()},
         }
@@ -247,7 +252,7 @@ class OpCounts:
     def totals(self) -> dict[str, Any]:
         """Sums over layers of every count, plus firing rate and activation sparsity of the LIF layers."""
         keys = ("neurons", "neuron_updates", "neuron_updates_active", "spikes", "resets", "dense", "ac", "mac", "mac_nnz", "adds",
-                "weight_reads_token_ac", "weight_reads_token_mac")
+                "weight_reads_token_ac", "weight_reads_token_mac", "act_values", "act_bits")
         out: dict[str, Any] = {k: sum(getattr(r, k) for r in self.layers.values()) for k in keys}
         by_op: dict[str, int] = {}
         ann = dict.fromkeys(ANN_FIELDS, 0)
@@ -303,6 +308,9 @@ def _linear(c: OpCounts, rec: LayerCounts, module: nn.Linear, args: tuple, kwarg
     rec.step("ac", [n * d_out for n in st.nnz_bin])  # binary tokens: one AC per spike and output
     rec.step("mac", [r * d_in * d_out for r in st.real])  # real tokens: dense MACs
     rec.mac_nnz += (sum(st.nnz) - sum(st.nnz_bin)) * d_out
+    rec.act_values += sum(st.real) * d_in  # the layer's input: a word per value of a real token,
+    rec.act_bits += (st.n_tok * st.steps - sum(st.real)) * d_in  # a bit per input of a spike token
+    rec.ann["act_values"] += st.n_tok * d_in
     rows_ac, tokens_mac = _token_reads(c, st, args[0])
     rec.weight_reads_token_ac += rows_ac * d_out
     rec.weight_reads_token_mac += tokens_mac * d_in * d_out
@@ -337,6 +345,8 @@ def _embedding(c: OpCounts, rec: LayerCounts, module: nn.Embedding, args: tuple,
     rec.step("ac", ops)
     rec.step("mac", [0] * steps)
     rec.weight_reads_token_ac += n_tok * module.embedding_dim  # one row per index, once
+    rec.act_values += n_tok * steps  # the index
+    rec.ann["act_values"] += n_tok
     rec.ann["mac"] += n_tok * module.embedding_dim
 
 
@@ -399,6 +409,14 @@ def attention_counts(c: OpCounts, rec: LayerCounts, q: Tensor, k: Tensor, v: Ten
     av_all = c.per_step(sv.nnz_tok * seen_by, None, sv.time)
     v_real = c.per_step((1.0 - vb) * seen_by, None, sv.time)  # (query, real key) pairs
     rec.dense += 2 * pairs * d * steps
+    # traffic: each valid query reads its q once, and k_j, v_j once per query that sees key j
+    q_real = sum(sq.real)
+    k_real_pairs = sum(c.per_step((1.0 - kb) * seen_by, None, sk.time))
+    v_real_pairs = sum(v_real)
+    all_pairs = pairs * steps
+    rec.act_values += (q_real + k_real_pairs + v_real_pairs) * d
+    rec.act_bits += (sq.n_tok * steps - q_real + 2 * all_pairs - k_real_pairs - v_real_pairs) * d
+    rec.ann["act_values"] += (sq.n_tok + 2 * pairs) * d
     rec.step("ac", [a + b for a, b in zip(co_bin, av_bin)])
     rec.step("mac", [(pairs - pb + vr) * d for pb, vr in zip(pairs_bin, v_real)])
     rec.mac_nnz += sum(co_all) - sum(co_bin) + sum(av_all) - sum(av_bin)

@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from energy.costs import CostProfile, op_counts, price
-from energy.dataflow import DATAFLOWS, memory_for, profile_width
+from energy.dataflow import ACTIVATION_PJ_PER_BIT, DATAFLOWS, memory_for, profile_width
 from energy.hooks import OpCounts, count_ops
 from energy.literature import E_MAC_PJ, literature_energy
 from strl.checkpoint import Checkpoint, load_checkpoint
@@ -124,8 +124,9 @@ def ann_op_counts(ann: dict[str, int]) -> dict[str, int]:
 
 
 def energy_entry(counts: dict[str, int], profile: CostProfile, profiles: dict[str, CostProfile], tokens: int,
-                 trajectories: int, weight_read: tuple[int, float] | None = None, host_ac: int = 0) -> dict[str, Any]:
-    priced = price(counts, profile, profiles, weight_read, host_ac)
+                 trajectories: int, weight_read: tuple[int, float] | None = None, host_ac: int = 0,
+                 activation_read: tuple[int, float] | None = None) -> dict[str, Any]:
+    priced = price(counts, profile, profiles, weight_read, host_ac, activation_read)
     return {
         "profile": profile.name,
         "joules_total": priced["joules_total"],
@@ -165,6 +166,18 @@ def _placed(cfg, layer: dict[str, Any], dataflow: str) -> tuple[int, tuple[int, 
     if synaptic and runs_on_host(cfg, layer["name"]):
         return layer["ac"], (0, ac_reads + mac_reads)
     return 0, (ac_reads, mac_reads)
+
+
+def traffic(cfg, layers: list[dict[str, Any]], profile: CostProfile, profiles: dict[str, CostProfile],
+            dataflow: str) -> tuple[int, float] | None:
+    """(bits, pJ per bit) of activation traffic charged on a profile (energy.dataflow): every layer
+    on CMOS; on a neuromorphic profile only the partition's host work."""
+    if dataflow in ("none", "profile"):
+        return None
+    width = profile_width(profile, profiles)
+    bits = sum(la.get("act_values", 0) * width + la.get("act_bits", 0) for la in layers
+               if profile.kind == "cmos" or runs_on_host(cfg, la["name"]))
+    return bits, ACTIVATION_PJ_PER_BIT
 
 
 def _placed_total(cfg, layers: list[dict[str, Any]], dataflow: str) -> tuple[int, tuple[int, int]]:
@@ -235,10 +248,11 @@ def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostPr
         layer["placement"] = place.get(layer["name"], "host")
         h_ac, reads = _placed(cfg, layer, dataflow)
         layer["energy_joules"] = {
-            p.name: price(ops, p, profiles, reads_priced(reads, p, profiles, n_params, dataflow), h_ac)["joules_total"] for p in chosen}
+            p.name: price(ops, p, profiles, reads_priced(reads, p, profiles, n_params, dataflow), h_ac,
+                          traffic(cfg, [layer], p, profiles, dataflow))["joules_total"] for p in chosen}
     host_ac, reads = _placed_total(cfg, layers, dataflow)
     energy = {p.name: energy_entry(op_counts(totals), p, profiles, tokens, n_traj, reads_priced(reads, p, profiles, n_params, dataflow),
-                                   host_ac) for p in chosen}
+                                   host_ac, traffic(cfg, layers, p, profiles, dataflow)) for p in chosen}
     used = {p.name: p for p in chosen}
     for p in chosen:
         if p.host:
@@ -296,7 +310,8 @@ def _ann_side(ann: dict[str, int], chosen: list[CostProfile], profiles: dict[str
     energy = {}
     for p in chosen:
         on = _ann_profile(p, profiles)
-        entry = energy_entry(counts, on, profiles, tokens, n_traj, reads_priced(reads, on, profiles, n_params, dataflow))
+        act = None if dataflow in ("none", "profile") else (ann.get("act_values", 0) * profile_width(on, profiles), ACTIVATION_PJ_PER_BIT)
+        entry = energy_entry(counts, on, profiles, tokens, n_traj, reads_priced(reads, on, profiles, n_params, dataflow), 0, act)
         entry["priced_on"] = on.name
         entry["model_over_ann"] = _ratio(snn_energy[p.name]["joules_per_decision"], entry["joules_per_decision"])
         energy[p.name] = entry

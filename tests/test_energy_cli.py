@@ -113,6 +113,11 @@ def _check_energy(report_json: dict, dataflow: str) -> None:
         cmos = profiles[name]["kind"] == "cmos"
         width = bits[name if cmos else profiles[name]["host"]]
         reads = _reads(report_json, dataflow, cmos) * _read_pj(params, width)
+        # activation traffic from an 8 KB SRAM (10 pJ per 64 bits): words of real inputs, bits of spikes;
+        # on a neuromorphic profile only host work's (the attention core and the host-placed layers)
+        moved = sum(la["act_values"] * width + la["act_bits"] for la in report_json["layers"]
+                    if cmos or la["kind"] == "attention" or _host_layer(la)) if dataflow != "none" else 0
+        reads += moved * 10 / 64
         joules = (sum(counts[op] * _pj(profiles, name, op) for op in OPS if op != "weight_read") + reads) / 1e12  # pJ -> J
         if not cmos:  # the partition's host ACs at the host's price instead of the chip's
             host = profiles[name]["host"]
@@ -128,7 +133,8 @@ def _check_energy(report_json: dict, dataflow: str) -> None:
         on = e["priced_on"]
         assert profiles[on]["kind"] == "cmos"
         c = ann["counts"]
-        reads = 0 if dataflow == "none" else (c["mac"] - c["mac_attention"]) * _read_pj(params, bits[on])
+        reads = 0 if dataflow == "none" else ((c["mac"] - c["mac_attention"]) * _read_pj(params, bits[on])
+                                              + c["act_values"] * bits[on] * 10 / 64)
         joules = (c["mac"] * _pj(profiles, on, "mac") + c["add"] * _pj(profiles, on, "add")
                   + c["nonlinear"] * _pj(profiles, on, "nonlinear") + reads) / 1e12
         assert e["joules_total"] == pytest.approx(joules, rel=1e-12)

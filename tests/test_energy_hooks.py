@@ -42,7 +42,8 @@ def test_linear_with_real_input_counts_mac_and_nnz_mac() -> None:
         lin(x)
     r = c.layers[ROOT_NAME]
     assert (r.ac, r.mac, r.mac_nnz, r.adds) == (0, 8 * 3, 7 * 3, 2 * 3)  # bias: one add per output
-    assert r.ann == {"mac": 24, "mac_attention": 0, "add": 6, "nonlinear": 0}
+    assert r.ann == {"mac": 24, "mac_attention": 0, "add": 6, "nonlinear": 0, "act_values": 8}
+    assert (r.act_values, r.act_bits) == (8, 0)  # two real tokens of 4 values read
 
 
 def test_linear_decides_binary_per_token() -> None:
@@ -54,6 +55,7 @@ def test_linear_decides_binary_per_token() -> None:
         lin(x)
     r = c.layers[ROOT_NAME]
     assert (r.ac, r.mac, r.mac_nnz, r.dense) == (3 * 3, 4 * 3, 3 * 3, 8 * 3)
+    assert (r.act_values, r.act_bits) == (4, 4)  # the real token's 4 words, the spike token's 4 bits
     with count_ops(lin) as one:
         lin(x[:1])
         lin(x[1:])
@@ -100,6 +102,8 @@ def test_attention_binary_causal_hand_worked() -> None:
     assert (r.ac, r.mac, r.mac_nnz) == (6 + 7, 0, 0)
     assert r.nonlinear == {"scale": 6, "softmax": 6}
     assert r.dense == 2 * 6 * 2 and r.ann["mac"] == 2 * 6 * 2
+    # traffic: 3 queries read once, k_j and v_j once per query that sees j (6 pairs): bits, d = 2 each
+    assert (r.act_values, r.act_bits) == (0, (3 + 2 * 6) * 2) and r.ann["act_values"] == (3 + 2 * 6) * 2
 
 
 def test_attention_padding_counts_nothing() -> None:
@@ -112,6 +116,7 @@ def test_attention_padding_counts_nothing() -> None:
 def test_attention_real_queries_are_macs() -> None:
     r = _attention([True, True, True], q_scale=0.5)  # Q not binary: Q K^T is 6 pairs x d = 12 MACs
     assert (r.ac, r.mac, r.mac_nnz) == (7, 12, 6)
+    assert (r.act_values, r.act_bits) == (3 * 2, 2 * 6 * 2)  # real queries are words, spike keys and values bits
 
 
 def test_residual_add_counts_valid_elements_per_micro_step() -> None:
