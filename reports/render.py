@@ -55,6 +55,16 @@ def _success(results: Results, model: str) -> float | None:
     return st[0] if st else None
 
 
+def _dataflow_line(results: Results) -> str:
+    """Which memory and dataflow terms the energy reports priced (energy/dataflow.py)."""
+    names = sorted({r.energy.get("dataflow", {}).get("name", "profile") for runs in results.runs.values() for r in runs if r.energy})
+    if not names:
+        return "_no energy reports_"
+    return (f"Priced with dataflow `{', '.join(names)}` (energy/dataflow.py: weight reads at the memory level of each model's "
+            "weight bytes, activation traffic from an 8 KB buffer; both sides alike). The dataflow is a modelling choice: "
+            "`strl-energy report --dataflow per-op|none` prices the same counts without weight reuse or compute only.")
+
+
 def command(results: Results) -> str:
     """The one command that reproduces the folder (grid.json: preset, seeds, precision, models, overrides)."""
     from reports.grid import GRID_MODELS
@@ -180,7 +190,7 @@ def render(root: Path) -> Path:
                   _md(tables.maze2d_grid_table(results))]
     parts += [
         "## Blind baselines", _md(tables.baselines_table(results)),
-        "## Energy per decision", _md(tables.energy_table(results)),
+        "## Energy per decision", _dataflow_line(results), _md(tables.energy_table(results)),
     ]
     if results.maze2d:
         m = results.maze2d

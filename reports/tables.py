@@ -156,9 +156,10 @@ def dense_ann_energy(report: dict) -> dict:
 
 
 def twin_of(results: Results, model: str) -> str | None:
-    """The trained ANN twin row that prices `model`: `ann` for (x, y) grid rows, `ann-walls` with walls."""
+    """The trained ANN twin row that prices `model`: `ann` for causal (x, y) grid rows, `ann-walls`
+    with walls; none for bidirectional rows (the twins are causal) and maze2d."""
     spec = results.grid["models"].get(model, {})
-    if spec.get("kind") == "ann" or spec.get("data") == "maze2d":
+    if spec.get("kind") == "ann" or spec.get("data") == "maze2d" or spec.get("attention") != "causal":
         return None
     twin = "ann-walls" if spec.get("obs") == "xy+walls" else "ann"
     return twin if results.runs.get(twin) else None
