@@ -200,3 +200,33 @@ def test_energy_table_prices_each_row_against_its_trained_twin(tmp_path: Path) -
     assert row["twin test acc"].startswith(f"{100 * twin_acc:.2f} ±")
     assert table.loc[("ann", "loihi"), "trained ANN twin J"] == "-"  # the twin is not priced against itself
     assert "Against its trained ANN twin" in render(tmp_path).read_text()
+
+
+COMMITTED = Path(__file__).resolve().parents[1] / "reports" / "results"
+
+
+@pytest.mark.skipif(not (COMMITTED / "grid.json").is_file(), reason="no committed reproduction")
+def test_committed_report_is_its_json_rendered(tmp_path: Path) -> None:
+    """The committed reproduction (issue 13): rendering its JSON again gives the committed report
+    word for word, and its numbers are the JSON's (test accuracy, closed-loop success, energy)."""
+    import shutil
+
+    root = tmp_path / "results"
+    shutil.copytree(COMMITTED, root, ignore=shutil.ignore_patterns("*.pt", "figures", "reproduction.*"))
+    text = render(root).read_text()
+    committed = (COMMITTED / "reproduction.md").read_text()
+    assert text.replace(str(root), "reports/results") == committed
+    results = load_results(root)
+    t2 = tables.test_table(results).set_index("model")
+    for model in tables.maze_models(results):
+        runs = sorted((root / model).glob("seed*/test_metrics.json"))
+        accs = [json.loads(p.read_text())["test"]["accuracy"] for p in runs]
+        succ = [json.loads(p.read_text())["closed_loop"]["success_rate"] for p in runs]
+        assert t2.loc[model, "test acc"] == tables.fmt(accs, True) and int(t2.loc[model, "seeds"]) == len(runs)
+        assert tables.fmt(succ, True) in committed
+        energies = [json.loads(p.read_text())["energy"]["loihi"]["joules_per_decision"]
+                    for p in sorted((root / model).glob("seed*/energy.json"))]
+        if energies:
+            assert f"{tables.mean_std(energies)[0]:.3e} ±" in committed
+    base = json.loads((root / "baselines-xy.json").read_text())
+    assert f"{100 * base['table']:.2f}%" in committed
