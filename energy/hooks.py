@@ -51,6 +51,7 @@ from strl.model import (
     TokenEmbedding,
     attention_mask,
 )
+from strl.spike_driven import LinearBN, SpikeAttentionCore, SpikeDrivenBlock, SpikeDrivenSTRL
 
 __all__ = ["LayerCounts", "OpCounts", "TensorStats", "CountingError", "count_ops", "COUNTERS", "ROOT_NAME", "NONLINEAR_OPS", "ANN_FIELDS"]
 
@@ -388,7 +389,7 @@ def _dropout(c: OpCounts, rec: LayerCounts, module: nn.Dropout, args: tuple, kwa
 
 
 def attention_counts(c: OpCounts, rec: LayerCounts, q: Tensor, k: Tensor, v: Tensor, allowed: Tensor, n_heads: int,
-                     scale_ops: int = 1) -> None:
+                     scale_ops: int = 1, softmax: bool = True) -> None:
     """Q K^T, scale, softmax and softmax(.) V over the allowed pairs of valid queries; q, k, v (..., B, S, d).
 
     Heads split the channels and share the mask, so the coincidences of all heads are
@@ -420,10 +421,12 @@ def attention_counts(c: OpCounts, rec: LayerCounts, q: Tensor, k: Tensor, v: Ten
     rec.step("ac", [a + b for a, b in zip(co_bin, av_bin)])
     rec.step("mac", [(pairs - pb + vr) * d for pb, vr in zip(pairs_bin, v_real)])
     rec.mac_nnz += sum(co_all) - sum(co_bin) + sum(av_all) - sum(av_bin)
-    rec.add_nonlinear("scale", scale_ops * pairs * n_heads * steps)  # scale_ops 2: 1/sqrt(d_h) and a learnable gain
-    rec.add_nonlinear("softmax", pairs * n_heads * steps)
     rec.ann["mac"] += 2 * pairs * d
     rec.ann["mac_attention"] += 2 * pairs * d
+    if not softmax:  # spike-only attention (strl.spike_driven): no scale (folded into a threshold), no softmax
+        return
+    rec.add_nonlinear("scale", scale_ops * pairs * n_heads * steps)  # scale_ops 2: 1/sqrt(d_h) and a learnable gain
+    rec.add_nonlinear("softmax", pairs * n_heads * steps)
     rec.ann["nonlinear"] += (1 + scale_ops) * pairs * n_heads
 
 
@@ -450,6 +453,19 @@ def _allowed_pairs(c: OpCounts, allowed: Tensor, m: Tensor | None, kn: Tensor) -
 def _attention_core(c: OpCounts, rec: LayerCounts, module: AttentionCore, args: tuple, kwargs: dict, out: Any) -> None:
     q, k, v, allowed = args
     attention_counts(c, rec, q, k, v, allowed, module.n_heads, 1 if module.gain is None else 2)
+
+
+def _spike_attention(c: OpCounts, rec: LayerCounts, module: SpikeAttentionCore, args: tuple, kwargs: dict, out: Any) -> None:
+    q, k, v, allowed = args
+    attention_counts(c, rec, q, k, v, allowed, module.n_heads, softmax=False)
+
+
+def _sd_root(c: OpCounts, rec: LayerCounts, module: SpikeDrivenSTRL, args: tuple, kwargs: dict, out: Tensor) -> None:
+    """The mean of the head's logits over the T_s micro-steps: (T_s - 1) adds and one scale per logit."""
+    m, _, n_tok = c.valid(out.shape[:-1])
+    n = n_tok * module.cfg.n_actions
+    rec.adds += (module.cfg.t_steps - 1) * n
+    rec.add_nonlinear("mean", n)
 
 
 def _dt_attention(c: OpCounts, rec: LayerCounts, module: CausalSelfAttention, args: tuple, kwargs: dict, out: Any) -> None:
@@ -499,6 +515,10 @@ COUNTERS: dict[type[nn.Module], tuple[str, Counter]] = {
     nn.Identity: ("identity", _no_ops),
     ResidualAdd: ("residual", _elementwise("add")),
     AttentionCore: ("attention", _attention_core),
+    SpikeAttentionCore: ("attention", _spike_attention),
+    LinearBN: ("linear", _linear),  # at inference one Linear with the BN folded in
+    SpikeDrivenSTRL: ("mean-over-steps", _sd_root),
+    SpikeDrivenBlock: ("container", _no_ops),
     CausalSelfAttention: ("attention", _dt_attention),
     TokenEmbedding: ("embedding-sum", _token_embedding),
     GPT2Block: ("block-residuals", _gpt2_block),

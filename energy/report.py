@@ -195,7 +195,7 @@ def _ratio(a: float | None, b: float | None) -> float | None:
 
 def _model_summary(cfg) -> dict[str, Any]:
     keys = ("kind", "d_model", "n_layers", "n_heads", "d_hidden", "t_steps", "attention", "alpha", "theta", "neuron",
-            "attention_scale", "prev_action_input")
+            "attention_scale", "prev_action_input", "variant")
     return {k: getattr(cfg, k) for k in keys}
 
 
@@ -203,7 +203,9 @@ def model_label(cfg) -> str:
     """How a report names a model: STRL, the ANN twin (STRL with ReLU, one pass) or the DT."""
     if cfg.kind == "dt":
         return "DT"
-    return "ANN twin (STRL, ReLU, one pass)" if cfg.neuron == "relu" else "STRL"
+    if cfg.neuron == "relu":
+        return "ANN twin (STRL, ReLU, one pass)"
+    return "spike-driven STRL" if cfg.variant == "spike-driven" else "STRL"
 
 
 def policy_summary(ckpt: Checkpoint) -> dict[str, Any]:

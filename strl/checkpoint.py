@@ -60,10 +60,14 @@ class Checkpoint:
 
 
 def build_model(cfg: ModelConfig) -> nn.Module:
-    """STRL or the Decision Transformer, by cfg.kind."""
+    """STRL (the paper's, or its spike-driven variant) or the Decision Transformer, by cfg.kind and cfg.variant."""
     from strl.dt import DecisionTransformer
     from strl.model import STRL
 
+    if cfg.kind == "strl" and cfg.variant == "spike-driven":
+        from strl.spike_driven import SpikeDrivenSTRL
+
+        return SpikeDrivenSTRL(cfg)
     return STRL(cfg) if cfg.kind == "strl" else DecisionTransformer(cfg)
 
 

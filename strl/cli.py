@@ -78,6 +78,9 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=None, help="training seed")
     p.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes on test mazes")
     p.add_argument("--rollout-t-max", type=int, default=None, help="closed-loop horizon")
+    p.add_argument("--variant", choices=["paper", "spike-driven"], default="paper",
+                   help="STRL as the paper builds it, or spike-driven: every Linear after the embedding sees only spikes "
+                        "(strl/spike_driven.py; not the paper's model)")
     p.add_argument("--lif-kernel", choices=["eager", "compiled"], default=None,
                    help="LIF kernel while training: compiled (TorchInductor) gives the same result faster (default: eager)")
     p.add_argument("--out", type=Path, default=Path("runs/train"), help="run folder (resumes from its last.pt)")
@@ -105,6 +108,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                          batch_size=args.batch_size, lr=args.lr, seed=args.seed, rollouts=args.rollouts,
                          rollout_t_max=args.rollout_t_max, lif_kernel=args.lif_kernel)
         over = {"prev_action_input": False} if args.no_prev_action else {}
+        if args.variant != "paper":  # spike-only attention has no softmax to sharpen: the fixed scale
+            over.update(variant=args.variant, attention_scale="fixed")
         if args.attention_scale is not None:
             over["attention_scale"] = args.attention_scale
         model_cfg, train_cfg = replace(run.model, **over), run.train

@@ -65,6 +65,8 @@ class ModelConfig:
     prev_action_input: bool = True  # False: STRL's token drops W_a onehot(a_{t-1}) (isolates the leak it carries)
     attention_scale: Literal["fixed", "learnable"] = "fixed"  # "learnable": a gain per head on Q K^T / sqrt(d_h), a deviation
     neuron: Literal["lif", "relu"] = "lif"  # "relu": the ANN twin (one pass, t_steps 1), not a spiking model
+    # "spike-driven" (issue 15, strl/spike_driven.py): every Linear after the embedding sees only spikes
+    variant: Literal["paper", "spike-driven"] = "paper"
 
     def __post_init__(self) -> None:
         if self.kind not in ("strl", "dt"):
@@ -79,6 +81,10 @@ class ModelConfig:
             raise ConfigError("prev_action_input, attention_scale and neuron are STRL variants; the DT has none of them")
         if self.neuron not in ("lif", "relu"):
             raise ConfigError(f"neuron must be 'lif' or 'relu', got {self.neuron!r}")
+        if self.variant not in ("paper", "spike-driven"):
+            raise ConfigError(f"variant must be 'paper' or 'spike-driven', got {self.variant!r}")
+        if self.variant == "spike-driven" and (self.kind != "strl" or self.neuron != "lif" or self.attention_scale != "fixed"):
+            raise ConfigError("the spike-driven variant is a spiking STRL with the fixed attention scale (no softmax to sharpen)")
         if self.neuron == "relu" and self.t_steps != 1:
             raise ConfigError(f"the ANN twin (neuron='relu') runs one pass: t_steps must be 1, got {self.t_steps}")
         if self.d_model % self.n_heads:
@@ -225,7 +231,8 @@ def run_config(preset: str, *, kind: str = "strl", attention: str = "causal", da
     trajectory step); `state_dim` of the data (default: the grid observation's); on maze2d
     alone the `paper` preset trains 20 epochs (paper section 5, D4RL results). The DT takes none
     of the STRL-only variants (`prev_action_input`, `attention_scale`) a preset may set. kind
-    "ann" is the ANN twin: the preset's STRL with `neuron="relu"` and one pass (t_steps 1).
+    "ann" is the ANN twin: the preset's STRL with `neuron="relu"` and one pass (t_steps 1);
+    kind "spike-driven" the spike-driven variant (strl/spike_driven.py) with the fixed scale.
     `model` holds ModelConfig overrides and `train` TrainConfig overrides; a None value keeps the preset's."""
     p = get_preset(preset)
     data = p.data if data is None else data
@@ -234,6 +241,8 @@ def run_config(preset: str, *, kind: str = "strl", attention: str = "causal", da
         over.setdefault("epochs", 20)
     if kind == "ann":
         kind, model = "strl", {"neuron": "relu", "t_steps": 1, **(model or {})}
+    elif kind == "spike-driven":  # strl/spike_driven.py: no softmax, so the paper's fixed scale
+        kind, model = "strl", {"variant": "spike-driven", "attention_scale": "fixed", **(model or {})}
     base = p.model if kind == "strl" else replace(p.model, kind="dt", prev_action_input=True, attention_scale="fixed")
     cfg = replace(base, kind=kind, attention=attention, state_dim=data.state_dim if state_dim is None else state_dim,
                   dropout=0.1 if kind == "dt" else 0.0, max_len=data.t_max, **(model or {}))

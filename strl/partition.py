@@ -10,6 +10,9 @@ Placements of the STRL modules (dotted paths as `named_modules` gives them; the 
     host    what no neuromorphic core runs: the embedding (table lookups, real projections, the
             token sum), the attention core (activation x activation products, softmax), LayerNorm
             and the residual sum feeding it, the mean over the T_s micro-steps (the root)
+The spike-driven variant (strl/spike_driven.py) places every block layer on the chip (all of
+them read spikes; the membrane-shortcut sums are synaptic input to the next neuron) but the
+spike-only attention core, which multiplies two activations; its head reads spikes.
 The DT and the ANN twin have no spiking neurons: every module is host work.
 """
 
@@ -44,11 +47,23 @@ def _strl(cfg: ModelConfig) -> dict[str, str]:
     return out
 
 
+def _spike_driven(cfg: ModelConfig) -> dict[str, str]:
+    out = {ROOT: HOST, "embed": HOST, "embed.state": HOST, "embed.rtg": HOST, "embed.timestep": HOST, "out_lif": CHIP, "head": CHIP}
+    if cfg.prev_action_input:
+        out["embed.prev_action"] = HOST
+    for i in range(cfg.n_layers):
+        p = f"blocks.{i}"
+        out.update({f"{p}.{m}": CHIP for m in ("in_lif", "q_proj", "k_proj", "v_proj", "q_lif", "k_lif", "v_lif", "attn_lif",
+                                               "o_proj", "res1", "mlp_lif", "fc1", "lif1", "fc2", "res2")})
+        out[f"{p}.core"] = HOST
+    return out
+
+
 def partition(cfg: ModelConfig) -> dict[str, str]:
     """Placement of every counted module of a model built from cfg (containers omitted)."""
     if cfg.kind != "strl" or cfg.neuron != "lif":
         return {}  # an ANN: runs_on_host says host for every module
-    return _strl(cfg)
+    return _spike_driven(cfg) if cfg.variant == "spike-driven" else _strl(cfg)
 
 
 def runs_on_host(cfg: ModelConfig, module: str, graded_spikes: bool = False) -> bool:

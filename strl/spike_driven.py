@@ -1,0 +1,172 @@
+"""The spike-driven STRL (issue 15, `ModelConfig.variant="spike-driven"`): every Linear after the
+token embedding sees only spikes. A variant beside the paper's model, which stays the default.
+
+Following the Spike-driven Transformer (Yao et al., NeurIPS 2023, section 3: a spiking neuron
+before every synaptic layer, membrane shortcuts, folded normalisation) with Spikformer's spiking
+self-attention (Zhou et al., ICLR 2023, eq. 8-9: no softmax, a fixed scale), made causal:
+
+    token    e_t as the paper's (section 4.1); U_0 = repeat(e, T_s)       (the real-valued first layer)
+    block    S = LIF(U)
+             Q, K, V = LIF(BN(S W_Q)), LIF(BN(S W_K)), LIF(BN(S W_V))
+             A = LIF_attn(((Q K^T) * M) V)     M: the causal (or full) mask; Spikformer's scale
+                                                s = 0.125 is folded into LIF_attn's threshold theta / s
+             U <- U + BN(A W_O)                the membrane shortcut: the stream feeds neurons, never a weight
+             U <- U + BN(LIF(BN(LIF(U) W_1)) W_2)
+    head     logits = mean_t (LIF(U_L)_t W_out + b_out)   (the head reads spikes, once per micro-step)
+
+Why this attention: Q K^T of spikes counts coincidences (integers), and (Q K^T * M) V sums those
+counts over the keys a query sees: accumulates only, with the causal mask applied as in the
+paper's model, so the causality tests hold unchanged. SDSA (Yao 2023) sums K * V over all tokens
+without a mask; its causal cumulative form would need a running sum per position, which the
+fixed-point path cannot bound. BN is `MaskedBatchNorm` (statistics over valid tokens only, so
+padding never moves them); at inference `LinearBN` folds it into the Linear's weight and bias, so
+a deployed layer is one Linear on spikes. In training the statistics pool the batch's tokens,
+future ones included (as BatchNorm does in the Spike-driven Transformer); at inference they are
+the running ones and the model is exactly causal (tested as the paper's model is). The STRL-only variants (`prev_action_input`) apply;
+the learnable attention gain does not (there is no softmax to sharpen).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from strl.config import ModelConfig
+from strl.errors import ConfigError
+from strl.lif import LIF
+from strl.model import ResidualAdd, TokenEmbedding, attention_mask
+
+__all__ = ["SpikeDrivenSTRL", "SpikeAttentionCore", "LinearBN", "MaskedBatchNorm", "SSA_SCALE"]
+
+SSA_SCALE = 0.125  # Spikformer (Zhou et al., ICLR 2023), spiking self-attention's fixed scale s
+
+
+class MaskedBatchNorm(nn.Module):
+    """BatchNorm over channels whose training statistics use valid tokens only (`mask`, (B, S))."""
+
+    def __init__(self, d: int, momentum: float = 0.1, eps: float = 1e-5) -> None:
+        super().__init__()
+        self.weight, self.bias = nn.Parameter(torch.ones(d)), nn.Parameter(torch.zeros(d))
+        self.register_buffer("running_mean", torch.zeros(d))
+        self.register_buffer("running_var", torch.ones(d))
+        self.momentum, self.eps = momentum, eps
+
+    def scale_shift(self) -> tuple[Tensor, Tensor]:
+        """The inference affine map y = scale x + shift (running statistics)."""
+        scale = self.weight / torch.sqrt(self.running_var + self.eps)
+        return scale, self.bias - self.running_mean * scale
+
+    def forward(self, x: Tensor, mask: Tensor) -> Tensor:
+        """x (T_s, B, S, d); mask (B, S) bool."""
+        if not self.training:
+            scale, shift = self.scale_shift()
+            return x * scale + shift
+        valid = x[:, mask]  # (T_s, N, d)
+        flat = valid.reshape(-1, x.shape[-1])
+        mean, var = flat.mean(0), flat.var(0, unbiased=False)
+        with torch.no_grad():
+            n = flat.shape[0]
+            self.running_mean.lerp_(mean.detach(), self.momentum)
+            self.running_var.lerp_(var.detach() * n / max(n - 1, 1), self.momentum)
+        return (x - mean) / torch.sqrt(var + self.eps) * self.weight + self.bias
+
+
+class LinearBN(nn.Module):
+    """A Linear (no bias) then `MaskedBatchNorm`; at inference one Linear with the BN folded in."""
+
+    def __init__(self, d_in: int, d_out: int) -> None:
+        super().__init__()
+        self.linear = nn.Linear(d_in, d_out, bias=False)
+        self.bn = MaskedBatchNorm(d_out)
+
+    @property
+    def out_features(self) -> int:
+        return self.linear.out_features
+
+    @property
+    def bias(self) -> Tensor:  # the folded bias: energy.hooks counts its adds
+        return self.bn.scale_shift()[1]
+
+    def folded(self) -> tuple[Tensor, Tensor]:
+        """(weight, bias) of the single Linear this layer is at inference."""
+        scale, shift = self.bn.scale_shift()
+        return self.linear.weight * scale[:, None], shift
+
+    def forward(self, x: Tensor, mask: Tensor) -> Tensor:
+        if self.training:
+            return self.bn(self.linear(x), mask)
+        w, b = self.folded()
+        return nn.functional.linear(x, w, b)
+
+
+class SpikeAttentionCore(nn.Module):
+    """(Q K^T * M) V per head and micro-step on spikes: coincidence counts, summed over the keys
+    each query sees (M: `allowed`, (B, 1, S, S_k)); no softmax. Output (T_s, B, S, d), integers."""
+
+    def __init__(self, n_heads: int) -> None:
+        super().__init__()
+        self.n_heads = n_heads
+
+    def forward(self, q: Tensor, k: Tensor, v: Tensor, allowed: Tensor) -> Tensor:
+        t, b, s, d = q.shape
+        h = self.n_heads
+        q, k, v = (x.reshape(t, b, x.shape[2], h, d // h).transpose(2, 3) for x in (q, k, v))  # (T, B, h, S, d_h)
+        scores = (q @ k.transpose(-1, -2)).masked_fill(~allowed, 0.0)
+        return (scores @ v).transpose(2, 3).reshape(t, b, s, d)
+
+
+def _lif(cfg: ModelConfig, theta: float | None = None) -> LIF:
+    return LIF(cfg.alpha, cfg.theta if theta is None else theta, cfg.surrogate, cfg.surrogate_slope)
+
+
+class SpikeDrivenBlock(nn.Module):
+    """One block on the membrane stream U (T_s, B, S, d): attention, then MLP, each added to U."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        d = cfg.d_model
+        self.in_lif = _lif(cfg)
+        self.q_proj, self.k_proj, self.v_proj = LinearBN(d, d), LinearBN(d, d), LinearBN(d, d)
+        self.q_lif, self.k_lif, self.v_lif = _lif(cfg), _lif(cfg), _lif(cfg)
+        self.core = SpikeAttentionCore(cfg.n_heads)
+        self.attn_lif = _lif(cfg, cfg.theta / SSA_SCALE)  # LIF(s A) with theta is LIF(A) with theta / s
+        self.o_proj = LinearBN(d, d)
+        self.res1 = ResidualAdd()
+        self.mlp_lif = _lif(cfg)
+        self.fc1 = LinearBN(d, cfg.d_hidden)
+        self.lif1 = _lif(cfg)
+        self.fc2 = LinearBN(cfg.d_hidden, d)
+        self.res2 = ResidualAdd()
+
+    def forward(self, u: Tensor, allowed: Tensor, mask: Tensor) -> Tensor:
+        s = self.in_lif(u)
+        q = self.q_lif(self.q_proj(s, mask))
+        k = self.k_lif(self.k_proj(s, mask))
+        v = self.v_lif(self.v_proj(s, mask))
+        u = self.res1(u, self.o_proj(self.attn_lif(self.core(q, k, v, allowed)), mask))
+        h = self.lif1(self.fc1(self.mlp_lif(u), mask))
+        return self.res2(u, self.fc2(h, mask))
+
+
+class SpikeDrivenSTRL(nn.Module):
+    """The spike-driven STRL policy; `forward` returns action logits (B, S, |A|), like STRL's."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        if cfg.kind != "strl" or cfg.variant != "spike-driven":
+            raise ConfigError("SpikeDrivenSTRL needs an STRL config with variant 'spike-driven'")
+        self.cfg = cfg
+        self.embed = TokenEmbedding(cfg)
+        self.blocks = nn.ModuleList(SpikeDrivenBlock(cfg) for _ in range(cfg.n_layers))
+        self.out_lif = _lif(cfg)
+        self.head = nn.Linear(cfg.d_model, cfg.n_actions)
+
+    def forward(self, states: Tensor, prev_actions: Tensor, rtg: Tensor, timesteps: Tensor, mask: Tensor) -> Tensor:
+        if states.shape[1] > self.cfg.max_len:
+            raise ConfigError(f"sequence length {states.shape[1]} exceeds max_len {self.cfg.max_len}")
+        e = self.embed(states, prev_actions, rtg, timesteps)  # (B, S, d)
+        u = e.unsqueeze(0).expand(self.cfg.t_steps, *e.shape)  # U_0: the membrane stream
+        allowed = attention_mask(mask, self.cfg.attention == "causal")
+        for block in self.blocks:
+            u = block(u, allowed, mask)
+        return self.head(self.out_lif(u)).mean(0)  # the head reads spikes per micro-step

@@ -1,0 +1,135 @@
+"""The spike-driven STRL (issue 15, strl/spike_driven.py): every Linear after the token embedding
+reads only spikes, it is causal at inference, BN folds into its Linear, and it trains."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from energy.hooks import count_ops
+from strl.checkpoint import build_model
+from strl.config import ModelConfig, run_config
+from strl.spike_driven import LinearBN, SpikeDrivenSTRL
+
+
+def _cfg(**over: object) -> ModelConfig:
+    base = ModelConfig(d_model=16, n_layers=2, n_heads=2, d_hidden=32, t_steps=3, theta=0.5, variant="spike-driven", max_len=12)
+    return replace(base, **over)
+
+
+def _inputs(b: int = 3, s: int = 12) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(0)
+    return {"states": torch.randn(b, s, 2, generator=g), "prev_actions": torch.randint(0, 5, (b, s), generator=g),
+            "rtg": torch.randn(b, s, generator=g), "timesteps": torch.arange(s).expand(b, s).clone(),
+            "mask": torch.ones(b, s, dtype=torch.bool)}
+
+
+def _trained_a_little(cfg: ModelConfig) -> SpikeDrivenSTRL:
+    """A model whose BN running statistics have moved (a few train-mode passes), then eval."""
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    model.train()
+    with torch.no_grad():
+        for _ in range(3):
+            model(**_inputs())
+    return model.eval()
+
+
+def test_every_linear_after_the_embedding_reads_spikes() -> None:
+    model = _trained_a_little(_cfg())
+    seen: dict[str, torch.Tensor] = {}
+    hooks = [m.register_forward_pre_hook(lambda mod, args, n=n: seen.__setitem__(n, args[0]))
+             for n, m in model.named_modules() if isinstance(m, (LinearBN, torch.nn.Linear)) and not n.startswith("embed")]
+    out = model(**_inputs())
+    for h in hooks:
+        h.remove()
+    assert out.shape == (3, 12, 4) and torch.isfinite(out).all()
+    assert len(seen) == 2 * 6 + 1  # q, k, v, o, fc1, fc2 per block, and the head
+    for name, x in seen.items():
+        assert set(x.unique().tolist()) <= {0.0, 1.0}, name
+    assert any(x.sum() > 0 for x in seen.values())  # it spikes
+
+
+@pytest.mark.parametrize("attention", ["causal", "bidirectional"])
+def test_causal_at_inference_and_bidirectional_sees_the_future(attention: str) -> None:
+    model = _trained_a_little(_cfg(attention=attention))
+    base = _inputs()
+    ref = model(**base)
+    t = 5
+    for name in ("states", "prev_actions", "rtg"):
+        changed = {k: v.clone() for k, v in base.items()}
+        if name == "prev_actions":
+            changed[name][:, t + 1 :] = (changed[name][:, t + 1 :] + 1) % 5
+        else:
+            changed[name][:, t + 1 :] += 5.0
+        out = model(**changed)
+        if attention == "causal":
+            assert torch.equal(out[:, : t + 1], ref[:, : t + 1]), name
+        assert not torch.equal(out[:, t + 1 :], ref[:, t + 1 :]), name
+    if attention == "bidirectional":
+        changed = {k: v.clone() for k, v in base.items()}
+        changed["states"][:, 6:] += 5.0
+        assert not torch.equal(model(**changed)[:, :6], ref[:, :6])
+
+
+def test_batchnorm_folds_into_the_linear_and_ignores_padding() -> None:
+    layer = LinearBN(4, 3)
+    x = torch.randn(2, 2, 5, 4)
+    mask = torch.tensor([[True] * 5, [True, True, False, False, False]])
+    layer.train()
+    with torch.no_grad():
+        layer(x, mask)
+        padded = x.clone()
+        padded[:, 1, 2:] = 1e6  # padding: never in the statistics
+        other = LinearBN(4, 3)
+        other.load_state_dict({k: v for k, v in layer.state_dict().items() if "running" not in k}, strict=False)
+        other.train()
+        other(padded, mask)
+    assert torch.allclose(layer.bn.running_mean, other.bn.running_mean) and torch.allclose(layer.bn.running_var, other.bn.running_var)
+    layer.eval()
+    scale, shift = layer.bn.scale_shift()
+    assert torch.allclose(layer(x, mask), layer.linear(x) * scale + shift, atol=1e-6)  # one folded Linear
+
+
+def test_counts_no_mac_and_no_softmax_inside_the_blocks() -> None:
+    """The energy counter on the variant: the blocks are all ACs (spike inputs), the attention core
+    has no softmax or scale, and nothing is uncounted; MACs remain in the embedding only."""
+    model = _trained_a_little(_cfg())
+    with torch.no_grad(), count_ops(model) as c:
+        model(**_inputs())
+    assert c.uncounted == {}
+    for name, rec in c.layers.items():
+        if name.startswith("blocks.") or name == "head":
+            assert rec.mac == 0, name
+        if rec.kind == "attention":
+            assert rec.nonlinear == {} and rec.ac > 0
+    assert sum(r.mac for n, r in c.layers.items() if n.startswith("embed")) > 0
+
+
+def test_run_config_and_refusals() -> None:
+    cfg = run_config("cpu", kind="spike-driven").model
+    assert (cfg.variant, cfg.attention_scale, cfg.kind) == ("spike-driven", "fixed", "strl")
+    with pytest.raises(ValueError, match="fixed attention scale"):
+        replace(cfg, attention_scale="learnable")
+    with pytest.raises(ValueError, match="variant"):
+        replace(cfg, variant="magic")
+
+
+def test_strl_train_variant_and_export_refusal(tmp_path: Path) -> None:
+    exe = Path(sys.executable).parent
+    out = subprocess.run([str(exe / "strl-train"), "--preset", "tiny", "--variant", "spike-driven", "--mazes", "40", "--cache-dir",
+                          str(tmp_path / "cache"), "--max-steps", "2", "--rollouts", "2", "--rollout-t-max", "10", "--out",
+                          str(tmp_path / "sd"), "--format", "json"], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["closed_loop"]["episodes"] == 2
+    blob = torch.load(tmp_path / "sd/best.pt", weights_only=True)
+    assert blob["model_config"]["variant"] == "spike-driven"
+    exp = subprocess.run([str(exe / "strl-export"), "--to", "nir", str(tmp_path / "sd/best.pt"), "-o", str(tmp_path / "x.nir")],
+                         capture_output=True, text=True, timeout=600)
+    assert exp.returncode == 2 and "spike-driven" in exp.stderr and len(exp.stderr.strip().splitlines()) == 1
