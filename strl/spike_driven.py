@@ -61,8 +61,8 @@ class MaskedBatchNorm(nn.Module):
         if not self.training:
             scale, shift = self.scale_shift()
             return x * scale + shift
-        valid = x[:, mask]  # (T_s, N, d)
-        flat = valid.reshape(-1, x.shape[-1])
+        x = x.float()  # statistics in fp32, also under bf16 autocast
+        flat = x[:, mask].reshape(-1, x.shape[-1])  # the valid tokens of every micro-step
         mean, var = flat.mean(0), flat.var(0, unbiased=False)
         with torch.no_grad():
             n = flat.shape[0]

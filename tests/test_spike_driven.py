@@ -133,3 +133,14 @@ def test_strl_train_variant_and_export_refusal(tmp_path: Path) -> None:
     exp = subprocess.run([str(exe / "strl-export"), "--to", "nir", str(tmp_path / "sd/best.pt"), "-o", str(tmp_path / "x.nir")],
                          capture_output=True, text=True, timeout=600)
     assert exp.returncode == 2 and "spike-driven" in exp.stderr and len(exp.stderr.strip().splitlines()) == 1
+
+
+def test_trains_under_bf16_autocast() -> None:
+    """bf16 mixed precision (strl.device): the BN statistics stay fp32 and a step's gradients are finite."""
+    torch.manual_seed(0)
+    model = build_model(_cfg()).train()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = model(**_inputs())
+    out.float().square().mean().backward()
+    assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
+    assert model.blocks[0].q_proj.bn.running_mean.dtype == torch.float32
