@@ -41,7 +41,8 @@ class ModelConfig:
     sqrt(d_h), which may keep softmax from focusing on one key; not in the paper).
     The ANN twin (issue 14, `neuron="relu"`, `run_config(kind="ann")`): the same STRL architecture
     with each LIF replaced by a ReLU, one pass (t_steps = 1): the trained dense baseline that
-    the energy report compares a spiking policy with.
+    the energy report compares a spiking policy with. The spike-driven STRL (issue 15,
+    `variant="spike-driven"`, strl/spike_driven.py): every Linear after the embedding reads spikes.
     """
 
     kind: Literal["strl", "dt"] = "strl"
@@ -130,7 +131,6 @@ class DataConfig:
     @property
     def state_dim(self) -> int:
         return 2 if self.obs == "xy" else 6
-
 
 
 @dataclass(frozen=True)
