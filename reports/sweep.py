@@ -7,7 +7,8 @@ The paper's 99.64% per-step accuracy needs the bidirectional model to read a_t f
 trains a bidirectional STRL for a fixed number of optimiser steps on one maze dataset (split by
 layout) and records its per-epoch validation accuracy, so the points compare at equal steps:
 width, heads (d_h bounds a binary-Q-K logit by sqrt(d_h)), micro-steps, the learnable attention
-gain (`ModelConfig.attention_scale`, a documented deviation) and bf16 mixed precision.
+gain (`ModelConfig.attention_scale`, a documented deviation), bf16 mixed precision, the peak
+learning rate, and around the chosen `cpu` preset its depth and maze count.
 
 Results go to `<out>/sweep.json` (one row per point, written after each point: a rerun skips
 the points already there, so an interrupted sweep resumes) and `<out>/sweep.png`.
@@ -41,6 +42,7 @@ class SweepPoint:
     precision: str = "fp32"
     steps: int | None = None  # this point's optimiser steps (default: the sweep's)
     train: dict[str, Any] = field(default_factory=dict)  # TrainConfig overrides (e.g. lr)
+    mazes: int | None = None  # this point's maze count (default: the sweep's)
 
 
 SWEEP: tuple[SweepPoint, ...] = (
@@ -61,6 +63,11 @@ SWEEP: tuple[SweepPoint, ...] = (
                train={"lr": 2e-3}),
     SweepPoint("small d64 h1 learnable gain bf16, lr 3e-3", {"n_heads": 1, "attention_scale": "learnable"}, "bf16",
                train={"lr": 3e-3}),
+    # fourth round, around the chosen cpu preset (1,320 steps at lr 3e-3, bf16): depth and data
+    SweepPoint("cpu preset, L 1", {"n_heads": 1, "attention_scale": "learnable", "n_layers": 1}, "bf16", steps=1320,
+               train={"lr": 3e-3}),
+    SweepPoint("cpu preset, 1500 mazes", {"n_heads": 1, "attention_scale": "learnable"}, "bf16", steps=1320,
+               train={"lr": 3e-3}, mazes=1500),
 )
 
 
@@ -76,13 +83,14 @@ def run_sweep(out_dir: Path, points: tuple[SweepPoint, ...] = SWEEP, steps: int 
     (`--only`) may run at once into one folder."""
     out_dir = Path(out_dir)
     path = out_dir / "sweep.json"
-    data_cfg = replace(get_preset("small").data, n_mazes=mazes)
-    dataset, _ = load_or_build(data_cfg, cache_dir)
-    per_epoch = math.ceil(len(dataset.split("train")) / get_preset("small").train.batch_size)
+    base_cfg = replace(get_preset("small").data, n_mazes=mazes)
     for point in points:
         result = _load(path)
         if any(r["name"] == point.name for r in result["rows"]):
             continue
+        data_cfg = replace(base_cfg, n_mazes=point.mazes or mazes)
+        dataset, _ = load_or_build(data_cfg, cache_dir)
+        per_epoch = math.ceil(len(dataset.split("train")) / get_preset("small").train.batch_size)
         n_steps = point.steps or steps
         run = run_config("small", kind="strl", attention="bidirectional", data=data_cfg, seed=seed,
                          epochs=math.ceil(n_steps / per_epoch), max_steps=n_steps, lif_kernel="compiled", **point.train)
@@ -98,12 +106,12 @@ def run_sweep(out_dir: Path, points: tuple[SweepPoint, ...] = SWEEP, steps: int 
         result = _load(path)
         result["rows"].append({"name": point.name, "precision": point.precision, "model_config": to_dict(model_cfg),
                                "train_overrides": point.train or None,
-                               "steps": n_steps, "mazes": mazes, "seed": seed, "seconds": round(seconds, 1),
+                               "steps": n_steps, "mazes": data_cfg.n_mazes, "seed": seed, "seconds": round(seconds, 1),
                                "final_val_accuracy": val[-1], "best_val_accuracy": max(val),
                                "learned_attention_gains": gains or None,
                                "history": [{k: h[k] for k in ("epoch", "step", "val_accuracy", "train_loss")} for h in res.history]})
         result.update(settings={"preset": "small", "attention": "bidirectional", "steps": steps, "mazes": mazes,
-                                "data_config": to_dict(data_cfg), "train_config": to_dict(run.train)})
+                                "data_config": to_dict(base_cfg), "train_config": to_dict(run.train)})
         write_json(path, result)
         print(f"{point.name}: val {val[-1]:.4f} (best {max(val):.4f}) in {seconds:.0f} s", flush=True)
     plot_sweep(path, out_dir / "sweep.png")
