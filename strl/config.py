@@ -189,12 +189,14 @@ PRESETS: dict[str, Preset] = {
         train=TrainConfig(epochs=5, rollouts=100),
     ),
     # cpu: the reproduction preset (issue 13), chosen by the sweep in reports/results/sweep (sweep.png):
-    # the smallest STRL whose bidirectional model reaches the paper's >= 99% per-step validation
-    # accuracy within the grid's budget on 2 CPU cores (8 rows x 5 seeds in 2 hours). One head
+    # an STRL whose bidirectional model reaches the paper's >= 99% per-step validation accuracy
+    # within a CPU budget (a run is 4-7 minutes on one core; the grid's rows take about 26 minutes
+    # per seed on 2 cores, measured with other work on the machine). One head
     # (d_h 64: a binary-Q-K logit is at most sqrt(d_h)) and a learnable gain per head on the logits
     # (`attention_scale`, a deviation from the paper: without it 85.5% in 2,000 steps); d 32 stays
     # at 78.5% even with both. 20 epochs of 66 steps on 3,000 mazes; the same step cap (1,320) on
-    # maze2d. The DT takes the paper's fixed scale (`run_config`).
+    # maze2d. The sweep's fourth round found L 1 (99.57%) and 1,500 mazes (99.59%) enough too.
+    # The DT takes the paper's fixed scale (`run_config`).
     "cpu": Preset(
         model=ModelConfig(d_model=64, n_layers=2, n_heads=1, d_hidden=256, t_steps=4, attention_scale="learnable"),
         data=DataConfig(n_mazes=3000),
