@@ -12,11 +12,19 @@ TorchScript-based exporter (`dynamo=False`), which needs no extra package; opset
 
 `verify` runs onnxruntime and torch on the held-out split (test; val for maze2d) and compares logits on valid tokens:
 the contract is max |diff| <= 1e-5 and identical argmax actions.
+
+The file describes itself (issue 16): `metadata_props` hold the model config, the input
+normalisation (states are fed as (s - mean) / std, returns-to-go divided by rtg_scale), T_s,
+max_len, the strl version and the source checkpoint's sha256 (`strl.*` keys, `onnx_metadata`).
+ONNX has no assertion op, so a sequence longer than max_len fails inside the graph with a shape
+error; `run_onnx` checks the length first and says so in one line.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
+import json
 import warnings
 from pathlib import Path
 from typing import Any
@@ -25,10 +33,14 @@ import torch
 from torch import Tensor, nn
 
 from export.output import VerificationError, atomic_output, check_targets
+from strl import __version__
+from strl.config import to_dict
+from strl.errors import ConfigError
 from strl.sources import dataset_for
 from strl.trajectories import Normalization, Trajectories, iter_batches
 
-__all__ = ["VerificationError", "OPSET", "INPUT_NAMES", "LOGITS_TOL", "to_onnx_bytes", "export_onnx", "verify_onnx"]
+__all__ = ["VerificationError", "OPSET", "INPUT_NAMES", "LOGITS_TOL", "to_onnx_bytes", "export_onnx", "verify_onnx", "onnx_metadata",
+           "read_metadata", "run_onnx"]
 
 OPSET = 17
 INPUT_NAMES = ("states", "prev_actions", "rtg", "timesteps", "mask")
@@ -53,8 +65,41 @@ def _example(model: nn.Module, b: int = 2, s: int = 5) -> tuple[Tensor, ...]:
             torch.zeros(b, s), torch.arange(s).expand(b, s).clone(), torch.ones(b, s, dtype=torch.bool))
 
 
-def to_onnx_bytes(model: nn.Module) -> bytes:
-    """The serialised, checked ONNX model (onnx.checker.check_model with full checks)."""
+def onnx_metadata(ckpt: Any) -> dict[str, str]:
+    """What a reader needs to feed the graph and trace it back: `strl.*` metadata_props."""
+    cfg = ckpt.model_config
+    digest = hashlib.sha256(Path(ckpt.path).read_bytes()).hexdigest() if Path(ckpt.path).is_file() else ""
+    return {
+        "strl.version": __version__, "strl.kind": cfg.kind, "strl.model_config": json.dumps(to_dict(cfg), sort_keys=True),
+        "strl.normalization": json.dumps(ckpt.normalization.to_dict(), sort_keys=True),
+        "strl.inputs": "states: (s - mean) / std of strl.normalization; rtg: G / rtg_scale; prev_actions: a_{t-1}, "
+                       f"{cfg.n_actions} at t = 0; timesteps: t; mask: valid steps",
+        "strl.t_steps": str(cfg.t_steps if cfg.kind == "strl" else 1), "strl.max_len": str(cfg.max_len),
+        "strl.checkpoint_sha256": digest,
+    }
+
+
+def read_metadata(data: bytes) -> dict[str, str]:
+    """The `strl.*` metadata_props of a serialised ONNX model."""
+    import onnx
+
+    return {p.key: p.value for p in onnx.load_from_string(data).metadata_props if p.key.startswith("strl.")}
+
+
+def run_onnx(data: bytes, inputs: dict[str, Any]) -> Any:
+    """Logits from onnxruntime, refusing in one line a sequence longer than the file's max_len."""
+    meta = read_metadata(data)
+    s = inputs["states"].shape[1]
+    if "strl.max_len" in meta and s > int(meta["strl.max_len"]):
+        raise ConfigError(f"sequence length {s} exceeds the model's max_len {meta['strl.max_len']}; feed the last "
+                          f"{meta['strl.max_len']} steps (a sliding window)")
+    (logits,) = _session(data).run(["logits"], inputs)
+    return logits
+
+
+def to_onnx_bytes(model: nn.Module, metadata: dict[str, str] | None = None) -> bytes:
+    """The serialised, checked ONNX model (onnx.checker.check_model with full checks), with
+    `metadata` as metadata_props."""
     import onnx
 
     model = model.eval()
@@ -69,6 +114,9 @@ def to_onnx_bytes(model: nn.Module) -> bytes:
     cfg = model.cfg
     proto.doc_string = (f"strl {cfg.kind}: d_model={cfg.d_model} layers={cfg.n_layers} attention={cfg.attention}"
                         + (f" T_s={cfg.t_steps}, micro-steps unrolled" if cfg.kind == "strl" else ""))
+    for key, value in (metadata or {}).items():
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = key, value
     onnx.checker.check_model(proto, full_check=True)
     return proto.SerializeToString()
 
@@ -110,7 +158,7 @@ def export_onnx(ckpt: Any, out: Path, force: bool = False, verify: bool = False,
     out = Path(out)
     check_targets([out], force)
     model = ckpt.build_model()
-    data = to_onnx_bytes(model)
+    data = to_onnx_bytes(model, onnx_metadata(ckpt))
     with atomic_output(out, force) as tmp:
         tmp.write_bytes(data)
     summary: dict[str, Any] = {"output": str(out), "bytes": out.stat().st_size, "opset": OPSET,
