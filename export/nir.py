@@ -8,8 +8,8 @@ each host op, its inputs and outputs.
 
     NIR node            from                         per micro-step (dt = DT_S)
     Linear / Affine     every nn.Linear but embed's  y = W x (+ b)  (bias -> Affine)
-    LIF                 every strl.lif.LIF           tau = dt / (1 - alpha), r = tau / dt, v_leak = 0,
-                                                     v_threshold = theta, v_reset = 0 (hard reset),
+    LIF                 every strl.lif.LIF           tau = dt / (1 - alpha), r = 1, v_leak = 0,
+                                                     v_threshold = theta (1 - alpha), v_reset = 0 (hard reset),
                                                      per-neuron float64 arrays of shape (N,)
     converging edges    ResidualAdd (res1, res2)     a node's input is the sum of its in-edges,
                                                      added in edge order (the order torch adds them)
@@ -17,10 +17,13 @@ each host op, its inputs and outputs.
                         (softmax(QK^T/sqrt(d_h) + mask) V), blocks.<i>.norm (LayerNorm),
                         head.mean (mean over the T_s micro-steps, before the head Affine)
 
-With tau = dt/(1-alpha) and r = tau/dt the forward-Euler NIR LIF, v <- v + dt/tau (v_leak - v
-+ r I), is exactly U <- alpha U + I. snnTorch 1.0.0's `import_from_nir` hard-codes dt = 1e-4 s,
-so DT_S is 1e-4 s (recorded in the metadata, as is the reset mode); any dt gives the same
-dynamics to a reader that uses the recorded one.
+With tau = dt/(1-alpha) and r = 1 the forward-Euler NIR LIF, v <- v + dt/tau (v_leak - v + r I),
+is v <- alpha v + (1 - alpha) I: v is (1 - alpha) times our U, so the threshold is theta (1 - alpha)
+(the portable convention of issue 16: a reader that ignores r, as Norse was found to, reads the
+same neuron; the older r = tau/dt, threshold theta form relied on every reader honouring r.
+Norse is not installed here, so only snnTorch is checked in the tests). snnTorch 1.0.0's
+`import_from_nir` hard-codes dt = 1e-4 s, so DT_S is 1e-4 s (recorded in the metadata, as is
+the reset mode); the spikes equal ours exactly (tested at alpha 0.5, 0.73 and 0.2).
 
 Segments (`--segments`) are the graph's maximal non-branching chains of NIR nodes: each has one
 input (the sum of its first node's in-edges, supplied by the host) and one output, the unit
@@ -113,14 +116,16 @@ class ExportedGraph:
 
 
 def _lif_node(n: int, lif: LIF, metadata: dict[str, Any] | None = None) -> Any:
+    """The portable convention (issue 16): r = 1 and the threshold scaled by dt / tau = 1 - alpha,
+    so v = (1 - alpha) U of our LIF; readers that ignore r or assume another dt still agree."""
     import nir
 
     tau = DT_S / (1.0 - lif.alpha)
     return nir.LIF(
         tau=np.full(n, tau, dtype=np.float64),
-        r=np.full(n, tau / DT_S, dtype=np.float64),
+        r=np.ones(n, dtype=np.float64),
         v_leak=np.zeros(n, dtype=np.float64),
-        v_threshold=np.full(n, lif.theta, dtype=np.float64),
+        v_threshold=np.full(n, lif.theta * (1.0 - lif.alpha), dtype=np.float64),
         v_reset=np.zeros(n, dtype=np.float64),
         metadata={"alpha": lif.alpha, "dt": DT_S, "reset": RESET_MODE, **(metadata or {})},
     )

@@ -79,8 +79,9 @@ def test_lif_mapping_and_host_boundaries(ckpt, written: Path) -> None:
     for n in lifs.values():
         assert n.tau.dtype == np.float64 and n.tau.ndim == 1
         np.testing.assert_array_equal(n.tau, np.full(n.tau.shape, enir.DT_S / (1 - cfg.alpha)))
-        np.testing.assert_array_equal(n.r, n.tau / enir.DT_S)
-        assert not n.v_leak.any() and not n.v_reset.any() and (n.v_threshold == cfg.theta).all()
+        # the portable convention (issue 16): r = 1, threshold theta * dt / tau
+        np.testing.assert_array_equal(n.r, np.ones_like(n.tau))
+        assert not n.v_leak.any() and not n.v_reset.any() and (n.v_threshold == cfg.theta * (1 - cfg.alpha)).all()
     assert float(g.metadata["dt"]) == enir.DT_S and g.metadata["reset"] == "zero"
     ops = enir.host_ops_from_metadata(g)
     kinds = [op["kind"] for op in ops]
