@@ -108,6 +108,30 @@ def _snntorch_runner(seg_dir: Path, spikes: dict[str, torch.Tensor]):
     return run
 
 
+def _norse_runner(seg_dir: Path, spikes: dict[str, torch.Tensor]):
+    """Norse 1.1.0's `from_nir` at the graph's dt (its default, 1e-3, is not the graph's)."""
+    import warnings
+
+    import norse.torch as norse_torch
+
+    def run(segment: enir.Segment, x: torch.Tensor) -> torch.Tensor:
+        with warnings.catch_warnings():  # Norse announces what it maps; nothing to act on
+            warnings.simplefilter("ignore")
+            net = norse_torch.from_nir(nir.read(seg_dir / f"{segment.name}.nir"), dt=enir.DT_S)
+        seen: dict[str, list[torch.Tensor]] = {n: [] for n in segment.nodes}
+        for n in segment.nodes:
+            getattr(net, n.replace(".", "_")).register_forward_hook(
+                lambda m, i, o, n=n: seen[n].append(o[0] if isinstance(o, tuple) else o))
+        outs, state = [], None
+        for x_t in x:
+            y, state = net(x_t, state)
+            outs.append(y)
+        spikes.update({n: torch.stack(v) for n, v in seen.items() if n.endswith("lif") or ".lif" in n or n == "encode"})
+        return torch.stack(outs)
+
+    return run
+
+
 def _loud(model: torch.nn.Module) -> torch.nn.Module:
     """The same model with every Linear weight x4, so that every LIF layer spikes (the few-step
     checkpoint leaves o_lif and lif2 almost silent, which would make their checks vacuous)."""
@@ -137,6 +161,28 @@ def test_snntorch_segments_reproduce_spikes_and_host_ops_reproduce_logits(ckpt, 
         assert torch.equal(theirs[name], ours[name]), f"{name}: snnTorch spikes differ"
         if variant == "loud":
             assert ours[name].mean() > 0.05, f"{name}: too few spikes for a meaningful check"
+    assert torch.equal(out, logits)
+
+
+@pytest.mark.parametrize("variant", ["trained", "loud"])
+@torch.no_grad()
+def test_norse_segments_reproduce_spikes_and_host_ops_reproduce_logits(ckpt, batch, variant: str, tmp_path: Path) -> None:
+    """Issue 16: a second NIR reader gets our spike trains exactly from every segment (the
+    portable LIF convention: Norse does not read r the way snnTorch does)."""
+    pytest.importorskip("norse")
+    model = ckpt.build_model() if variant == "trained" else _loud(ckpt.build_model())
+    ours: dict[str, torch.Tensor] = {}
+    for name, m in model.named_modules():
+        if isinstance(m, LIF):
+            m.register_forward_hook(lambda mod, i, o, name=name: ours.__setitem__(name, o))
+    logits = model(batch["states"], batch["prev_actions"], batch["rtg"], batch["timesteps"], batch["mask"])
+    exported = enir.build_graph(model)
+    enir.write_nir(exported, tmp_path / "model.nir", segments=True)
+    theirs: dict[str, torch.Tensor] = {}
+    out, _ = nir_run.run_partitioned(exported, batch, nir_run.HostRunner(model), _norse_runner(tmp_path / "model.segments", theirs))
+    assert set(theirs) == set(ours)
+    for name in ours:
+        assert torch.equal(theirs[name], ours[name]), f"{name}: Norse spikes differ"
     assert torch.equal(out, logits)
 
 
