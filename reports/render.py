@@ -55,9 +55,13 @@ def _success(results: Results, model: str) -> float | None:
     return st[0] if st else None
 
 
+def _dataflows(results: Results) -> list[str]:
+    return sorted({r.energy.get("dataflow", {}).get("name", "profile") for runs in results.runs.values() for r in runs if r.energy})
+
+
 def _dataflow_line(results: Results) -> str:
     """Which memory and dataflow terms the energy reports priced (energy/dataflow.py)."""
-    names = sorted({r.energy.get("dataflow", {}).get("name", "profile") for runs in results.runs.values() for r in runs if r.energy})
+    names = _dataflows(results)
     if not names:
         return "_no energy reports_"
     return (f"Priced with dataflow `{', '.join(names)}` (energy/dataflow.py: weight reads at the memory level of each model's "
@@ -145,8 +149,9 @@ def interpretation(results: Results) -> str:
             lines.append(f"- Against its trained ANN twin (`{twin}`: the same architecture with ReLU, one pass; "
                          f"{pct(_acc(results, twin))} per step, {pct(_success(results, twin))} closed-loop success), {model} "
                          f"({pct(_acc(results, model))}) costs " + ", ".join(f"{r:.2f}x on {p}" for p, r in per.items())
-                         + " per decision" + (" (more on every profile)." if min(per.values()) > 1 else
-                                              " (less on every profile)." if max(per.values()) < 1 else "."))
+                         + f" per decision under the {', '.join(_dataflows(results))} dataflow"
+                         + (" (more on every profile)." if min(per.values()) > 1 else
+                            " (less on every profile)." if max(per.values()) < 1 else "."))
     ratios = [rep["energy"][p]["joules_per_decision"] / ann[p]["joules_per_decision"]
               for m, runs in results.runs.items() if results.grid["models"].get(m, {}).get("kind", "strl") == "strl"
               for r in runs if (rep := r.energy) for ann in [tables.dense_ann_energy(rep)] for p in rep["energy"] if p in ann]
