@@ -30,7 +30,7 @@ from torch import nn
 from energy.costs import CostProfile, op_counts, price
 from energy.dataflow import ACTIVATION_PJ_PER_BIT, DATAFLOWS, memory_for, profile_width
 from energy.hooks import OpCounts, count_ops
-from energy.literature import E_MAC_PJ, literature_energy
+from energy.literature import literature_energy
 from strl.checkpoint import Checkpoint, load_checkpoint
 from strl.device import model_device, move_batch, resolve_device
 from strl.errors import ConfigError, DataError
@@ -275,7 +275,7 @@ def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostPr
                     uncounted=list(bcounts.uncounted.values()), same_trajectories=bcounts.tokens == tokens,
                     description=f"the {model_label(base.model_config)} checkpoint, trained, priced as an ANN (every synaptic op a MAC)",
                     policy=policy_summary(base))
-        blit = btotals["ann"]["mac"] * E_MAC_PJ * 1e-12 / bcounts.tokens if bcounts.tokens else None  # the formula's ANN side
+        blit = literature_energy([], int(btotals["ann"]["mac"]), bcounts.tokens, spiking=False)["ann_joules_per_decision"]
         literature["baseline_joules_per_decision"] = blit
         literature["model_over_baseline"] = _ratio(literature["joules_per_decision"], blit)
         ann["checkpoint"] = side

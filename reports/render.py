@@ -144,7 +144,7 @@ def interpretation(results: Results) -> str:
         if not twin or not reps:
             continue
         per = {p: mean_std([rep["energy"][p]["joules_per_decision"] for rep in reps])[0] / tj
-               for p in reps[0]["energy"] if (tj := tables._twin_joules(results, twin, p))}
+               for p in reps[0]["energy"] if (tj := tables.twin_joules(results, twin, p))}
         if per:
             lines.append(f"- Against its trained ANN twin (`{twin}`: the same architecture with ReLU, one pass; "
                          f"{pct(_acc(results, twin))} per step, {pct(_success(results, twin))} closed-loop success), {model} "

@@ -11,7 +11,7 @@ from reports.paper import MAZE2D_FINAL, TABLE1_STRL_EPOCHS, TABLE2_TEST, TABLE3_
 from reports.results import Results
 
 __all__ = ["epoch_table", "test_table", "closed_loop_table", "baselines_table", "energy_table", "dense_ann_energy", "maze2d_table",
-           "maze2d_grid_table", "mean_std", "is_maze2d", "maze_models", "maze2d_models", "aligned_epochs", "twin_of"]
+           "maze2d_grid_table", "mean_std", "is_maze2d", "maze_models", "maze2d_models", "aligned_epochs", "twin_of", "twin_joules"]
 
 
 def is_maze2d(results: Results, model: str) -> bool:
@@ -165,7 +165,7 @@ def twin_of(results: Results, model: str) -> str | None:
     return twin if results.runs.get(twin) else None
 
 
-def _twin_joules(results: Results, twin: str, profile: str) -> float | None:
+def twin_joules(results: Results, twin: str, profile: str) -> float | None:
     """The trained twin's joules per decision on a profile, priced as an ANN (a neuromorphic profile's host)."""
     vals = [dense_ann_energy(r.energy)[profile]["joules_per_decision"] for r in results.runs[twin]
             if r.energy and profile in dense_ann_energy(r.energy)]
@@ -186,7 +186,7 @@ def energy_table(results: Results) -> pd.DataFrame:
             ann = [dense_ann_energy(rep)[profile]["joules_per_decision"] for rep in reports if profile in dense_ann_energy(rep)]
             m, s = mean_std(ours)
             a, _ = mean_std(ann)
-            tj = _twin_joules(results, twin, profile) if twin else None
+            tj = twin_joules(results, twin, profile) if twin else None
             rows.append({"model": model, "profile": profile, "J / decision": f"{m:.3e} ± {s:.1e}",
                          "test acc": fmt([r.test["accuracy"] for r in runs], True),
                          "same net as dense ANN (untrained) J": f"{a:.3e}" if ann else "-",

@@ -142,9 +142,14 @@ def _loud(model: torch.nn.Module) -> torch.nn.Module:
     return model
 
 
+@pytest.mark.parametrize("reader", ["snntorch", "norse"])
 @pytest.mark.parametrize("variant", ["trained", "loud"])
 @torch.no_grad()
-def test_snntorch_segments_reproduce_spikes_and_host_ops_reproduce_logits(ckpt, batch, variant: str, tmp_path: Path) -> None:
+def test_reader_segments_reproduce_spikes_and_host_ops_reproduce_logits(ckpt, batch, reader: str, variant: str,
+                                                                        tmp_path: Path) -> None:
+    """Each NIR reader gets our spike trains exactly from every segment (issue 16: Norse, the
+    second reader, does not read r the way snnTorch does; the portable LIF convention holds for both)."""
+    pytest.importorskip(reader)
     model = ckpt.build_model() if variant == "trained" else _loud(ckpt.build_model())
     ours: dict[str, torch.Tensor] = {}
     for name, m in model.named_modules():
@@ -154,35 +159,13 @@ def test_snntorch_segments_reproduce_spikes_and_host_ops_reproduce_logits(ckpt, 
     exported = enir.build_graph(model)
     enir.write_nir(exported, tmp_path / "model.nir", segments=True)
     theirs: dict[str, torch.Tensor] = {}
-    runner = _snntorch_runner(tmp_path / "model.segments", theirs)
+    runner = {"snntorch": _snntorch_runner, "norse": _norse_runner}[reader](tmp_path / "model.segments", theirs)
     out, _ = nir_run.run_partitioned(exported, batch, nir_run.HostRunner(model), runner)
     assert set(theirs) == set(ours)
     for name in ours:
-        assert torch.equal(theirs[name], ours[name]), f"{name}: snnTorch spikes differ"
+        assert torch.equal(theirs[name], ours[name]), f"{name}: {reader} spikes differ"
         if variant == "loud":
             assert ours[name].mean() > 0.05, f"{name}: too few spikes for a meaningful check"
-    assert torch.equal(out, logits)
-
-
-@pytest.mark.parametrize("variant", ["trained", "loud"])
-@torch.no_grad()
-def test_norse_segments_reproduce_spikes_and_host_ops_reproduce_logits(ckpt, batch, variant: str, tmp_path: Path) -> None:
-    """Issue 16: a second NIR reader gets our spike trains exactly from every segment (the
-    portable LIF convention: Norse does not read r the way snnTorch does)."""
-    pytest.importorskip("norse")
-    model = ckpt.build_model() if variant == "trained" else _loud(ckpt.build_model())
-    ours: dict[str, torch.Tensor] = {}
-    for name, m in model.named_modules():
-        if isinstance(m, LIF):
-            m.register_forward_hook(lambda mod, i, o, name=name: ours.__setitem__(name, o))
-    logits = model(batch["states"], batch["prev_actions"], batch["rtg"], batch["timesteps"], batch["mask"])
-    exported = enir.build_graph(model)
-    enir.write_nir(exported, tmp_path / "model.nir", segments=True)
-    theirs: dict[str, torch.Tensor] = {}
-    out, _ = nir_run.run_partitioned(exported, batch, nir_run.HostRunner(model), _norse_runner(tmp_path / "model.segments", theirs))
-    assert set(theirs) == set(ours)
-    for name in ours:
-        assert torch.equal(theirs[name], ours[name]), f"{name}: Norse spikes differ"
     assert torch.equal(out, logits)
 
 
