@@ -5,7 +5,8 @@ Rows (`GRID_MODELS`): STRL causal and bidirectional, STRL bidirectional without 
 action input (the token at t+1 then no longer holds a_t: what is left of the leak is s_{t+1} -
 s_t), the DT, STRL causal and DT with the four wall bits observed, and STRL causal and
 bidirectional on the regenerated D4RL maze2d data (`maze2d-*`, scored on its validation split),
-and the trained ANN twins (`ann`, `ann-walls`: STRL with ReLU, one pass), the energy baseline.
+the trained ANN twins (`ann`, `ann-walls`: STRL with ReLU, one pass), the energy baseline, and the
+spike-driven STRL (`sd-*`, issue 15) with walls at T_s 1, 2 and the preset's 4.
 
 Layout of the results folder (the renderer reads only this):
     grid.json                         what was asked: preset, seeds, models, configs, precision
@@ -57,6 +58,11 @@ GRID_MODELS: dict[str, dict] = {
     # the trained ANN twins (issue 14): STRL with each LIF a ReLU, one pass; the energy baseline of the rows above
     "ann": {"kind": "ann", "attention": "causal", "obs": "xy"},
     "ann-walls": {"kind": "ann", "attention": "causal", "obs": "xy+walls"},
+    # the spike-driven STRL (issue 15, strl/spike_driven.py) and its micro-step sweep (T_s 1, 2; 4 is the preset's)
+    "sd-causal": {"kind": "spike-driven", "attention": "causal", "obs": "xy"},
+    "sd-causal-walls": {"kind": "spike-driven", "attention": "causal", "obs": "xy+walls"},
+    "sd-causal-walls-t1": {"kind": "spike-driven", "attention": "causal", "obs": "xy+walls", "model": {"t_steps": 1}},
+    "sd-causal-walls-t2": {"kind": "spike-driven", "attention": "causal", "obs": "xy+walls", "model": {"t_steps": 2}},
 }
 MAZE2D_STEPS, MAZE2D_SEED = 1_000_000, 0  # the regenerated maze2d-umaze-v1 (D4RL's size; `strl-data maze2d`)
 

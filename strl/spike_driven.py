@@ -57,18 +57,25 @@ class MaskedBatchNorm(nn.Module):
         return scale, self.bias - self.running_mean * scale
 
     def forward(self, x: Tensor, mask: Tensor) -> Tensor:
-        """x (T_s, B, S, d); mask (B, S) bool."""
+        """x (T_s, B, S, d); mask (B, S) bool. In training the statistics are two mask-weighted
+        matrix products (sum x and sum x^2 over the valid tokens of every micro-step) and the
+        output one multiply-add per element: no boolean gather, whose backward scatter cost more
+        than the layer's Linear (the padding's entries are finite and weighted by 0)."""
         if not self.training:
             scale, shift = self.scale_shift()
             return x * scale + shift
-        x = x.float()  # statistics in fp32, also under bf16 autocast
-        flat = x[:, mask].reshape(-1, x.shape[-1])  # the valid tokens of every micro-step
-        mean, var = flat.mean(0), flat.var(0, unbiased=False)
+        with torch.autocast(x.device.type, enabled=False):  # statistics in fp32, also under bf16 autocast
+            x = x.float()
+            w = mask.to(x.dtype).expand(x.shape[0], *mask.shape).reshape(1, -1)  # (1, T_s B S)
+            flat = x.reshape(-1, x.shape[-1])
+            n = w.sum()
+            mean = (w @ flat).squeeze(0) / n
+            var = ((w @ (flat * flat)).squeeze(0) / n - mean * mean).clamp_min(0.0)  # biased, as BatchNorm normalises
         with torch.no_grad():
-            n = flat.shape[0]
             self.running_mean.lerp_(mean.detach(), self.momentum)
-            self.running_var.lerp_(var.detach() * n / max(n - 1, 1), self.momentum)
-        return (x - mean) / torch.sqrt(var + self.eps) * self.weight + self.bias
+            self.running_var.lerp_(var.detach() * n / torch.clamp(n - 1, min=1), self.momentum)
+        scale = self.weight * torch.rsqrt(var + self.eps)
+        return torch.addcmul(self.bias - mean * scale, x, scale)
 
 
 class LinearBN(nn.Module):

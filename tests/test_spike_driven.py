@@ -15,7 +15,7 @@ import torch
 from energy.hooks import count_ops
 from strl.checkpoint import build_model
 from strl.config import ModelConfig, run_config
-from strl.spike_driven import LinearBN, SpikeDrivenSTRL
+from strl.spike_driven import LinearBN, MaskedBatchNorm, SpikeDrivenSTRL
 
 
 def _cfg(**over: object) -> ModelConfig:
@@ -95,6 +95,26 @@ def test_batchnorm_folds_into_the_linear_and_ignores_padding() -> None:
     layer.eval()
     scale, shift = layer.bn.scale_shift()
     assert torch.allclose(layer(x, mask), layer.linear(x) * scale + shift, atol=1e-6)  # one folded Linear
+
+
+def test_batchnorm_training_equals_torch_batchnorm_on_the_valid_tokens() -> None:
+    """The mask-weighted statistics are BatchNorm's over the valid tokens of every micro-step:
+    same output on those tokens, same running statistics, same gradients."""
+    torch.manual_seed(0)
+    x = (torch.randn(3, 2, 5, 4) * 2 + 1).requires_grad_()
+    mask = torch.tensor([[True] * 5, [True, True, False, False, False]])
+    ours, ref = MaskedBatchNorm(4), torch.nn.BatchNorm1d(4)
+    with torch.no_grad():
+        ours.weight.copy_(torch.tensor([0.5, 1.0, 1.5, 2.0])), ours.bias.copy_(torch.tensor([0.1, -0.2, 0.3, 0.0]))
+        ref.weight.copy_(ours.weight), ref.bias.copy_(ours.bias)
+    y = ours(x, mask)[:, mask]
+    x_ref = x.detach().clone().requires_grad_()
+    y_ref = ref(x_ref[:, mask].reshape(-1, 4)).reshape(y.shape)
+    assert torch.allclose(y, y_ref, atol=1e-5)
+    assert torch.allclose(ours.running_mean, ref.running_mean, atol=1e-6) and torch.allclose(ours.running_var, ref.running_var, atol=1e-5)
+    g = torch.randn_like(y)
+    (y * g).sum().backward(), (y_ref * g).sum().backward()
+    assert torch.allclose(x.grad, x_ref.grad, atol=1e-5)
 
 
 def test_counts_no_mac_and_no_softmax_inside_the_blocks() -> None:
