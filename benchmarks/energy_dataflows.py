@@ -13,6 +13,8 @@ of a checkpoint that must be present (checkpoints are not committed: `strl-repro
 accuracy and closed-loop success, then, per dataflow and profile, each model's joules per
 decision and STRL's ratio to the twin and to the DT (the twin and the DT priced as ANNs: on a
 neuromorphic profile, on its fp32 host), and the SNN papers' formula (energy/literature.py) for STRL.
+`--study` also writes the reports of every trade-off study row (reports/tradeoff.py) whose
+checkpoint is present, which the rendered reproduction report tabulates.
 """
 
 from __future__ import annotations
@@ -84,9 +86,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--run-dir", type=Path, default=None, help="a `make run` folder (runs/demo) instead of the grid's")
     p.add_argument("--cache-dir", type=Path, default=None)
+    p.add_argument("--study", action="store_true",
+                   help="also write the reports of every row of the trade-off study (reports.tradeoff.STUDY) whose checkpoint is present")
     args = p.parse_args(argv)
     layout = Layout(args.results, args.out, args.seed, args.run_dir)
     cache = args.cache_dir or (args.run_dir / "cache" if args.run_dir else None)
+    if args.study and not args.run_dir:
+        from reports.tradeoff import STUDY
+
+        for model in (m for m in STUDY if (layout.model_dir(m) / "best.pt").is_file() or (layout.report_path("none", m)).is_file()):
+            for df in DATAFLOWS:
+                report(layout, df, model, cache)
+            print(f"{model}: reports under {args.out}/<dataflow>/{model}/seed{args.seed}/", file=sys.stderr)
     print(f"{layout.describe()}; test accuracy (closed-loop success): " + ", ".join(_policy(layout, m) for m in MODELS))
     print("\n| dataflow | profile | STRL J/decision | trained twin | DT | STRL / twin | STRL / DT |\n|---|---|---|---|---|---|---|")
     for df in DATAFLOWS:

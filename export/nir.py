@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from torch import nn
 
 from export.loihi import ACT_SHIFT, DECAY_UNITY
@@ -55,6 +56,7 @@ from export.output import atomic_output, check_targets
 from strl.lif import LIF
 from strl.model import STRL
 from strl.partition import CHIP, GRADED, host_units, partition
+from strl.spike_driven import SSA_SCALE
 
 __all__ = [
     "DT_S",
@@ -179,16 +181,44 @@ def build_graph(model: STRL, weights: Callable[[str, nn.Linear], Any] | None = N
     import nir
 
     cfg = model.cfg
-    d, t_s = cfg.d_model, cfg.t_steps
     mk_linear = weights or (lambda name, lin: _linear_node(lin))
     mk_lif = lif_node or (lambda name, lif, n: _lif_node(n, lif))
     b = _Builder()
-    mask_kind = "causal" if cfg.attention == "causal" else "bidirectional"
+    _embed_op(b, model)
+    if cfg.variant == "spike-driven":
+        _spike_driven_nodes(b, model, mk_linear, mk_lif)
+    else:
+        _paper_nodes(b, model, mk_linear, mk_lif)
+    _check_partition(cfg, b)
+    metadata = _graph_metadata(model, b.host_ops, quantized)
+    graph = nir.NIRGraph(nodes=b.nodes, edges=b.edges, metadata=metadata)
+    return ExportedGraph(graph, tuple(b.host_ops), quantized)
+
+
+def _embed_op(b: "_Builder", model: nn.Module) -> None:
+    cfg = model.cfg
     b.host(HostOp("embed", "token_embedding",
                   "e = W_s s~ + W_a[a_prev] + W_r G + E_t[t] + p[pos] (real-valued projections and table lookups), "
-                  f"the same e on each of the T_s={t_s} micro-steps",
+                  f"the same e on each of the T_s={cfg.t_steps} micro-steps",
                   ("states", "prev_actions", "rtg", "timesteps"), ("from_host.embed",), _params(model, "embed")),
-           {}, {"from_host.embed": d})
+           {}, {"from_host.embed": cfg.d_model})
+
+
+def _mean_op(b: "_Builder", sources: tuple[str, ...], width: int, t_s: int, what: str) -> str:
+    b.host(HostOp("head.mean", "mean_over_micro_steps",
+                  f"m = (1/T_s) sum_t x_t over the T_s={t_s} micro-steps of {what} (the sum of the in-edges of to_host.head.mean); "
+                  "valid once, after the last micro-step", ("to_host.head.mean",), ("from_host.head.mean",)),
+           {"to_host.head.mean": sources}, {"to_host.head.mean": width, "from_host.head.mean": width})
+    return "from_host.head.mean"
+
+
+def _paper_nodes(b: "_Builder", model: STRL, mk_linear: Callable, mk_lif: Callable) -> None:
+    """The paper's STRL: softmax attention and LayerNorm on the host, the head after the mean."""
+    import nir
+
+    cfg = model.cfg
+    d = cfg.d_model
+    mask_kind = "causal" if cfg.attention == "causal" else "bidirectional"
     x = (b.node("encode", mk_lif("encode", model.encode, d), "from_host.embed"),)  # X_0: spikes
     for i, block in enumerate(model.blocks):
         p = f"blocks.{i}"
@@ -215,17 +245,55 @@ def build_graph(model: STRL, weights: Callable[[str, nn.Linear], Any] | None = N
         h = b.node(f"{p}.mlp.fc2", mk_linear(f"{p}.mlp.fc2", block.mlp.fc2), h)
         y = b.node(f"{p}.mlp.lif2", mk_lif(f"{p}.mlp.lif2", block.mlp.lif2, d), h)
         x = (z, y)  # res2: X_{i+1} = Z + Y, as converging edges into every consumer
-    b.host(HostOp("head.mean", "mean_over_micro_steps",
-                  f"m = (1/T_s) sum_t X_t over the T_s={t_s} micro-steps of the last block's output (res2 of the last block: "
-                  "the sum of the in-edges of to_host.head.mean); valid once, after the last micro-step",
-                  ("to_host.head.mean",), ("from_host.head.mean",)),
-           {"to_host.head.mean": x}, {"to_host.head.mean": d, "from_host.head.mean": d})
-    head = b.node("head", mk_linear("head", model.head), "from_host.head.mean")
+    mean = _mean_op(b, x, d, cfg.t_steps, "the last block's output X_L (its res2)")
+    head = b.node("head", mk_linear("head", model.head), mean)
     b.node("logits", nir.Output(output_type={"output": np.array([cfg.n_actions])}), head)
-    _check_partition(cfg, b)
-    metadata = _graph_metadata(model, b.host_ops, quantized)
-    graph = nir.NIRGraph(nodes=b.nodes, edges=b.edges, metadata=metadata)
-    return ExportedGraph(graph, tuple(b.host_ops), quantized)
+
+
+def folded_linear(layer: nn.Module) -> nn.Linear:
+    """A spike-driven `LinearBN` as the one Linear it is at inference (BatchNorm folded in)."""
+    w, bias = layer.folded()
+    lin = nn.Linear(w.shape[1], w.shape[0])
+    with torch.no_grad():
+        lin.weight.copy_(w), lin.bias.copy_(bias)
+    return lin
+
+
+def _spike_driven_nodes(b: "_Builder", model: nn.Module, mk_linear: Callable, mk_lif: Callable) -> None:
+    """The spike-driven STRL (strl/spike_driven.py): every block layer on the chip. The membrane
+    stream U is no node: it is the converging edges into each neuron that reads it (e from the
+    host, then every o_proj and fc2 output so far, in the order torch adds them), so a shortcut
+    never feeds a weight. Only the spike-only attention core, (Q K^T * M) V on two activations,
+    and the mean over micro-steps (after the head, which reads spikes) are host ops."""
+    import nir
+
+    cfg = model.cfg
+    d = cfg.d_model
+    mask_kind = "causal" if cfg.attention == "causal" else "bidirectional"
+    u: tuple[str, ...] = ("from_host.embed",)
+    for i, block in enumerate(model.blocks):
+        p = f"blocks.{i}"
+        s = b.node(f"{p}.in_lif", mk_lif(f"{p}.in_lif", block.in_lif, d), *u)
+        qkv = []
+        for w in ("q", "k", "v"):
+            proj = b.node(f"{p}.{w}_proj", mk_linear(f"{p}.{w}_proj", folded_linear(getattr(block, f"{w}_proj"))), s)
+            qkv.append(b.node(f"{p}.{w}_lif", mk_lif(f"{p}.{w}_lif", getattr(block, f"{w}_lif"), d), proj))
+        core_in = tuple(f"to_host.{p}.core.{w}" for w in ("q", "k", "v"))
+        b.host(HostOp(f"{p}.core", "spike_attention_core",
+                      f"A = (Q K^T * M) V per micro-step and head (heads={cfg.n_heads}, d_h={d // cfg.n_heads}) on spikes: "
+                      f"integer coincidence counts, no softmax; M: {mask_kind} over valid tokens, padded keys never seen; "
+                      f"the scale s={SSA_SCALE} is in the next LIF's threshold", core_in, (f"from_host.{p}.core",)),
+               {port: (src,) for port, src in zip(core_in, qkv)}, {**{port: d for port in core_in}, f"from_host.{p}.core": d})
+        a = b.node(f"{p}.attn_lif", mk_lif(f"{p}.attn_lif", block.attn_lif, d), f"from_host.{p}.core")
+        u = (*u, b.node(f"{p}.o_proj", mk_linear(f"{p}.o_proj", folded_linear(block.o_proj)), a))  # res1
+        h = b.node(f"{p}.mlp_lif", mk_lif(f"{p}.mlp_lif", block.mlp_lif, d), *u)
+        h = b.node(f"{p}.fc1", mk_linear(f"{p}.fc1", folded_linear(block.fc1)), h)
+        h = b.node(f"{p}.lif1", mk_lif(f"{p}.lif1", block.lif1, cfg.d_hidden), h)
+        u = (*u, b.node(f"{p}.fc2", mk_linear(f"{p}.fc2", folded_linear(block.fc2)), h))  # res2
+    s = b.node("out_lif", mk_lif("out_lif", model.out_lif, d), *u)
+    head = b.node("head", mk_linear("head", model.head), s)
+    mean = _mean_op(b, (head,), cfg.n_actions, cfg.t_steps, "the head's logits (the head reads spikes every micro-step)")
+    b.node("logits", nir.Output(output_type={"output": np.array([cfg.n_actions])}), mean)
 
 
 def _check_partition(cfg: Any, b: "_Builder") -> None:
@@ -310,11 +378,18 @@ def graph_segments(exported: ExportedGraph) -> list[Segment]:
 
 
 def _segment_name(chain: list[str]) -> str:
+    """A chain's name: its one node, or the modules' common path and what the chain computes
+    (paper: blocks.0.attn.q, blocks.0.mlp; spike-driven: blocks.0.q, blocks.0.attn, blocks.0.mlp, head)."""
     if len(chain) == 1:
         return chain[0]
-    common = ".".join(os.path.commonprefix([c.split(".") for c in chain])) or chain[0]
+    common = ".".join(os.path.commonprefix([c.split(".") for c in chain]))
+    if not common:  # no shared path (the spike-driven out_lif -> head): the chain's output names it
+        return chain[-1]
     first = chain[0].rsplit(".", 1)[-1]
-    return f"{common}.{first.removesuffix('_proj')}" if first.endswith("_proj") else common
+    for suffix in ("_proj", "_lif"):
+        if first.endswith(suffix):
+            return f"{common}.{first.removesuffix(suffix)}"
+    return common
 
 
 # ---------------------------------------------------------------------------- partition summary

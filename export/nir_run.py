@@ -14,18 +14,18 @@ from collections.abc import Callable
 from typing import Any
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from export.nir import ExportedGraph, Segment, graph_segments, host_ops_from_metadata
-from strl.model import STRL, attention_mask
+from strl.model import attention_mask
 
 __all__ = ["HostRunner", "SegmentRunner", "reference_segment_runner", "run_partitioned"]
 
 
 class HostRunner:
-    """The host ops of an exported STRL, run with the model's own torch modules."""
+    """The host ops of an exported STRL (paper or spike-driven), run with the model's own torch modules."""
 
-    def __init__(self, model: STRL) -> None:
+    def __init__(self, model: nn.Module) -> None:
         self.model = model.eval()
 
     def __call__(self, op: dict[str, Any], inputs: list[Tensor], batch: dict[str, Tensor]) -> Tensor:
@@ -33,7 +33,7 @@ class HostRunner:
         if op["kind"] == "token_embedding":
             e = m.embed(batch["states"], batch["prev_actions"], batch["rtg"], batch["timesteps"])
             return e.unsqueeze(0).expand(t_s, *e.shape)
-        if op["kind"] == "spiking_attention_core":
+        if op["kind"] in ("spiking_attention_core", "spike_attention_core"):  # softmax (paper) or spike-only (spike-driven)
             allowed = attention_mask(batch["mask"], m.cfg.attention == "causal")
             return m.get_submodule(op["name"])(*inputs, allowed)
         if op["kind"] == "layer_norm":
@@ -46,8 +46,9 @@ class HostRunner:
 SegmentRunner = Callable[[Segment, Tensor], Tensor]  # (segment, input (T, ..., n)) -> output (T, ..., m)
 
 
-def reference_segment_runner(segment: Segment, x: Tensor) -> Tensor:
-    """Run a float segment from its NIR parameters alone (forward Euler with the recorded dt)."""
+def reference_segment_runner(segment: Segment, x: Tensor, record: dict[str, Tensor] | None = None) -> Tensor:
+    """Run a float segment from its NIR parameters alone (forward Euler with the recorded dt);
+    `record` receives each LIF node's spikes by node name."""
     import nir
 
     for name in segment.nodes:
@@ -67,6 +68,8 @@ def reference_segment_runner(segment: Segment, x: Tensor) -> Tensor:
                 out.append(s)
                 u = torch.where(s > 0, v_reset, u)
             x = torch.stack(out)
+            if record is not None:
+                record[name] = x
         else:
             raise ValueError(f"segment {segment.name}: cannot run node {name} of type {type(node).__name__}")
     return x

@@ -108,7 +108,9 @@ def to_onnx_bytes(model: nn.Module, metadata: dict[str, str] | None = None) -> b
     dyn["logits"] = {0: "batch", 1: "sequence"}
     with warnings.catch_warnings():  # the TorchScript exporter announces its deprecation; we chose it on purpose
         warnings.simplefilter("ignore")
-        torch.onnx.export(_Wrapped(model), _example(model), buf, input_names=list(INPUT_NAMES), output_names=["logits"],
+        # the wrapper in eval mode: the exporter restores the mode it found, and a wrapper left in train mode
+        # would put the model back into training (BatchNorm on batch statistics) after the export
+        torch.onnx.export(_Wrapped(model).eval(), _example(model), buf, input_names=list(INPUT_NAMES), output_names=["logits"],
                           dynamic_axes=dyn, opset_version=OPSET, dynamo=False, do_constant_folding=True)
     proto = onnx.load_from_string(buf.getvalue())
     cfg = model.cfg

@@ -13,12 +13,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from reports import plots, tables  # noqa: E402
+from reports import plots, tables, tradeoff  # noqa: E402
 from reports.results import Results, load_results  # noqa: E402
 from reports.tables import mean_std  # noqa: E402
 from strl.files import atomic_path, write_text  # noqa: E402
 
-__all__ = ["render", "interpretation", "command"]
+__all__ = ["render", "interpretation", "tradeoff_text", "command"]
 
 
 def _md(df: pd.DataFrame) -> str:
@@ -163,6 +163,47 @@ def interpretation(results: Results) -> str:
     return "\n".join(lines)
 
 
+def _over_twin(results: Results, model: str, twin: str) -> dict[str, float]:
+    """Per profile, a model's joules per decision over its twin's (reports.tradeoff pricing)."""
+    out = {}
+    for p in ("cmos45-fp32", "cmos45-int8", "loihi", "truenorth"):
+        j, tj = tradeoff.model_joules(results, model, p), tradeoff.model_joules(results, twin, p)
+        if j and tj:
+            out[p] = j / tj
+    return out
+
+
+def tradeoff_text(results: Results) -> str:
+    """The spike-driven study's sentences, from the measured numbers (reports.tradeoff)."""
+    pct = lambda v: "n/a" if v is None else f"{100 * v:.2f}%"  # noqa: E731
+    lines = []
+    rows = (("(x, y)", "strl-causal", "sd-causal", "ann"), ("walls observed", "strl-causal-walls", "sd-causal-walls", "ann-walls"))
+    for obs, paper, sd, twin in rows:
+        if not results.runs.get(sd):
+            continue
+        ours, theirs = _over_twin(results, sd, twin), _over_twin(results, paper, twin)
+        lines.append(
+            f"- {obs}: the spike-driven STRL reaches {pct(_acc(results, sd))} per step and {pct(_success(results, sd))} closed-loop "
+            f"success (the paper STRL {pct(_acc(results, paper))} and {pct(_success(results, paper))}, the twin "
+            f"{pct(_acc(results, twin))} and {pct(_success(results, twin))}); per decision it costs "
+            + ", ".join(f"{r:.2f}x on {p}" for p, r in ours.items()) + " the trained twin, where the paper STRL costs "
+            + ", ".join(f"{r:.2f}x" for r in theirs.values()) + f" ({', '.join(_dataflows(results))} dataflow).")
+    sweep_rows = ("sd-causal-walls-t1", "sd-causal-walls-t2", "sd-causal-walls")
+    sweep = [(tradeoff.t_steps(results, m), m) for m in sweep_rows if results.runs.get(m)]
+    if len(sweep) > 1:
+        lines.append("- Micro-steps (walls observed): " + "; ".join(
+            f"T_s {t}: {pct(_acc(results, m))} per step, {pct(_success(results, m))} success, "
+            f"{tradeoff.model_joules(results, m, 'cmos45-int8'):.3e} J on cmos45-int8" for t, m in sweep) + ".")
+    for t in tradeoff.targets(results):
+        lines.append(f"- Target: {t['target']}: measured {t['measured']}, " + ("met." if t["met"] else f"missed ({t['gap']})."))
+    runs = [r for r in results.runs.get("sd-causal-walls", []) if r.energy]
+    if runs:
+        host = ", ".join(f"{n} ({k}, {100 * s:.1f}%)" for n, k, s in tradeoff.host_layers(runs[0].energy))
+        lines.append(f"- What stays on the host on Loihi (sd-causal-walls, seed {runs[0].seed}; share of the model's Loihi energy): "
+                     f"{host}.")
+    return "\n".join(lines)
+
+
 def render(root: Path) -> Path:
     """Write root/reproduction.md, root/reproduction.html and root/figures/*.png; return the .md path."""
     import markdown
@@ -197,6 +238,19 @@ def render(root: Path) -> Path:
         "## Blind baselines", _md(tables.baselines_table(results)),
         "## Energy per decision", _dataflow_line(results), _md(tables.energy_table(results)),
     ]
+    study = tradeoff.tradeoff_table(results)
+    if any(results.grid["models"].get(m, {}).get("kind") == "spike-driven" for m in results.runs):
+        parts += ["## The spike-driven STRL: accuracy against energy (issue 15)",
+                  "The paper STRL, the spike-driven STRL (strl/spike_driven.py: every Linear after the embedding reads spikes), "
+                  "the trained ANN twin and the DT, and the spike-driven model at T_s 1, 2 and 4. The twin and the DT are priced "
+                  "as ANNs (on Loihi and TrueNorth, on their fp32 host); `/ twin` is against the row's own twin.",
+                  tradeoff_text(results), _md(study)]
+        flows = tradeoff.dataflow_table(results)
+        if not flows.empty:
+            parts += ["Seed 0 under every dataflow (`python benchmarks/energy_dataflows.py --study`):", _md(flows)]
+        for profile in ("cmos45-int8", "loihi"):
+            name = _figure(figs / f"pareto-{profile}.png", lambda ax, p=profile: plots.plot_pareto(results, p, ax), (7, 4.5))
+            parts.append(f"![pareto {profile}](figures/{name})")
     if results.maze2d:
         m = results.maze2d
         ref = m.get("d4rl_reference", {})

@@ -75,8 +75,11 @@ def runs_on_host(cfg: ModelConfig, module: str, graded_spikes: bool = False) -> 
 def host_units(cfg: ModelConfig) -> list[tuple[str, tuple[str, ...]]]:
     """The host boundaries of a STRL, in compute order, as the NIR exporter writes them: (name,
     the modules it covers). The residual sum res1 is the LayerNorm unit's input; the root's
-    mean over micro-steps is `head.mean`."""
+    mean over micro-steps is `head.mean` (before the head in the paper's model, after it in the
+    spike-driven one, whose head reads spikes)."""
     units: list[tuple[str, tuple[str, ...]]] = [("embed", tuple(m for m in partition(cfg) if m == "embed" or m.startswith("embed.")))]
+    if cfg.variant == "spike-driven":  # the attention cores; the mean over micro-steps follows the head
+        return units + [(f"blocks.{i}.core", (f"blocks.{i}.core",)) for i in range(cfg.n_layers)] + [("head.mean", (ROOT,))]
     for i in range(cfg.n_layers):
         units += [(f"blocks.{i}.attn.core", (f"blocks.{i}.attn.core",)), (f"blocks.{i}.norm", (f"blocks.{i}.res1", f"blocks.{i}.norm"))]
     return units + [("head.mean", (ROOT,))]

@@ -169,6 +169,58 @@ def test_reader_segments_reproduce_spikes_and_host_ops_reproduce_logits(ckpt, ba
     assert torch.equal(out, logits)
 
 
+def _spike_driven_model(model_cfg, ckpt) -> torch.nn.Module:
+    """A spike-driven STRL of the tiny shape whose BatchNorms hold moved running statistics (a
+    few train-mode passes), weights x4 so that every layer spikes, then eval."""
+    from dataclasses import replace
+
+    from strl.checkpoint import build_model
+
+    torch.manual_seed(0)
+    cfg = replace(ckpt.model_config, variant="spike-driven", attention_scale="fixed")
+    model = _loud(build_model(cfg)).train()
+    g = torch.Generator().manual_seed(1)
+    b, s = 4, 9
+    with torch.no_grad():
+        for _ in range(3):
+            model(torch.randn(b, s, cfg.state_dim, generator=g), torch.randint(0, cfg.n_actions + 1, (b, s), generator=g),
+                  torch.randn(b, s, generator=g), torch.arange(s).expand(b, s).clone(), torch.ones(b, s, dtype=torch.bool))
+    return model.eval()
+
+
+@pytest.mark.parametrize("reader", ["reference", "snntorch", "norse"])
+@torch.no_grad()
+def test_spike_driven_graph_reproduces_spikes_and_logits(model_cfg, ckpt, batch, reader: str, tmp_path: Path) -> None:
+    """Issue 15: the spike-driven STRL as NIR (every block layer on chip, folded BatchNorm in each
+    Affine, the membrane stream as converging edges): every reader gets our spike trains from
+    every segment, and the host's attention cores and mean give our logits exactly."""
+    if reader != "reference":
+        pytest.importorskip(reader)
+    model = _spike_driven_model(model_cfg, ckpt)
+    ours: dict[str, torch.Tensor] = {}
+    for name, m in model.named_modules():
+        if isinstance(m, LIF):
+            m.register_forward_hook(lambda mod, i, o, name=name: ours.__setitem__(name, o))
+    logits = model(batch["states"], batch["prev_actions"], batch["rtg"], batch["timesteps"], batch["mask"])
+    exported = enir.build_graph(model)
+    assert [op.kind for op in exported.host_ops] == ["token_embedding", *["spike_attention_core"] * model.cfg.n_layers,
+                                                       "mean_over_micro_steps"]
+    assert enir.partition_summary(exported)["synapses_graded_fed"] == 0  # every Affine reads spikes
+    theirs: dict[str, torch.Tensor] = {}
+    if reader == "reference":
+        out, _ = nir_run.run_partitioned(exported, batch, nir_run.HostRunner(model),
+                                         lambda seg, x: nir_run.reference_segment_runner(seg, x, theirs))
+    else:
+        enir.write_nir(exported, tmp_path / "model.nir", segments=True)
+        runner = {"snntorch": _snntorch_runner, "norse": _norse_runner}[reader](tmp_path / "model.segments", theirs)
+        out, _ = nir_run.run_partitioned(exported, batch, nir_run.HostRunner(model), runner)
+    assert set(theirs) == set(ours)
+    for name in ours:
+        assert torch.equal(theirs[name], ours[name]), f"{name}: {reader} spikes differ"
+        assert ours[name].mean() > 0.02, f"{name}: too few spikes for a meaningful check"
+    assert torch.equal(out, logits)
+
+
 @torch.no_grad()
 def test_reference_runner_reproduces_logits(ckpt, batch) -> None:
     model = ckpt.build_model()

@@ -141,18 +141,34 @@ def test_run_config_and_refusals() -> None:
         replace(cfg, variant="magic")
 
 
-def test_strl_train_variant_and_export_refusal(tmp_path: Path) -> None:
+def test_strl_train_variant_and_export(tmp_path: Path) -> None:
+    """strl-train --variant spike-driven writes a checkpoint that strl-export writes as NIR (with
+    segments) and as ONNX (verified against torch on the held-out split); the Loihi integer
+    targets refuse it in one line."""
     exe = Path(sys.executable).parent
     out = subprocess.run([str(exe / "strl-train"), "--preset", "tiny", "--variant", "spike-driven", "--mazes", "40", "--cache-dir",
                           str(tmp_path / "cache"), "--max-steps", "2", "--rollouts", "2", "--rollout-t-max", "10", "--out",
                           str(tmp_path / "sd"), "--format", "json"], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["closed_loop"]["episodes"] == 2
-    blob = torch.load(tmp_path / "sd/best.pt", weights_only=True)
+    ckpt = str(tmp_path / "sd/best.pt")
+    blob = torch.load(ckpt, weights_only=True)
     assert blob["model_config"]["variant"] == "spike-driven"
-    exp = subprocess.run([str(exe / "strl-export"), "--to", "nir", str(tmp_path / "sd/best.pt"), "-o", str(tmp_path / "x.nir")],
-                         capture_output=True, text=True, timeout=600)
-    assert exp.returncode == 2 and "spike-driven" in exp.stderr and len(exp.stderr.strip().splitlines()) == 1
+
+    def export(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([str(exe / "strl-export"), *args, ckpt, "--format", "json"], capture_output=True, text=True, timeout=600)
+
+    nir_out = export("--to", "nir", "--segments", "-o", str(tmp_path / "sd.nir"))
+    assert nir_out.returncode == 0, nir_out.stderr
+    summary = json.loads(nir_out.stdout)
+    assert summary["synapses_graded_fed"] == 0 and summary["host_ops_by_kind"]["spike_attention_core"] == 2
+    onnx_out = export("--to", "onnx", "--verify", "--cache-dir", str(tmp_path / "cache"), "-o", str(tmp_path / "sd.onnx"))
+    assert onnx_out.returncode == 0, onnx_out.stderr
+    assert json.loads(onnx_out.stdout)["verified"] is True
+    for target in (("--to", "fixed-point", "-o", str(tmp_path / "fp")), ("--to", "nir", "--quantized", "-o", str(tmp_path / "q.nir"))):
+        refused = export(*target)
+        assert refused.returncode == 2 and "spike-driven" in refused.stderr and len(refused.stderr.strip().splitlines()) == 1
+        assert not Path(target[-1]).exists()
 
 
 def test_trains_under_bf16_autocast() -> None:

@@ -1,0 +1,174 @@
+"""The accuracy-energy trade-off study of issue 15: the paper's STRL, the spike-driven STRL
+(strl/spike_driven.py), the trained ANN twin and the DT, side by side per observation, with the
+spike-driven model's micro-step sweep, the targets it is held to, and the Pareto points
+(joules per decision against closed-loop success).
+
+Pricing, as everywhere in the report: a spiking model at its own counts on each profile; the
+twin and the DT as ANNs (`dense_same_network` of their energy reports: on a neuromorphic
+profile, their work on its fp32 host), all under the same dataflow. Targets (issue 15): the
+spike-driven STRL at <= 0.5x the twin's joules on cmos45-fp32 and cmos45-int8, per-step
+accuracy within 1 point and closed-loop success within 5 points of the paper STRL with walls
+observed, and on Loihi a host share of the blocks' energy under 10%.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+
+from reports.results import Results
+from reports.tables import dense_ann_energy, fmt, mean_std, twin_of
+
+__all__ = ["STUDY", "TARGETS", "spiking", "t_steps", "model_joules", "blocks_host_share", "host_layers", "tradeoff_table",
+           "targets", "pareto_points", "dataflow_table"]
+
+# per observation: the paper STRL, the spike-driven STRL, the twin, the DT; then the T_s sweep
+STUDY = ("strl-causal", "sd-causal", "ann", "dt",
+         "strl-causal-walls", "sd-causal-walls", "ann-walls", "dt-walls", "sd-causal-walls-t1", "sd-causal-walls-t2")
+TARGETS = {"over_twin": 0.5, "accuracy_points": 1.0, "success_points": 5.0, "loihi_blocks_host_share": 0.10}
+COST_PROFILES = ("cmos45-fp32", "cmos45-int8")  # the ones the 0.5x target names
+
+
+def _spec(results: Results, model: str) -> dict:
+    return results.grid["models"].get(model, {})
+
+
+def spiking(results: Results, model: str) -> bool:
+    return _spec(results, model).get("kind") in ("strl", "spike-driven")
+
+
+def t_steps(results: Results, model: str) -> int | None:
+    spec = _spec(results, model)
+    if not spiking(results, model):
+        return None
+    return int(spec.get("model", {}).get("t_steps", results.grid["model_config"]["t_steps"]))
+
+
+def _energy(results: Results, model: str, report: dict) -> dict:
+    """A report's per-profile energy as the comparison prices it (spiking: own; ANN, DT: as an ANN)."""
+    return report["energy"] if spiking(results, model) else dense_ann_energy(report)
+
+
+def model_joules(results: Results, model: str, profile: str) -> float | None:
+    """Mean joules per decision over the seeds' energy reports."""
+    vals = [_energy(results, model, r.energy)[profile]["joules_per_decision"] for r in results.runs.get(model, [])
+            if r.energy and profile in _energy(results, model, r.energy)]
+    return mean_std(vals)[0] if vals else None
+
+
+def _block_layers(report: dict) -> list[dict]:
+    return [layer for layer in report["layers"] if layer["name"].startswith("blocks.")]
+
+
+def blocks_host_share(report: dict, profile: str = "loihi") -> float | None:
+    """Share of the blocks' energy on `profile` spent on the host (placement host, or graded: a
+    binary-spike chip runs a real-fed layer on the host), from the report's per-layer figures."""
+    layers = _block_layers(report)
+    total = sum(layer["energy_joules"].get(profile, 0.0) for layer in layers)
+    host = sum(layer["energy_joules"].get(profile, 0.0) for layer in layers if layer.get("placement") in ("host", "graded"))
+    return host / total if total else None
+
+
+def host_layers(report: dict, profile: str = "loihi") -> list[tuple[str, str, float]]:
+    """(layer, kind, share of the model's energy on `profile`) of every host or graded layer with energy."""
+    total = report["energy"][profile]["joules_total"]
+    rows = [(layer["name"], layer["kind"], layer["energy_joules"].get(profile, 0.0) / total) for layer in report["layers"]
+            if layer.get("placement") in ("host", "graded") and layer["energy_joules"].get(profile, 0.0) > 0]
+    return sorted(rows, key=lambda r: -r[2])
+
+
+def _profiles(results: Results) -> list[str]:
+    return list(dict.fromkeys(p for runs in results.runs.values() for r in runs if r.energy for p in r.energy["energy"]))
+
+
+def tradeoff_table(results: Results) -> pd.DataFrame:
+    """One row per study model present: observation, T_s, accuracy, closed loop, joules per
+    decision on every profile and the ratio to its trained twin, and Loihi's blocks host share."""
+    rows = []
+    for model in (m for m in STUDY if results.runs.get(m)):
+        runs, spec = results.runs[model], _spec(results, model)
+        twin = twin_of(results, model) if spiking(results, model) else None
+        row = {"model": model, "observation": spec.get("obs", "-"), "T_s": t_steps(results, model) or "-",
+               "seeds": len(runs), "test acc": fmt([r.test["accuracy"] for r in runs], True),
+               "closed-loop success": fmt([r.closed_loop["success_rate"] for r in runs], True)}
+        for p in _profiles(results):
+            j = model_joules(results, model, p)
+            tj = model_joules(results, twin, p) if twin else None
+            row[f"J {p}"] = f"{j:.3e}" if j else "-"
+            row[f"/ twin {p}"] = f"{j / tj:.2f}" if j and tj else "-"
+        shares = [s for r in runs if r.energy and spiking(results, model) and (s := blocks_host_share(r.energy)) is not None]
+        row["loihi blocks on host"] = f"{100 * mean_std(shares)[0]:.1f}%" if shares else "-"
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _mean(results: Results, model: str, get) -> float | None:
+    runs = results.runs.get(model, [])
+    return mean_std([get(r) for r in runs])[0] if runs else None
+
+
+def targets(results: Results, model: str = "sd-causal-walls", paper: str = "strl-causal-walls") -> list[dict]:
+    """Each issue-15 target for `model`: what it asks, the measured value, met or missed and by how much."""
+    if not results.runs.get(model):
+        return []
+    twin = twin_of(results, model)
+    out = []
+    for p in COST_PROFILES:
+        j, tj = model_joules(results, model, p), model_joules(results, twin, p) if twin else None
+        if j and tj:
+            out.append({"target": f"J/decision on {p} <= {TARGETS['over_twin']}x the trained twin ({twin})",
+                        "measured": f"{j / tj:.2f}x", "met": j / tj <= TARGETS["over_twin"],
+                        "gap": f"{j / tj / TARGETS['over_twin']:.2f}x the target" if j / tj > TARGETS["over_twin"] else ""})
+    if results.runs.get(paper):
+        for key, label, limit in (("accuracy", "per-step test accuracy", TARGETS["accuracy_points"]),
+                                  ("success_rate", "closed-loop success", TARGETS["success_points"])):
+            get = (lambda r, k=key: r.test[k]) if key == "accuracy" else (lambda r, k=key: r.closed_loop[k])
+            diff = 100 * (_mean(results, model, get) - _mean(results, paper, get))
+            out.append({"target": f"{label} within {limit:g} points of {paper}", "measured": f"{diff:+.2f} points",
+                        "met": diff >= -limit, "gap": f"{-diff - limit:.2f} points short" if diff < -limit else ""})
+    shares = [s for r in results.runs[model] if r.energy and (s := blocks_host_share(r.energy)) is not None]
+    if shares:
+        s = mean_std(shares)[0]
+        limit = TARGETS["loihi_blocks_host_share"]
+        out.append({"target": f"Loihi: host share of the blocks' energy < {100 * limit:.0f}%", "measured": f"{100 * s:.1f}%",
+                    "met": s < limit, "gap": f"{100 * (s - limit):.1f} points over" if s >= limit else ""})
+    return out
+
+
+def pareto_points(results: Results, profile: str) -> list[dict]:
+    """(model, joules per decision, closed-loop success, on the Pareto front) of every study model
+    with both; the front: no other model is both cheaper and at least as successful."""
+    pts = []
+    for model in (m for m in STUDY if results.runs.get(m)):
+        j = model_joules(results, model, profile)
+        s = _mean(results, model, lambda r: r.closed_loop["success_rate"])
+        if j is not None and s is not None:
+            pts.append({"model": model, "joules": j, "success": s, "obs": _spec(results, model).get("obs", "-")})
+    for p in pts:
+        p["front"] = not any(q is not p and q["joules"] <= p["joules"] and q["success"] >= p["success"]
+                             and (q["joules"] < p["joules"] or q["success"] > p["success"]) for q in pts)
+    return pts
+
+
+def dataflow_table(results: Results, seed: int = 0) -> pd.DataFrame:
+    """The study models of one seed under every dataflow, with each spiking model's ratio to its
+    twin under the same dataflow, from `energy-dataflows/<dataflow>/<model>/seed<k>/energy.json`
+    (benchmarks/energy_dataflows.py writes them); empty when the folder holds none."""
+    root = Path(results.root) / "energy-dataflows"
+    reports: dict[tuple[str, str], dict] = {}
+    for df_dir in sorted(p for p in root.glob("*") if p.is_dir()) if root.is_dir() else []:
+        for model in STUDY:
+            path = df_dir / model / f"seed{seed}" / "energy.json"
+            if path.is_file() and model in results.grid["models"]:
+                reports[df_dir.name, model] = _energy(results, model, json.loads(path.read_text()))
+    rows = []
+    for (df, model), energy in reports.items():
+        twin = reports.get((df, twin_of(results, model) or "")) if spiking(results, model) else None
+        row = {"dataflow": df, "model": model}
+        for p, e in energy.items():
+            row[f"J {p}"] = f"{e['joules_per_decision']:.3e}"
+            row[f"/ twin {p}"] = f"{e['joules_per_decision'] / twin[p]['joules_per_decision']:.2f}" if twin and p in twin else "-"
+        rows.append(row)
+    return pd.DataFrame(rows)
