@@ -127,9 +127,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         ckpt = load_checkpoint(args.checkpoint)
         if ckpt.kind not in target.kinds:
             raise UserError(f"{args.checkpoint}: --to {args.to} exports {'/'.join(target.kinds)} checkpoints, not {ckpt.kind}")
-        if ckpt.model_config.variant == "spike-driven" and (args.to in ("fixed-point", "netx") or args.quantized):
-            raise UserError(f"{args.checkpoint}: the spike-driven variant exports as float NIR (--to nir) and ONNX; its Loihi "
-                            "integer mapping (--to fixed-point, --to netx, --quantized) is not built yet")
+        if ckpt.model_config.variant == "spike-driven" and (args.to == "netx" or args.quantized):
+            raise UserError(f"{args.checkpoint}: the spike-driven variant exports as NIR (float), ONNX and --to fixed-point; "
+                            "its netx files and quantized NIR graph are not built yet")
         if ckpt.model_config.neuron != "lif":
             raise UserError(f"{args.checkpoint}: the ANN twin (neuron {ckpt.model_config.neuron}) is an energy baseline with no "
                             "spiking neurons; strl-export writes spiking models")

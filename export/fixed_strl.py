@@ -24,6 +24,7 @@ import torch
 from torch import Tensor, nn
 
 from export.fixed_point import Backend, FixedPointOverflowError, dense_current, lif_steps, resolve_backend
+from export.fixed_sd import FixedPointSpikeDriven, QuantizedSpikeDriven, quantize_spike_driven
 from export.loihi import A_IN_LIMIT
 from export.quantize import QuantizedSTRL, QuantLayer
 from strl.errors import ConfigError
@@ -32,7 +33,7 @@ from strl.model import attention_mask
 from strl.sources import dataset_for
 from strl.trajectories import iter_batches
 
-__all__ = ["FixedPointSTRL", "AgreementReport", "compare", "export_fixed_point", "render_table", "verify_batches"]
+__all__ = ["FixedPointSTRL", "AgreementReport", "fixed_point_model", "compare", "export_fixed_point", "render_table", "verify_batches"]
 
 
 class FixedPointSTRL:
@@ -117,11 +118,19 @@ class AgreementReport:
         return min(row["spike_agreement"] for row in self.layers.values())
 
 
+def fixed_point_model(model: nn.Module, quantized: QuantizedSTRL | QuantizedSpikeDriven, *, backend: Backend = "auto"
+                      ) -> FixedPointSTRL | FixedPointSpikeDriven:
+    """The fixed-point forward pass of a quantised model: the paper's STRL or the spike-driven one (export.fixed_sd)."""
+    if isinstance(quantized, QuantizedSpikeDriven):
+        return FixedPointSpikeDriven(model, quantized, backend=backend)
+    return FixedPointSTRL(model, quantized, backend=backend)
+
+
 @torch.no_grad()
-def compare(model: nn.Module, quantized: QuantizedSTRL, batches: Iterable[dict[str, Tensor]], *,
+def compare(model: nn.Module, quantized: QuantizedSTRL | QuantizedSpikeDriven, batches: Iterable[dict[str, Tensor]], *,
             backend: Backend = "auto") -> AgreementReport:
     """Run float and fixed-point models on the batches (dicts as `strl.trajectories.iter_batches` yields)."""
-    fixed = FixedPointSTRL(model, quantized, backend=backend)
+    fixed = fixed_point_model(model, quantized, backend=backend)
     float_spikes: dict[str, Tensor] = {}
     hooks = [mod.register_forward_hook(lambda _m, _i, out, name=name: float_spikes.__setitem__(name, out))
              for name, mod in model.named_modules() if isinstance(mod, LIF)]
@@ -183,7 +192,7 @@ def export_fixed_point(ckpt: Any, out_dir: Path, *, force: bool = False, verify:
     resolve_backend(backend)  # refuse a bad backend before anything is written
     check_targets([out_dir / "fixed_point.npz", out_dir / "fixed_point.json"] + ([out_dir / "verify.json"] if verify else []), force)
     model = ckpt.build_model()
-    quantized = quantize_model(model)
+    quantized = quantize_spike_driven(model) if ckpt.model_config.variant == "spike-driven" else quantize_model(model)
     files = quantized.save(out_dir, force=force)
     summary: dict[str, Any] = {"folder": str(out_dir), "files": [str(f) for f in files], "layers": quantized.report_rows()}
     if verify:
@@ -199,14 +208,15 @@ def export_fixed_point(ckpt: Any, out_dir: Path, *, force: bool = False, verify:
 def render_table(summary: dict[str, Any]) -> str:
     """The per-layer quantisation and (with --verify) agreement table of `export_fixed_point`."""
     verify = summary.get("verify", {}).get("layers", {})
-    head = f"{'layer':22} {'kind':6} {'vth':>6} {'w_exp':>5} {'w rel err':>9} {'spike agr':>9} {'rate f':>7} {'rate q':>7}"
+    kw = max([4] + [len(row["kind"]) for row in summary["layers"]])  # "stream-dense" rows of the spike-driven variant
+    head = f"{'layer':22} {'kind':{kw}} {'vth':>6} {'w_exp':>5} {'w rel err':>9} {'spike agr':>9} {'rate f':>7} {'rate q':>7}"
     lines = [head, "-" * len(head)]
     for row in summary["layers"]:
         v = verify.get(row["layer"], {})
         err = f"{row['weight_rel_rms_error']:.2e}" if "weight_rel_rms_error" in row else "-"
         keys = ("spike_agreement", "float_rate", "fixed_rate")
         cells = [f"{v[k]:.5f}" if k == "spike_agreement" else f"{v[k]:.4f}" for k in keys] if v else ["-"] * 3
-        lines.append(f"{row['layer']:22} {row['kind']:6} {row['vth']:>6} {row['weight_exp']:>5} {err:>9} "
+        lines.append(f"{row['layer']:22} {row['kind']:{kw}} {row['vth']:>6} {row['weight_exp']:>5} {err:>9} "
                      f"{cells[0]:>9} {cells[1]:>7} {cells[2]:>7}")
     if "verify" in summary:
         r = summary["verify"]

@@ -48,7 +48,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from torch import nn
 
 from export.loihi import ACT_SHIFT, DECAY_UNITY
@@ -250,15 +249,6 @@ def _paper_nodes(b: "_Builder", model: STRL, mk_linear: Callable, mk_lif: Callab
     b.node("logits", nir.Output(output_type={"output": np.array([cfg.n_actions])}), head)
 
 
-def folded_linear(layer: nn.Module) -> nn.Linear:
-    """A spike-driven `LinearBN` as the one Linear it is at inference (BatchNorm folded in)."""
-    w, bias = layer.folded()
-    lin = nn.Linear(w.shape[1], w.shape[0])
-    with torch.no_grad():
-        lin.weight.copy_(w), lin.bias.copy_(bias)
-    return lin
-
-
 def _spike_driven_nodes(b: "_Builder", model: nn.Module, mk_linear: Callable, mk_lif: Callable) -> None:
     """The spike-driven STRL (strl/spike_driven.py): every block layer on the chip. The membrane
     stream U is no node: it is the converging edges into each neuron that reads it (e from the
@@ -276,7 +266,7 @@ def _spike_driven_nodes(b: "_Builder", model: nn.Module, mk_linear: Callable, mk
         s = b.node(f"{p}.in_lif", mk_lif(f"{p}.in_lif", block.in_lif, d), *u)
         qkv = []
         for w in ("q", "k", "v"):
-            proj = b.node(f"{p}.{w}_proj", mk_linear(f"{p}.{w}_proj", folded_linear(getattr(block, f"{w}_proj"))), s)
+            proj = b.node(f"{p}.{w}_proj", mk_linear(f"{p}.{w}_proj", getattr(block, f"{w}_proj").folded_linear()), s)
             qkv.append(b.node(f"{p}.{w}_lif", mk_lif(f"{p}.{w}_lif", getattr(block, f"{w}_lif"), d), proj))
         core_in = tuple(f"to_host.{p}.core.{w}" for w in ("q", "k", "v"))
         b.host(HostOp(f"{p}.core", "spike_attention_core",
@@ -285,11 +275,11 @@ def _spike_driven_nodes(b: "_Builder", model: nn.Module, mk_linear: Callable, mk
                       f"the scale s={SSA_SCALE} is in the next LIF's threshold", core_in, (f"from_host.{p}.core",)),
                {port: (src,) for port, src in zip(core_in, qkv)}, {**{port: d for port in core_in}, f"from_host.{p}.core": d})
         a = b.node(f"{p}.attn_lif", mk_lif(f"{p}.attn_lif", block.attn_lif, d), f"from_host.{p}.core")
-        u = (*u, b.node(f"{p}.o_proj", mk_linear(f"{p}.o_proj", folded_linear(block.o_proj)), a))  # res1
+        u = (*u, b.node(f"{p}.o_proj", mk_linear(f"{p}.o_proj", block.o_proj.folded_linear()), a))  # res1
         h = b.node(f"{p}.mlp_lif", mk_lif(f"{p}.mlp_lif", block.mlp_lif, d), *u)
-        h = b.node(f"{p}.fc1", mk_linear(f"{p}.fc1", folded_linear(block.fc1)), h)
+        h = b.node(f"{p}.fc1", mk_linear(f"{p}.fc1", block.fc1.folded_linear()), h)
         h = b.node(f"{p}.lif1", mk_lif(f"{p}.lif1", block.lif1, cfg.d_hidden), h)
-        u = (*u, b.node(f"{p}.fc2", mk_linear(f"{p}.fc2", folded_linear(block.fc2)), h))  # res2
+        u = (*u, b.node(f"{p}.fc2", mk_linear(f"{p}.fc2", block.fc2.folded_linear()), h))  # res2
     s = b.node("out_lif", mk_lif("out_lif", model.out_lif, d), *u)
     head = b.node("head", mk_linear("head", model.head), s)
     mean = _mean_op(b, (head,), cfg.n_actions, cfg.t_steps, "the head's logits (the head reads spikes every micro-step)")

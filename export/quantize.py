@@ -67,6 +67,7 @@ __all__ = [
     "checked_dense",
     "quantize_dense",
     "quantize_bias",
+    "quantize_spike_fed",
     "leak_to_dv",
     "quantize_model",
     "FORMAT_VERSION",
@@ -195,7 +196,8 @@ class QuantLayer:
         return self.params.vth / self.theta
 
 
-def _dense_layer(spec: SpikingLayer, linear: nn.Linear, lif: LIF) -> QuantLayer:
+def quantize_spike_fed(spec: SpikingLayer, linear: nn.Linear, lif: LIF) -> QuantLayer:
+    """A spike-fed Linear and its LIF as one Lava Dense + LIF population (kind \"dense\")."""
     w = linear.weight.detach().double().numpy()
     mant, exp, vth = quantize_dense(w, lif.theta)
     unit = 2.0**exp * lif.theta / vth
@@ -307,7 +309,7 @@ def quantize_model(model: nn.Module) -> QuantizedSTRL:
     for spec in spiking_layers(model):
         lif = modules[spec.lif]
         if spec.spike_fed:
-            layers.append(_dense_layer(spec, modules[spec.linear], lif))  # type: ignore[arg-type]
+            layers.append(quantize_spike_fed(spec, modules[spec.linear], lif))  # type: ignore[arg-type]
         else:
             layers.append(_graded_layer(spec, lif, _width(model, spec)))  # type: ignore[arg-type]
     return QuantizedSTRL(model.cfg, tuple(layers))  # type: ignore[arg-type]

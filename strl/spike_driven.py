@@ -99,6 +99,14 @@ class LinearBN(nn.Module):
         scale, shift = self.bn.scale_shift()
         return self.linear.weight * scale[:, None], shift
 
+    def folded_linear(self) -> nn.Linear:
+        """The one nn.Linear this layer is at inference (what the exporters write)."""
+        w, b = self.folded()
+        lin = nn.Linear(w.shape[1], w.shape[0])
+        with torch.no_grad():
+            lin.weight.copy_(w), lin.bias.copy_(b)
+        return lin
+
     def forward(self, x: Tensor, mask: Tensor) -> Tensor:
         if self.training:
             return self.bn(self.linear(x), mask)

@@ -143,8 +143,8 @@ def test_run_config_and_refusals() -> None:
 
 def test_strl_train_variant_and_export(tmp_path: Path) -> None:
     """strl-train --variant spike-driven writes a checkpoint that strl-export writes as NIR (with
-    segments) and as ONNX (verified against torch on the held-out split); the Loihi integer
-    targets refuse it in one line."""
+    segments), as ONNX (verified against torch on the held-out split) and in fixed point (verified:
+    every population compared); netx and the quantized NIR graph refuse it in one line."""
     exe = Path(sys.executable).parent
     out = subprocess.run([str(exe / "strl-train"), "--preset", "tiny", "--variant", "spike-driven", "--mazes", "40", "--cache-dir",
                           str(tmp_path / "cache"), "--max-steps", "2", "--rollouts", "2", "--rollout-t-max", "10", "--out",
@@ -165,7 +165,12 @@ def test_strl_train_variant_and_export(tmp_path: Path) -> None:
     onnx_out = export("--to", "onnx", "--verify", "--cache-dir", str(tmp_path / "cache"), "-o", str(tmp_path / "sd.onnx"))
     assert onnx_out.returncode == 0, onnx_out.stderr
     assert json.loads(onnx_out.stdout)["verified"] is True
-    for target in (("--to", "fixed-point", "-o", str(tmp_path / "fp")), ("--to", "nir", "--quantized", "-o", str(tmp_path / "q.nir"))):
+    fixed = export("--to", "fixed-point", "--verify", "--cache-dir", str(tmp_path / "cache"), "-o", str(tmp_path / "fp"))
+    assert fixed.returncode == 0, fixed.stderr
+    verify = json.loads(fixed.stdout)["verify"]
+    populations = {row["layer"] for row in json.loads(fixed.stdout)["layers"] if row["kind"] != "stream-dense"}
+    assert verify["tokens"] > 0 and set(verify["layers"]) == populations and len(populations) == 15  # 7 per block and out_lif
+    for target in (("--to", "netx", "-o", str(tmp_path / "netx")), ("--to", "nir", "--quantized", "-o", str(tmp_path / "q.nir"))):
         refused = export(*target)
         assert refused.returncode == 2 and "spike-driven" in refused.stderr and len(refused.stderr.strip().splitlines()) == 1
         assert not Path(target[-1]).exists()
