@@ -339,8 +339,10 @@ def _notes(ckpt, layers: list[dict[str, Any]], energy: dict[str, Any], ann: dict
         notes.append("the baseline was counted on other trajectories (its checkpoint names another dataset): compare per decision only")
     mac_layers = [la["name"] for la in layers if la["kind"] == "linear" and la["mac"] > 0]
     if ckpt.kind == "strl" and ckpt.model_config.neuron == "lif" and mac_layers:
+        why = ("the token embedding's projections" if ckpt.model_config.variant == "spike-driven"
+               else "embeddings, post-LayerNorm Z, softmax(QK^T)V, block inputs Z + Y")
         notes.append(f"{len(mac_layers)} Linear layers of the spiking model see real-valued inputs and run as MACs "
-                     f"(embeddings, post-LayerNorm Z, softmax(QK^T)V, block inputs Z + Y): {', '.join(mac_layers)}")
+                     f"({why}): {', '.join(mac_layers)}")
     for name, side in (("dense ANN", ann["dense_same_network"]), ("baseline", ann["checkpoint"])):
         if not side:
             continue
