@@ -42,7 +42,14 @@ def _need_output(args: argparse.Namespace) -> Path:
 def _nir(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
     from export.nir import export_nir
 
-    return export_nir(ckpt, _need_output(args), force=args.force, segments=args.segments, quantized=args.quantized)
+    if args.verify_with:
+        from export.readers import export_verified, parse_readers
+
+        readers = parse_readers(args.verify_with)
+        return export_verified(ckpt, _need_output(args), readers, force=args.force, limit=args.limit or 8, cache_dir=args.cache_dir,
+                               split=args.split, timeout=args.reader_timeout, bias_free=args.bias_free or "affine")
+    return export_nir(ckpt, _need_output(args), force=args.force, segments=args.segments, quantized=args.quantized,
+                      bias_free=args.bias_free or "affine")
 
 
 def _fixed_point(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
@@ -101,11 +108,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--segments", action="store_true", help="nir: also write each NIR-expressible segment as its own graph")
     p.add_argument("--quantized", action="store_true", help="nir: write the fixed-point integer parameters instead of floats")
+    p.add_argument("--verify-with", default=None, metavar="READERS",
+                   help="nir: import every segment with each NIR reader (comma-separated: snntorch, norse, nirtorch), feed it "
+                        "the model's host-boundary inputs and compare spike trains (writes the segments; exit 1 unless exact)")
+    p.add_argument("--bias-free", choices=["affine", "linear"], default=None,
+                   help="nir: write a bias-free layer as Affine with a zero bias (default; Sinabs drops bias-free Linear) or "
+                        "as Linear (nirtorch's generic Affine mapping leaves a random bias)")
+    p.add_argument("--reader-timeout", type=float, default=20.0, metavar="S",
+                   help="nir --verify-with: seconds a reader's importer may take on one graph (some never return)")
     p.add_argument("--verify", action="store_true",
                    help="check the written file against the model on its held-out split (test; val for maze2d)")
     add_cache_dir(p)
     add_split(p, "fixed-point: the split --verify runs on")
-    p.add_argument("--limit", type=int, default=None, help="fixed-point: verify on at most this many trajectories")
+    p.add_argument("--limit", type=int, default=None,
+                   help="fixed-point: verify on at most this many trajectories; nir --verify-with: feed this many (default 8)")
     add_batch_size(p, 64, "fixed-point: trajectories per --verify batch")
     return p
 
@@ -119,9 +135,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         from strl.checkpoint import load_checkpoint
 
         target = TARGETS[args.to]
-        for flag, targets in (("segments", ("nir",)), ("quantized", ("nir",))):
+        for flag, targets in (("segments", ("nir",)), ("quantized", ("nir",)), ("verify_with", ("nir",)), ("bias_free", ("nir",))):
             if getattr(args, flag) and args.to not in targets:
-                raise UserError(f"--{flag} applies to --to {'/'.join(targets)}, not --to {args.to}")
+                raise UserError(f"--{flag.replace('_', '-')} applies to --to {'/'.join(targets)}, not --to {args.to}")
+        if args.verify_with and args.quantized:
+            raise UserError("--verify-with checks the float graph; the --quantized one holds integers no NIR reader runs")
         if args.verify and args.to in ("nir", "netx"):
             raise UserError(f"--to {args.to} has no --verify (its checks are the tests: tests/test_export_{args.to}.py)")
         ckpt = load_checkpoint(args.checkpoint)
@@ -134,19 +152,25 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise UserError(f"{args.checkpoint}: the ANN twin (neuron {ckpt.model_config.neuron}) is an energy baseline with no "
                             "spiking neurons; strl-export writes spiking models")
         t0 = time.perf_counter()
+
+        def show(summary: dict[str, Any]) -> None:
+            summary = {"target": args.to, "checkpoint": str(args.checkpoint), **summary,
+                       "seconds": round(time.perf_counter() - t0, 3)}
+            text = target.table(summary) if (target.table and args.format == "table") else _render(summary, args.format)
+            emit(text, None)  # -o names the exported file; the summary goes to stdout
+
         try:
             summary = target.run(ckpt, args)
         except VerificationError as exc:  # the file is written but does not reproduce the model
+            if exc.summary is not None:
+                show(exc.summary)
             print(f"strl-export: verification failed: {str(exc).splitlines()[0]}", file=sys.stderr)
             return 1
         except FileExistsError as exc:
             raise UserError(str(exc)) from None
         except OSError as exc:  # h5py, onnx or the file system refusing a path
             raise UserError(f"cannot write {args.output}: {exc.strerror or str(exc).splitlines()[0]}") from None
-        summary = {"target": args.to, "checkpoint": str(args.checkpoint), **summary,
-                   "seconds": round(time.perf_counter() - t0, 3)}
-        text = target.table(summary) if (target.table and args.format == "table") else _render(summary, args.format)
-        emit(text, None)  # -o names the exported file; the summary goes to stdout
+        show(summary)
         return 0
 
     return run_main("strl-export", body)

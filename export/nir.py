@@ -7,7 +7,7 @@ and writes named `Input` nodes (`from_host.<op>`); the graph metadata and a JSON
 each host op, its inputs and outputs.
 
     NIR node            from                         per micro-step (dt = DT_S)
-    Linear / Affine     every nn.Linear but embed's  y = W x (+ b)  (bias -> Affine)
+    Affine              every nn.Linear but embed's  y = W x + b  (a bias-free layer: b = 0, metadata bias "none (zero)")
     LIF                 every strl.lif.LIF           tau = dt / (1 - alpha), r = 1, v_leak = 0,
                                                      v_threshold = theta (1 - alpha), v_reset = 0 (hard reset),
                                                      per-neuron float64 arrays of shape (N,)
@@ -60,6 +60,7 @@ from strl.spike_driven import SSA_SCALE
 __all__ = [
     "DT_S",
     "RESET_MODE",
+    "BIAS_FREE",
     "FORMAT",
     "HostOp",
     "Segment",
@@ -132,13 +133,27 @@ def _lif_node(n: int, lif: LIF, metadata: dict[str, Any] | None = None) -> Any:
     )
 
 
-def _linear_node(linear: nn.Linear, metadata: dict[str, Any] | None = None) -> Any:
+BIAS_FREE = ("affine", "linear")  # how a bias-free layer is written (`strl-export --bias-free`)
+
+
+def _affine(weight: np.ndarray, bias: np.ndarray | None, metadata: dict[str, Any], bias_free: str = "affine") -> Any:
+    """Every synaptic layer as nir.Affine, a bias-free one with a zero bias (issue 16: Sinabs drops
+    a bias-free nir.Linear; y = W x + 0 is W x exactly), marked `bias: none` in its metadata; with
+    bias_free="linear" a bias-free layer is a nir.Linear (nirtorch 2.6's generic Affine mapping
+    leaves torch's random bias in place: benchmarks/nir_matrix.py)."""
     import nir
 
+    if bias is None and bias_free == "linear":
+        return nir.Linear(weight=weight, metadata=metadata)
+    if bias is None:
+        bias, metadata = np.zeros(weight.shape[0], dtype=np.float32), {**metadata, "bias": "none (zero)"}
+    return nir.Affine(weight=weight, bias=bias, metadata=metadata)
+
+
+def _linear_node(linear: nn.Linear, metadata: dict[str, Any] | None = None, bias_free: str = "affine") -> Any:
     w = linear.weight.detach().cpu().numpy().astype(np.float32)
-    if linear.bias is None:
-        return nir.Linear(weight=w, metadata=dict(metadata or {}))
-    return nir.Affine(weight=w, bias=linear.bias.detach().cpu().numpy().astype(np.float32), metadata=dict(metadata or {}))
+    bias = None if linear.bias is None else linear.bias.detach().cpu().numpy().astype(np.float32)
+    return _affine(w, bias, dict(metadata or {}), bias_free)
 
 
 class _Builder:
@@ -171,7 +186,8 @@ def _params(model: nn.Module, prefix: str) -> dict[str, list[int]]:
 
 
 def build_graph(model: STRL, weights: Callable[[str, nn.Linear], Any] | None = None,
-                lif_node: Callable[[str, LIF, int], Any] | None = None, quantized: bool = False) -> ExportedGraph:
+                lif_node: Callable[[str, LIF, int], Any] | None = None, quantized: bool = False,
+                bias_free: str = "affine") -> ExportedGraph:
     """The whole STRL as a NIR graph with host boundaries (see the module docstring).
 
     `weights(name, linear)` and `lif_node(name, lif, n)` build the nodes; the defaults write the
@@ -180,7 +196,9 @@ def build_graph(model: STRL, weights: Callable[[str, nn.Linear], Any] | None = N
     import nir
 
     cfg = model.cfg
-    mk_linear = weights or (lambda name, lin: _linear_node(lin))
+    if bias_free not in BIAS_FREE:
+        raise ValueError(f"bias_free must be one of {BIAS_FREE}, got {bias_free!r}")
+    mk_linear = weights or (lambda name, lin: _linear_node(lin, bias_free=bias_free))
     mk_lif = lif_node or (lambda name, lif, n: _lif_node(n, lif))
     b = _Builder()
     _embed_op(b, model)
@@ -471,11 +489,12 @@ def write_nir(exported: ExportedGraph, out: Path, force: bool = False, segments:
     return written
 
 
-def export_nir(ckpt: Any, out: Path, force: bool = False, segments: bool = False, quantized: bool = False) -> dict[str, Any]:
+def export_nir(ckpt: Any, out: Path, force: bool = False, segments: bool = False, quantized: bool = False,
+               bias_free: str = "affine") -> dict[str, Any]:
     """`strl-export --to nir`: write the checkpoint's STRL as NIR; return the summary."""
     model = ckpt.build_model()
     check_targets([Path(out), Path(out).with_name(Path(out).name + ".host.json")], force)
-    exported = quantized_graph(model) if quantized else build_graph(model)
+    exported = quantized_graph(model) if quantized else build_graph(model, bias_free=bias_free)
     summary = partition_summary(exported)
     paths = write_nir(exported, Path(out), force=force, segments=segments, summary=summary)
     return {"files": len(paths), "output": str(out), "bytes": sum(p.stat().st_size for p in paths),
@@ -510,7 +529,6 @@ def quantized_graph(model: STRL) -> ExportedGraph:
                        v_reset=np.zeros(n), metadata=meta)
 
     def weights(name: str, linear: nn.Linear) -> Any:
-        import nir
 
         ql = by_linear.get(name)
         if ql is None:  # the head: float, on the host
@@ -521,15 +539,14 @@ def quantized_graph(model: STRL) -> ExportedGraph:
             meta = {"kind": "dense", "weight_mant": p.weights.astype(np.int32), "weight_exp": p.weight_exp,
                     "sign_mode": p.sign_mode.name, "num_weight_bits": p.num_weight_bits}
             if linear.bias is None:
-                return nir.Linear(weight=w, metadata=meta)
+                return _affine(w, None, meta)
             meta.update(bias_mant=p.bias_mant.astype(np.int32), bias_exp=p.bias_exp.astype(np.int32))
-            return nir.Affine(weight=w, bias=(p.effective_bias / float(1 << ACT_SHIFT)).astype(np.float32), metadata=meta)
+            return _affine(w, (p.effective_bias / float(1 << ACT_SHIFT)).astype(np.float32), meta)
         scale = ql.current_scale
         meta = {"kind": "graded", "current_scale": scale,
                 "host_rounding": "the host computes W x + b and sends a = clip(round(.), +-2^17) as a graded spike"}
         w = (linear.weight.detach().double().numpy() * scale).astype(np.float32)
-        if linear.bias is None:
-            return nir.Linear(weight=w, metadata=meta)
-        return nir.Affine(weight=w, bias=(linear.bias.detach().double().numpy() * scale).astype(np.float32), metadata=meta)
+        bias = None if linear.bias is None else (linear.bias.detach().double().numpy() * scale).astype(np.float32)
+        return _affine(w, bias, meta)
 
     return build_graph(model, weights=weights, lif_node=lif_node, quantized=True)

@@ -22,7 +22,12 @@ class OutputError(StrlError, ValueError):
 
 
 class VerificationError(Exception):
-    """A written file that does not reproduce the model (exit 1 in the CLI: not a user error)."""
+    """A written file that does not reproduce the model (exit 1 in the CLI: not a user error).
+    `summary`, when given, is what the check measured: the CLI prints it before the failure line."""
+
+    def __init__(self, message: str, summary: dict | None = None) -> None:
+        super().__init__(message)
+        self.summary = summary
 
 
 def check_targets(paths: Sequence[Path], force: bool) -> None:

@@ -406,3 +406,41 @@ def test_exporter_and_energy_model_share_one_partition(trained_run: Path, tmp_pa
     assert by_name["embed.timestep"]["placement"] == HOST and by_name["encode"]["placement"] == "chip"
     lookups = sum(la["ac"] for la in rep.layers if la["name"].startswith("embed"))
     assert lookups > 0 and rep.energy["loihi"]["breakdown"]["ac_host"]["count"] >= lookups
+
+
+def test_verify_with_readers_exact_and_refusals(trained_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 16: `--verify-with snntorch,norse` imports every segment with both readers, feeds the
+    model's host-boundary inputs and finds our spike trains exactly; the whole graph gets a
+    one-line verdict within the time limit (snnTorch's importer never returns on it); an
+    unknown reader is refused before anything is written."""
+    pytest.importorskip("snntorch")
+    pytest.importorskip("norse")
+    out = tmp_path / "m.nir"
+    rc = main(["--to", "nir", str(trained_run / "best.pt"), "-o", str(out), "--verify-with", "snntorch,norse", "--limit", "4",
+               "--reader-timeout", "5", "--format", "json"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    report = json.loads(captured.out)["verify_with"]
+    for reader in ("snntorch", "norse"):
+        r = report[reader]
+        assert r["exact"] == r["ran"] == r["imported"] == r["segments_total"] == len(list((tmp_path / "m.segments").glob("*.nir")))
+        assert all(row["spike_agreement"] in (1.0, None) for row in r["segments"].values())  # None: the head, no neurons
+        assert "\n" not in r["whole_graph"]
+    rc = main(["--to", "nir", str(trained_run / "best.pt"), "-o", str(tmp_path / "x.nir"), "--verify-with", "spyx"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "spyx" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "x.nir").exists()
+    rc = main(["--to", "onnx", str(trained_run / "best.pt"), "-o", str(tmp_path / "x.onnx"), "--verify-with", "norse"])
+    assert rc == 2 and "--verify-with applies to --to nir" in capsys.readouterr().err
+
+
+def test_reader_time_limit_interrupts_a_hanging_importer() -> None:
+    import time
+
+    from export.readers import ReaderTimeout, _time_limit
+
+    t0 = time.perf_counter()
+    with pytest.raises(ReaderTimeout, match="did not return"):
+        with _time_limit(0.2, "a hanging importer"):
+            while True:
+                time.sleep(0.01)
+    assert time.perf_counter() - t0 < 2

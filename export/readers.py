@@ -1,0 +1,272 @@
+"""Foreign NIR readers, run on our exported segments: `strl-export --to nir --verify-with R1,R2`.
+
+Each segment file of `export.nir` is imported with each named reader (snnTorch's
+`import_from_nir`, Norse's `from_nir`, nirtorch's generic interpreter), fed the host-boundary
+input that our own float model gives it (the reference runner's values, which equal the model's:
+tests/test_export_nir.py), stepped over the T_s micro-steps, and its spike trains compared with
+ours, LIF node by LIF node. So each segment is judged on its own: a reader's error in one
+segment never hides or causes another's. The whole graph is tried too, under a time limit
+(nirtorch 2.6, under snnTorch, loops forever on a graph with two or more Output nodes): a graph
+a reader cannot build is reported with a one-line reason, never a hang.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import signal
+import threading
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from export.nir import DT_S, ExportedGraph, Segment, graph_segments
+from export.nir_run import HostRunner, reference_segment_runner, run_partitioned
+from strl.errors import StrlError
+
+__all__ = ["READERS", "Reader", "ReaderTimeout", "parse_readers", "verify_with", "held_out_batch", "export_verified",
+           "IMPORT_TIMEOUT_S"]
+
+IMPORT_TIMEOUT_S = 20.0  # a reader's import of one graph; nirtorch's importer never returns on some
+
+
+class ReaderTimeout(StrlError, TimeoutError):
+    """A foreign importer that did not return within the limit."""
+
+
+@contextmanager
+def _quiet() -> Iterator[None]:
+    """Keep a foreign reader's prints (snnTorch prints its weight scaling) and log lines off our
+    stdout, which carries the summary (JSON with --format json)."""
+    import io
+    import logging
+    from contextlib import redirect_stdout
+
+    previous = logging.root.manager.disable
+    logging.disable(logging.WARNING)
+    try:
+        with redirect_stdout(io.StringIO()), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            yield
+    finally:
+        logging.disable(previous)
+
+
+@contextmanager
+def _time_limit(seconds: float, what: str) -> Iterator[None]:
+    """Raise ReaderTimeout in the main thread after `seconds` (SIGALRM; no limit elsewhere)."""
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "setitimer"):
+        yield
+        return
+
+    def fire(signum: int, frame: Any) -> None:
+        raise ReaderTimeout(f"{what} did not return within {seconds:g} s")
+
+    old = signal.signal(signal.SIGALRM, fire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+
+
+Stepper = Callable[[Tensor], tuple[Tensor, dict[str, Tensor]]]  # x (T, ..., n) -> (output, spikes per LIF node)
+
+
+def _hooked(net: torch.nn.Module, nodes: tuple[str, ...], lifs: set[str]) -> dict[str, list[Tensor]]:
+    seen: dict[str, list[Tensor]] = {n: [] for n in nodes if n in lifs}
+    for n in seen:
+        getattr(net, n.replace(".", "_")).register_forward_hook(
+            lambda m, i, o, n=n: seen[n].append(o[0] if isinstance(o, tuple) else o))
+    return seen
+
+
+def _snntorch(graph: Any, segment: Segment, lifs: set[str]) -> Stepper:
+    from snntorch.import_nir import import_from_nir
+
+    net = import_from_nir(graph)
+
+    def step(x: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        seen = _hooked(net, segment.nodes, lifs)
+        out = torch.stack([net(x_t)[0] for x_t in x])
+        return out, {n: torch.stack(v) for n, v in seen.items()}
+
+    return step
+
+
+def _stateful(net: torch.nn.Module, segment: Segment, lifs: set[str]) -> Stepper:
+    """A module called as net(x_t, state) -> (y, state), as Norse's and nirtorch's graphs are."""
+
+    def step(x: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        seen = _hooked(net, segment.nodes, lifs)
+        outs, state = [], None
+        for x_t in x:
+            y, state = net(x_t, state)
+            outs.append(y)
+        return torch.stack(outs), {n: torch.stack(v) for n, v in seen.items()}
+
+    return step
+
+
+def _norse(graph: Any, segment: Segment, lifs: set[str]) -> Stepper:
+    import norse.torch as norse_torch
+
+    with warnings.catch_warnings():  # Norse announces each node it maps
+        warnings.simplefilter("ignore")
+        net = norse_torch.from_nir(graph, dt=DT_S)  # Norse's default dt (1e-3) is not the graph's
+    return _stateful(net, segment, lifs)
+
+
+def _nirtorch(graph: Any, segment: Segment, lifs: set[str]) -> Stepper:
+    """nirtorch's generic interpreter with its default node map and a LIF of our own written from
+    the NIR equations (nirtorch maps no neuron itself): it checks nirtorch's Affine and Linear."""
+    import nir
+    import nirtorch
+
+    class _LIF(torch.nn.Module):
+        def __init__(self, node: Any) -> None:
+            super().__init__()
+            self.node = node
+
+        def forward(self, x: Tensor, state: Tensor | None = None) -> tuple[Tensor, Tensor]:
+            nd = self.node
+            tau, r = torch.from_numpy(nd.tau).float(), torch.from_numpy(nd.r).float()
+            v = torch.zeros_like(x) if state is None else state
+            v = v + DT_S / tau * (torch.from_numpy(nd.v_leak).float() - v + r * x)
+            s = (v > torch.from_numpy(nd.v_threshold).float()).to(x.dtype)
+            return s, torch.where(s > 0, torch.from_numpy(nd.v_reset).float(), v)
+
+    net = nirtorch.nir_to_torch(graph, {nir.LIF: _LIF})
+    return _stateful(net, segment, lifs)
+
+
+@dataclass(frozen=True)
+class Reader:
+    """A foreign NIR reader: its PyPI distribution and how to build a stepper from a NIR graph."""
+
+    distribution: str
+    build: Callable[[Any, Segment, set[str]], Stepper]
+
+    def version(self) -> str | None:
+        try:
+            return importlib.metadata.version(self.distribution)
+        except importlib.metadata.PackageNotFoundError:
+            return None
+
+
+READERS: dict[str, Reader] = {
+    "snntorch": Reader("snntorch", _snntorch),
+    "norse": Reader("norse", _norse),
+    "nirtorch": Reader("nirtorch", _nirtorch),
+}
+
+
+def parse_readers(spec: str) -> list[str]:
+    """'snntorch,norse' -> the names, refusing an unknown or uninstalled reader in one line."""
+    names = [s.strip() for s in spec.split(",") if s.strip()]
+    if not names:
+        raise StrlError("--verify-with needs at least one reader")
+    for n in names:
+        if n not in READERS:
+            raise StrlError(f"unknown NIR reader {n!r}; choose from {', '.join(READERS)}")
+        if READERS[n].version() is None:
+            raise StrlError(f"NIR reader {n!r} is not installed (pip install {READERS[n].distribution})")
+    return names
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0] if text else ''}".strip()
+
+
+def _whole_graph(reader: Reader, exported: ExportedGraph, timeout: float) -> str:
+    """Whether the reader builds the whole graph (host boundaries and all), in one line."""
+    whole = Segment("graph", tuple(n for n in exported.graph.nodes), (), (), exported.graph)
+    try:
+        with _quiet(), _time_limit(timeout, f"{reader.distribution}'s importer on the whole graph"):
+            reader.build(exported.graph, whole, set())
+    except Exception as exc:  # noqa: BLE001 - a foreign importer may raise anything: reported, not raised
+        return f"refused: {_first_line(exc)}"
+    return "imports (not run: its host boundaries need the host ops)"
+
+
+@torch.no_grad()
+def verify_with(exported: ExportedGraph, model: torch.nn.Module, batch: dict[str, Tensor], seg_dir: Path,
+                readers: list[str], timeout: float = IMPORT_TIMEOUT_S) -> dict[str, Any]:
+    """Per reader and segment: imported, ran, the lowest spike agreement of its LIF nodes with ours,
+    exact (every spike train and the segment's output equal ours); and the whole graph's verdict."""
+    import nir
+
+    ours: dict[str, Tensor] = {}
+    _, values = run_partitioned(exported, batch, HostRunner(model), lambda seg, x: reference_segment_runner(seg, x, ours))
+    lifs = set(ours)
+    segments = graph_segments(exported)
+    out: dict[str, Any] = {}
+    for name in readers:
+        reader = READERS[name]
+        rows: dict[str, dict[str, Any]] = {}
+        for seg in segments:
+            x = values[seg.sources[0]]
+            for s in seg.sources[1:]:
+                x = x + values[s]
+            row: dict[str, Any] = {"imported": False, "ran": False, "spike_agreement": None, "exact": False, "error": None}
+            try:
+                with _quiet(), _time_limit(timeout, f"{name}'s importer on {seg.name}"):
+                    step = reader.build(nir.read(seg_dir / f"{seg.name}.nir"), seg, lifs)
+                row["imported"] = True
+                with _quiet():
+                    y, spikes = step(x)
+                row["ran"] = True
+                agree = [float((spikes[n] == ours[n]).float().mean()) for n in seg.nodes if n in lifs]
+                row["spike_agreement"] = min(agree) if agree else None  # None: a segment without neurons (the head)
+                ref = values[seg.nodes[-1]]
+                row["exact"] = (all(torch.equal(spikes[n], ours[n]) for n in seg.nodes if n in lifs)
+                                and y.shape == ref.shape and torch.equal(y.to(ref.dtype), ref))
+            except Exception as exc:  # noqa: BLE001 - reported per segment
+                row["error"] = _first_line(exc)
+            rows[seg.name] = row
+        out[name] = {"version": reader.version(), "segments": rows, "segments_total": len(rows),
+                     "imported": sum(r["imported"] for r in rows.values()), "ran": sum(r["ran"] for r in rows.values()),
+                     "exact": sum(r["exact"] for r in rows.values()), "whole_graph": _whole_graph(reader, exported, timeout)}
+    return out
+
+
+def held_out_batch(ckpt: Any, limit: int, cache_dir: Path | None = None, split: str | None = None) -> dict[str, Tensor]:
+    """The first `limit` trajectories of the checkpoint's held-out split (or `split`), trimmed to the longest."""
+    import numpy as np
+
+    from strl.sources import dataset_for
+    from strl.trajectories import to_batch
+
+    ds = dataset_for(ckpt, cache_dir)
+    traj = ds.split(split or ds.held_out)
+    b = to_batch(traj.subset(np.arange(min(limit, len(traj)))), ckpt.normalization, ckpt.model_config.n_actions)
+    s = int(b["mask"].sum(1).max())
+    return {k: v[:, :s] for k, v in b.items()}
+
+
+def export_verified(ckpt: Any, out: Path, readers: list[str], *, force: bool = False, limit: int = 8,
+                    cache_dir: Path | None = None, split: str | None = None, timeout: float = IMPORT_TIMEOUT_S,
+                    bias_free: str = "affine") -> dict[str, Any]:
+    """`strl-export --to nir --verify-with ...`: write the graph and its segments, then verify
+    every segment with every reader; raises VerificationError (after writing) unless all are exact."""
+    from export.nir import build_graph, export_nir
+    from export.output import VerificationError
+
+    if timeout <= 0 or limit < 1:
+        raise StrlError(f"--reader-timeout must be > 0 and --limit >= 1, got {timeout} and {limit}")
+    summary = export_nir(ckpt, out, force=force, segments=True, bias_free=bias_free)
+    model = ckpt.build_model()
+    report = verify_with(build_graph(model, bias_free=bias_free), model, held_out_batch(ckpt, limit, cache_dir, split),
+                         Path(out).with_name(Path(out).stem + ".segments"), readers, timeout)
+    summary["verify_with"] = report
+    bad = [f"{r}: {v['exact']}/{v['segments_total']} segments spike-exact" for r, v in report.items() if v["exact"] != v["segments_total"]]
+    if bad:
+        raise VerificationError("; ".join(bad), summary)
+    return summary
