@@ -34,9 +34,13 @@ against it bit for bit (u, v and spikes of every layer, every step).
 Time. In STRL a neuron's state lives for the T_s micro-steps of one token and is reset before
 the next. A netx network run over many steps keeps its state (that is how the tests drive it:
 one long integer sequence, compared step by step). To run tokens back to back as STRL does,
-load with `Network(path, reset_interval=T_s)` (lava-dl's LIFReset, offset per layer to follow
-the one-step Dense delays) or run one token per `run`; T_s is in the file's `strl` attribute.
-That reset schedule is not checked against our simulator here.
+feed them as one stream of T_s steps per token and load with
+`Network(path, reset_interval=T_s, reset_offset=1)` (`NETX_RESET_OFFSET`; lava-dl's LIFReset,
+whose offset netx moves one step later per layer to follow the Dense delays): layer i's spikes
+for token k, micro-step j, then appear at stream step k T_s + i + 1 + j, equal bit for bit to the
+token run alone from a fresh state (tests/test_export_netx.py). With netx's default offset 0 the
+resets land one step early and only 42-67% of the spikes agree. The recipe is in the file's
+`strl` attribute (`per_token_reset`).
 
 Lava side: `export.lava.netx_run` (`python -m export.lava.netx_run NET.h5 IN.npz OUT.npz`, in
 the Python 3.10 Lava environment) loads a written file with lava-dl's `netx.hdf5.Network`, runs
@@ -65,7 +69,9 @@ from export.loihi import (
     WEIGHT_RANGE_MIXED,
 )
 
-__all__ = ["NetxLayer", "NetxSegment", "netx_dense", "netx_segments", "write_netx", "read_netx",
+NETX_RESET_OFFSET = 1  # Network(..., reset_interval=T_s, reset_offset=1): per-token resets aligned (tested against Lava)
+
+__all__ = ["NETX_RESET_OFFSET", "NetxLayer", "NetxSegment", "netx_dense", "netx_segments", "write_netx", "read_netx",
            "run_fixed", "export_netx"]
 
 
@@ -179,7 +185,9 @@ def write_netx(segment: NetxSegment, path: Path) -> None:
                 n.create_dataset(key, data=np.int64(value))
             n.create_dataset("gradedSpike", data=np.bool_(False))
         f.attrs["strl"] = json.dumps({"segment": segment.name, "input": segment.input_kind, "source": segment.source,
-                                      "layers": [nl.lif for nl in segment.layers], "t_steps": segment.t_steps})
+                                      "layers": [nl.lif for nl in segment.layers], "t_steps": segment.t_steps,
+                                      "per_token_reset": {"reset_interval": segment.t_steps, "reset_offset": NETX_RESET_OFFSET,
+                                                          "output_delay_per_layer": 1}})
 
 
 def read_netx(path: Path) -> list[dict[str, Any]]:

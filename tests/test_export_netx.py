@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-pytest.importorskip("h5py")
+h5py = pytest.importorskip("h5py")
 
 from export import netx  # noqa: E402
 from export.cli import main  # noqa: E402
@@ -148,3 +148,53 @@ def test_lava_netx_matches_fixed_point_simulator(ckpt, dataset, tmp_path: Path) 
                 spiked += int(layer["s"].sum())
                 assert layer["s"].shape[0] >= 100, key
     assert spiked > 100  # the comparison covers many spikes, not only silent membranes
+
+
+@pytest.mark.lava
+def test_lava_per_token_reset_recipe_is_bit_exact(ckpt, dataset, tmp_path: Path) -> None:
+    """Issue 16: tokens streamed back to back (T_s steps each) through netx loaded with
+    `reset_interval=T_s, reset_offset=NETX_RESET_OFFSET` give, at stream step k T_s + i + 1 + j,
+    layer i's spikes of token k run alone from a fresh state (our simulator, no delays), bit for
+    bit; netx's default offset 0 does not."""
+    reason = _lava_dl_reason()
+    if reason:
+        pytest.skip(reason)
+    from export.fixed_point import run_chain
+
+    test = dataset.split("test")
+    b = to_batch(test.subset(np.arange(min(4, len(test)))), ckpt.normalization, ckpt.model_config.n_actions)
+    model = ckpt.build_model()
+    for m in model.modules():  # every weight x4 so the (barely trained) layers spike a lot
+        if isinstance(m, torch.nn.Linear):
+            m.weight.data.mul_(4)
+    t_s = ckpt.model_config.t_steps
+    segs = [s for s in netx.netx_segments(model) if s.name in ("blocks.0.attn.q", "blocks.0.mlp")]
+    inputs = _segment_inputs(model, b, segs)
+    jobs = {}
+    for s in segs:
+        x = inputs[s.name][: t_s * (inputs[s.name].shape[0] // t_s)]
+        net, src = tmp_path / f"{s.name}.net", tmp_path / f"{s.name}.in.npz"
+        netx.write_netx(s, net)
+        np.savez(src, x=x)
+        for offset in (netx.NETX_RESET_OFFSET, 0):
+            jobs[s.name, offset] = (net, src, tmp_path / f"{s.name}.{offset}.out.npz", x)
+    for offset in (netx.NETX_RESET_OFFSET, 0):
+        args = [str(p) for (name, off), (net, src, dst, _) in jobs.items() if off == offset for p in (net, src, dst)]
+        proc = subprocess.run([str(LAVA_PY), "-m", "export.lava.netx_run", "--reset-interval", str(t_s), "--reset-offset", str(offset),
+                               *args], capture_output=True, text=True, cwd=ROOT, timeout=600)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    for (name, offset), (net, _, dst, x) in jobs.items():
+        seg = next(s for s in segs if s.name == name)
+        tokens = x.shape[0] // t_s
+        alone = run_chain([nl.params for nl in seg.layers], x.reshape(tokens, t_s, -1).transpose(1, 0, 2), delay=False)
+        with np.load(dst) as lava:
+            for i, ours in enumerate(alone.s):
+                got = lava[f"l{i}_s"]
+                same = [np.array_equal(got[k * t_s + i + 1 + j], ours[j, k]) for k in range(tokens - 1) for j in range(t_s)]
+                if offset == netx.NETX_RESET_OFFSET:
+                    assert all(same), f"{name} layer {i}: {np.mean(same):.3f} of micro-steps agree"
+                    assert ours.sum() > 100
+                else:
+                    assert np.mean(same) < 0.9, f"{name} layer {i}: offset 0 should misalign the resets"
+        with h5py.File(net, "r") as f:
+            assert json.loads(f.attrs["strl"])["per_token_reset"]["reset_offset"] == netx.NETX_RESET_OFFSET

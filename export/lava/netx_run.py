@@ -3,8 +3,10 @@
 Runs in the Python 3.10 Lava environment (`make lava-env`: lava-nc 0.10.0 and lava-dl 0.6.0
 installed with --no-deps, so without torch):
 
-    .venv-lava/bin/python -m export.lava.netx_run NET IN.npz OUT.npz [NET IN.npz OUT.npz ...]
+    .venv-lava/bin/python -m export.lava.netx_run [--reset-interval T_s [--reset-offset O]] NET IN.npz OUT.npz [...]
 
+With --reset-interval the network is loaded with lava-dl's LIFReset (`Network(..., reset_interval,
+reset_offset)`: every T_s steps, one step later per layer), as a token-per-T_s stream runs.
 IN holds x (T, n_in) integers; OUT gets l<i>_u, l<i>_v, l<i>_s (T, n_i) of every layer, step by
 step. It imports `lava.lib.dl.netx.hdf5` with lava-dl's torch-only modules (slayer's RF neuron
 helper, netx's sequential modules) replaced by stubs that refuse to be used, loads the file with
@@ -63,23 +65,25 @@ def _import_netx() -> Any:
     return importlib.import_module("lava.lib.dl.netx.hdf5")
 
 
-def run_lava(net_path: Path, x: np.ndarray) -> list[dict[str, np.ndarray]]:
-    """Load a netx file with `netx.hdf5.Network`, run it on x (T, n_in) in fixed_pt; per layer {u, v, s}."""
+def run_lava(net_path: Path, x: np.ndarray, reset_interval: int | None = None, reset_offset: int = 0) -> list[dict[str, np.ndarray]]:
+    """Load a netx file with `netx.hdf5.Network` (with lava-dl's periodic LIF reset when
+    `reset_interval` is given), run it on x (T, n_in) in fixed_pt; per layer {u, v, s}."""
     import tempfile
 
     import h5py
     from lava.magma.core.run_conditions import RunSteps
     from lava.magma.core.run_configs import Loihi2SimCfg
     from lava.proc.io.source import RingBuffer
-    from lava.proc.lif.process import LIF
+    from lava.proc.lif.process import LIF, LIFReset
 
-    from export.lava.reference import recording_lif_model
+    from export.lava.reference import recording_lif_model, recording_lif_reset_model
 
     hdf5 = _import_netx()
     steps = x.shape[0]
     with h5py.File(net_path, "r") as f:
         graded = json.loads(f.attrs["strl"])["input"] == "graded" if "strl" in f.attrs else False
-    net = hdf5.Network(net_config=str(net_path), input_message_bits=GRADED_MESSAGE_BITS if graded else 0)
+    reset = {} if reset_interval is None else {"reset_interval": reset_interval, "reset_offset": reset_offset}
+    net = hdf5.Network(net_config=str(net_path), input_message_bits=GRADED_MESSAGE_BITS if graded else 0, **reset)
     with tempfile.TemporaryDirectory(prefix="strl_netx_") as tmp:
         paths = []
         for i, block in enumerate(net.layers):
@@ -89,7 +93,8 @@ def run_lava(net_path: Path, x: np.ndarray) -> list[dict[str, np.ndarray]]:
             paths.append(p)
         src = RingBuffer(data=np.asarray(x, dtype=np.int32).T)  # time last
         src.s_out.connect(net.inp)
-        cfg = Loihi2SimCfg(select_tag="fixed_pt", exception_proc_model_map={LIF: recording_lif_model()})
+        cfg = Loihi2SimCfg(select_tag="fixed_pt", exception_proc_model_map={LIF: recording_lif_model(),
+                                                                           LIFReset: recording_lif_reset_model()})
         net.run(condition=RunSteps(num_steps=steps), run_cfg=cfg)
         net.stop()
         out = []
@@ -105,6 +110,16 @@ def main(argv: list[str] | None = None) -> int:
     if args[:1] in (["-h"], ["--help"]):
         print(__doc__)
         return 0
+    reset: dict[str, int] = {}
+    while args[:1] and args[0] in ("--reset-interval", "--reset-offset"):
+        if len(args) < 2 or not args[1].lstrip("-").isdigit():
+            print(f"error: {args[0]} needs an integer", file=sys.stderr)
+            return 2
+        reset[args[0][2:].replace("-", "_")] = int(args[1])
+        args = args[2:]
+    if "reset_offset" in reset and "reset_interval" not in reset:
+        print("error: --reset-offset needs --reset-interval", file=sys.stderr)
+        return 2
     if not args or len(args) % 3:
         print("error: usage: python -m export.lava.netx_run NET IN.npz OUT.npz [NET IN.npz OUT.npz ...]", file=sys.stderr)
         return 2
@@ -117,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     for net, src, dst in jobs:
         with np.load(src) as d:
             x = d["x"]
-        layers = run_lava(net, x)
+        layers = run_lava(net, x, **reset)
         arrays = {f"l{i}_{k}": v for i, layer in enumerate(layers) for k, v in layer.items()}
         atomic_write(dst, lambda fh, arrays=arrays: np.savez(fh, **arrays))
         print(f"ran {net.name} for {x.shape[0]} steps in lava-nc fixed_pt via lava-dl netx; wrote {dst}")

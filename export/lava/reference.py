@@ -62,6 +62,34 @@ def recording_lif_model():
     return RecordingPyLifModelBitAcc
 
 
+def recording_lif_reset_model():
+    """The same recorder on lava's PyLifResetModelBitAcc (LIFReset: u and v zeroed at the start of
+    every step t with t % reset_interval == reset_offset), the model netx loads with a reset_interval."""
+    from lava.magma.core.decorator import implements, requires, tag
+    from lava.magma.core.resources import CPU
+    from lava.magma.core.sync.protocols.loihi_protocol import LoihiProtocol
+    from lava.proc.lif.models import PyLifResetModelBitAcc
+    from lava.proc.lif.process import LIFReset
+
+    @implements(proc=LIFReset, protocol=LoihiProtocol)
+    @requires(CPU)
+    @tag("bit_accurate_loihi", "fixed_pt")
+    class RecordingPyLifResetModelBitAcc(PyLifResetModelBitAcc):
+        def spiking_activation(self):  # noqa: ANN202 - keeps the step's spikes (this model sends them without a buffer)
+            self._spikes = super().spiking_activation()
+            return self._spikes
+
+        def run_spk(self) -> None:
+            super().run_spk()  # lava-nc's bit-accurate LIF-with-reset step, untouched
+            hist = self.__dict__.setdefault("_history", [])
+            hist.append((self.u.copy(), self.v.copy(), np.asarray(self._spikes).copy()))
+            if self.time_step == self.proc_params["record_steps"]:
+                u, v, s = (np.stack(col) for col in zip(*hist))
+                np.savez(self.proc_params["record_path"], u=u, v=v, s=s)
+
+    return RecordingPyLifResetModelBitAcc
+
+
 def _build(case: Case, record_dir: Path | None):
     """The chain as Lava processes; returns [(lif, monitors or record path)] per layer."""
     from lava.proc.dense.process import Dense
