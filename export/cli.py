@@ -77,6 +77,13 @@ def _netx(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
     return export_netx(ckpt, _need_output(args), force=args.force)
 
 
+def _lava(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
+    from export.lava_model import export_lava
+
+    return export_lava(ckpt, _need_output(args), force=args.force, limit=args.limit or 16, split=args.split,
+                       batch_size=args.batch_size, cache_dir=args.cache_dir)
+
+
 TARGETS: dict[str, Target] = {
     "fixed-point": Target("Loihi integers of every spiking layer (-o is a folder: fixed_point.npz + .json); --verify: "
                           "fixed point vs float on --split (spike, action agreement, accuracy)", _fixed_point,
@@ -87,6 +94,9 @@ TARGETS: dict[str, Target] = {
                    "(--verify: onnxruntime vs torch on the test split)", _onnx, kinds=("strl", "dt")),
     "netx": Target("the spiking feed-forward segments (block 0's q/k/v, every MLP) as lava-dl netx HDF5 files in "
                    "folder -o, Loihi integers", _netx),
+    "lava": Target("the whole model run end to end with its netx segments in lava-nc (make lava-env) and the host ops "
+                   "between them, on --limit trajectories of --split (default 16), beside our simulator on the same "
+                   "integers; -o is a folder: lava_run.json with the action agreements", _lava),
 }
 
 
@@ -121,7 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_cache_dir(p)
     add_split(p, "fixed-point: the split --verify runs on")
     p.add_argument("--limit", type=int, default=None,
-                   help="fixed-point: verify on at most this many trajectories; nir --verify-with: feed this many (default 8)")
+                   help="fixed-point: verify on at most this many trajectories; nir --verify-with: feed this many (default 8); "
+                        "lava: run this many (default 16)")
     add_batch_size(p, 64, "fixed-point: trajectories per --verify batch")
     return p
 
@@ -145,9 +156,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         ckpt = load_checkpoint(args.checkpoint)
         if ckpt.kind not in target.kinds:
             raise UserError(f"{args.checkpoint}: --to {args.to} exports {'/'.join(target.kinds)} checkpoints, not {ckpt.kind}")
-        if ckpt.model_config.variant == "spike-driven" and (args.to == "netx" or args.quantized):
+        if ckpt.model_config.variant == "spike-driven" and (args.to in ("netx", "lava") or args.quantized):
             raise UserError(f"{args.checkpoint}: the spike-driven variant exports as NIR (float), ONNX and --to fixed-point; "
-                            "its netx files and quantized NIR graph are not built yet")
+                            "its netx files, Lava run and quantized NIR graph are not built yet")
         if ckpt.model_config.neuron != "lif":
             raise UserError(f"{args.checkpoint}: the ANN twin (neuron {ckpt.model_config.neuron}) is an energy baseline with no "
                             "spiking neurons; strl-export writes spiking models")

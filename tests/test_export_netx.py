@@ -198,3 +198,22 @@ def test_lava_per_token_reset_recipe_is_bit_exact(ckpt, dataset, tmp_path: Path)
                     assert np.mean(same) < 0.9, f"{name} layer {i}: offset 0 should misalign the resets"
         with h5py.File(net, "r") as f:
             assert json.loads(f.attrs["strl"])["per_token_reset"]["reset_offset"] == netx.NETX_RESET_OFFSET
+
+
+@pytest.mark.lava
+def test_whole_model_runs_in_lava_as_in_our_simulator(trained_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 16: `strl-export --to lava` runs every netx segment in lava-nc between the host ops,
+    end to end on test trajectories: its logits equal our simulator's on the same integers
+    exactly, and its actions agree with the float model's as the fixed-point path's do."""
+    reason = _lava_dl_reason()
+    if reason:
+        pytest.skip(reason)
+    rc = main(["--to", "lava", str(trained_run / "best.pt"), "-o", str(tmp_path / "lava"), "--limit", "3", "--format", "json"])
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    report = json.loads(out.out)
+    assert report["lava_vs_simulator"] == {"action_agreement": 1.0, "max_abs_logit_diff": 0.0}
+    assert report["tokens"] > 0 and report["lava"]["action_agreement_with_float"] > 0.8
+    assert json.loads((tmp_path / "lava" / "lava_run.json").read_text())["reset"]["reset_offset"] == netx.NETX_RESET_OFFSET
+    assert main(["--to", "lava", str(trained_run / "best.pt"), "-o", str(tmp_path / "lava"), "--limit", "3"]) == 2  # exists
+    assert "exists" in capsys.readouterr().err
