@@ -131,12 +131,18 @@ def _rich(title: str, rows: list[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
+def _md_text(text: str) -> str:
+    """A string as Markdown text that a Markdown-to-HTML step cannot turn into markup (a path or a
+    name from a file may hold `<script>`), with table pipes escaped."""
+    return html.escape(str(text), quote=False).replace("|", "\\|")
+
+
 def _markdown(rows: list[dict[str, Any]]) -> str:
     if not rows:
         return ""
     keys = list(rows[0])
-    out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    out += ["| " + " | ".join(_fmt(r[k]) for k in keys) + " |" for r in rows]
+    out = ["| " + " | ".join(_md_text(k) for k in keys) + " |", "|" + "---|" * len(keys)]
+    out += ["| " + " | ".join(_md_text(_fmt(r[k])) for k in keys) + " |" for r in rows]
     return "\n".join(out) + "\n"
 
 
@@ -165,8 +171,8 @@ def render(report: EnergyReport, fmt: str) -> str:
     if fmt == "table":
         return "\n".join(header) + "\n" + "".join(_rich(t, r) for t, r in sections)
     if fmt == "md":
-        text = f"# Energy report: {report.checkpoint}\n\n" + "".join(f"- {html.escape(h, quote=False)}\n" for h in header)
-        return text + "".join(f"\n## {t}\n\n{_markdown(r)}" for t, r in sections)
+        text = f"# Energy report: {_md_text(report.checkpoint)}\n\n" + "".join(f"- {_md_text(h)}\n" for h in header)
+        return text + "".join(f"\n## {_md_text(t)}\n\n{_markdown(r)}" for t, r in sections)
     if fmt == "html":
         parts = [f"<h1>Energy report: {html.escape(report.checkpoint)}</h1><ul>"]
         parts += [f"<li>{html.escape(h)}</li>" for h in header] + ["</ul>"]

@@ -21,6 +21,12 @@ from strl.files import atomic_path, write_text  # noqa: E402
 __all__ = ["render", "interpretation", "tradeoff_text", "command"]
 
 
+def _no_markup(text: str) -> str:
+    """The report's Markdown with `&` and `<` escaped: it holds no markup of its own, and a string
+    from grid.json or a report (`<script>`, `<img onerror=...>`) must stay text in the HTML too."""
+    return text.replace("&", "&amp;").replace("<", "&lt;")
+
+
 def _md(df: pd.DataFrame) -> str:
     return df.to_markdown(index=False, disable_numparse=True) if not df.empty else "_no finished runs_"
 
@@ -238,8 +244,8 @@ def render(root: Path) -> Path:
         "## Blind baselines", _md(tables.baselines_table(results)),
         "## Energy per decision", _dataflow_line(results), _md(tables.energy_table(results)),
     ]
-    study = tradeoff.tradeoff_table(results)
     if any(results.grid["models"].get(m, {}).get("kind") == "spike-driven" for m in results.runs):
+        study = tradeoff.tradeoff_table(results)
         parts += ["## The spike-driven STRL: accuracy against energy (issue 15)",
                   "The paper STRL, the spike-driven STRL (strl/spike_driven.py: every Linear after the embedding reads spikes), "
                   "the trained ANN twin and the DT, and the spike-driven model at T_s 1, 2 and 4. The twin and the DT are priced "
@@ -284,7 +290,7 @@ def render(root: Path) -> Path:
         for profile in profiles:
             name = _figure(figs / f"energy-{profile}.png", lambda ax, p=profile: plots.plot_energy(results, p, ax), (7, 4))
             parts.append(f"![energy {profile}](figures/{name})")
-    text = "\n\n".join(parts) + "\n"
+    text = _no_markup("\n\n".join(parts) + "\n")
     md_path = Path(root) / "reproduction.md"
     write_text(md_path, text)
     html = markdown.markdown(text, extensions=["tables"])

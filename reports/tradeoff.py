@@ -59,7 +59,7 @@ def model_joules(results: Results, model: str, profile: str) -> float | None:
 
 
 def _block_layers(report: dict) -> list[dict]:
-    return [layer for layer in report["layers"] if layer["name"].startswith("blocks.")]
+    return [layer for layer in report.get("layers", []) if layer["name"].startswith("blocks.")]
 
 
 def blocks_host_share(report: dict, profile: str = "loihi") -> float | None:
@@ -74,7 +74,7 @@ def blocks_host_share(report: dict, profile: str = "loihi") -> float | None:
 def host_layers(report: dict, profile: str = "loihi") -> list[tuple[str, str, float]]:
     """(layer, kind, share of the model's energy on `profile`) of every host or graded layer with energy."""
     total = report["energy"][profile]["joules_total"]
-    rows = [(layer["name"], layer["kind"], layer["energy_joules"].get(profile, 0.0) / total) for layer in report["layers"]
+    rows = [(layer["name"], layer["kind"], layer["energy_joules"].get(profile, 0.0) / total) for layer in report.get("layers", [])
             if layer.get("placement") in ("host", "graded") and layer["energy_joules"].get(profile, 0.0) > 0]
     return sorted(rows, key=lambda r: -r[2])
 

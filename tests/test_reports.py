@@ -230,3 +230,63 @@ def test_committed_report_is_its_json_rendered(tmp_path: Path) -> None:
             assert f"{tables.mean_std(energies)[0]:.3e} ±" in committed
     base = json.loads((root / "baselines-xy.json").read_text())
     assert f"{100 * base['table']:.2f}%" in committed
+
+
+class _Tags:
+    """Every start tag and attribute of an HTML document (html.parser)."""
+
+    def __init__(self, text: str) -> None:
+        from html.parser import HTMLParser
+
+        self.tags: list[tuple[str, list[tuple[str, str | None]]]] = []
+        parser = HTMLParser()
+        parser.handle_starttag = lambda tag, attrs: self.tags.append((tag, attrs))  # type: ignore[method-assign]
+        parser.feed(text)
+
+    def live_markup(self) -> list[str]:
+        bad = []
+        for tag, attrs in self.tags:
+            if tag in ("script", "iframe", "object", "embed", "svg", "style"):
+                bad.append(tag)
+            bad += [f"{tag}[{k}]" for k, v in attrs if k.startswith("on") or (v or "").strip().lower().startswith("javascript:")]
+            if tag == "img":
+                bad += [f"img[src={v}]" for k, v in attrs if k == "src" and not (v or "").startswith("figures/")]
+        return bad
+
+
+HOSTILE = "<script>alert(1)</script><img src=x onerror=alert(2)>"
+
+
+def test_rendered_report_of_hostile_strings_has_no_live_markup(grid_dir: Path, tmp_path: Path) -> None:
+    """Issue 18: strings from grid.json reach the report as text, never as markup."""
+    import shutil
+
+    root = tmp_path / "hostile"
+    shutil.copytree(grid_dir, root, ignore=shutil.ignore_patterns("*.pt", "cache"))
+    grid = json.loads((root / "grid.json").read_text())
+    grid["preset"] = HOSTILE
+    grid["models"]["strl-causal"]["attention"] = HOSTILE
+    grid["models"]["dt"]["obs"] = HOSTILE
+    (root / "grid.json").write_text(json.dumps(grid))
+    md = render(root).read_text()
+    page = (root / "reproduction.html").read_text()
+    assert "<script" not in md and "&lt;script&gt;" in page or "&lt;script>" in page
+    assert _Tags(page).live_markup() == []
+    assert "alert(1)" in page  # the string is there, as text
+
+
+def test_energy_report_of_a_hostile_path_has_no_live_markup(trained_run: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from energy.costs import load_profiles, resolve
+    from energy.render import render as render_energy
+    from energy.report import build_report
+
+    ckpt = tmp_path / "<img src=x onerror=alert(1)>.pt"
+    shutil.copy(trained_run / "best.pt", ckpt)
+    profiles = load_profiles()
+    rep = build_report(ckpt, None, profiles, resolve(["loihi"], profiles), max_trajectories=2)
+    import markdown
+
+    for page in (render_energy(rep, "html"), markdown.markdown(render_energy(rep, "md"), extensions=["tables"])):
+        assert _Tags(page).live_markup() == [] and "onerror=alert(1)" in page.replace("&lt;", "<").replace("&gt;", ">")
