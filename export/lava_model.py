@@ -70,8 +70,9 @@ def lava_runner(workdir: Path, python: Path | None = None, timeout: float = 3600
         depth = len(seg.layers)
         stream = np.concatenate([x.reshape(tokens * t_s, n_in), np.zeros((depth, n_in), dtype=x.dtype)])  # flush the delays
         calls["n"] += 1
-        stem = workdir / f"{calls['n']:03d}-{seg.name}"
-        net, src, dst = stem.with_suffix(".net"), stem.with_suffix(".in.npz"), stem.with_suffix(".out.npz")
+        net = workdir / f"{seg.name}.net"  # the segment's netx file (the same integers on every call)
+        stem = f"{calls['n']:03d}-{seg.name}"
+        src, dst = workdir / f"{stem}.in.npz", workdir / f"{stem}.out.npz"
         write_netx(seg, net)
         np.savez(src, x=stream.astype(np.int64))
         proc = subprocess.run([str(py), "-m", "export.lava.netx_run", "--reset-interval", str(t_s), "--reset-offset",
@@ -81,7 +82,9 @@ def lava_runner(workdir: Path, python: Path | None = None, timeout: float = 3600
             last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
             raise StrlError(f"Lava failed on segment {seg.name}: {last}")
         with np.load(dst) as out:
-            return [out[f"l{i}_s"][i + 1: i + 1 + tokens * t_s].reshape(tokens, t_s, -1).astype(bool) for i in range(depth)]
+            spikes = [out[f"l{i}_s"][i + 1: i + 1 + tokens * t_s].reshape(tokens, t_s, -1).astype(bool) for i in range(depth)]
+        src.unlink(), dst.unlink()  # the streams are large; the netx files stay
+        return spikes
 
     return run
 
@@ -160,7 +163,7 @@ def export_lava(ckpt: Any, out_dir: Path, *, force: bool = False, limit: int | N
                 batch_size: int = 64, cache_dir: Path | None = None, with_simulator: bool = True) -> dict[str, Any]:
     """`strl-export --to lava`: run the whole model with its netx segments in Lava on `split`
     (default the held-out one, at most `limit` trajectories), beside our simulator on the same
-    integers; write out_dir/lava_run.json (and the netx files and streams Lava ran, under out_dir/lava)."""
+    integers; write out_dir/lava_run.json (and the netx files Lava ran, under out_dir/lava)."""
     from export.fixed_strl import verify_batches
     from export.output import atomic_output, check_targets
     from export.quantize import quantize_model
@@ -179,7 +182,7 @@ def export_lava(ckpt: Any, out_dir: Path, *, force: bool = False, limit: int | N
         if with_simulator:
             runners["simulator"] = simulator_runner()
         result = compare_runs(model, q, batches, runners)
-        for f in Path(tmp).iterdir():  # what Lava ran, kept for inspection
+        for f in Path(tmp).glob("*.net"):  # what Lava ran, kept for inspection
             f.replace(work / f.name)
     summary = {"dataset": name, "split": split, "limit": limit, "reset": {"reset_interval": model.cfg.t_steps,
                "reset_offset": NETX_RESET_OFFSET}, **result}
