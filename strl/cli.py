@@ -2,13 +2,25 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Sequence
 
-from strl.cliutil import add_batch_size, add_cache_dir, add_device, add_split, emit, make_parser, render_table, run_main, to_json
+from strl.cliutil import (
+    UserError,
+    add_batch_size,
+    add_cache_dir,
+    add_device,
+    add_split,
+    emit,
+    make_parser,
+    render_table,
+    run_main,
+    to_json,
+)
 
 __all__ = ["data_main", "train_main", "eval_main", "summary_row"]
 
@@ -90,18 +102,26 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--maze2d-obs", choices=["xy", "xy+goal"], default="xy", help="maze2d state: (x, y) as the paper, or plus the goal")
     p.add_argument("--maze2d-rewards", choices=["goal", "dataset"], default="goal",
                    help="maze2d rewards: -0.1 per step and +1 at the goal, or the file's own rewards")
+    p.add_argument("--nproc", type=int, default=1,
+                   help="data-parallel processes on this machine (torchrun; gloo on the CPU, NCCL on GPUs: strl/distributed.py); "
+                        "the global batch stays --batch-size")
     add_device(p, precision=True)
     args = p.parse_args(argv)
 
     def body() -> int:
+        from strl import distributed
         from strl.config import run_config
         from strl.device import resolve_device
         from strl.sources import load_training_data, parse_data_spec
         from strl.train import train
 
         device = resolve_device(args.device)  # before the data: a missing GPU is reported at once
+        if args.nproc < 1:
+            raise UserError(f"--nproc must be >= 1, got {args.nproc}")
         data_cfg = _data_config(args)
         dataset = load_training_data(args.data, data_cfg, args.cache_dir, args.maze2d_obs, args.maze2d_rewards, progress=True)
+        if args.nproc > 1 and distributed.IN_TORCHRUN not in os.environ:  # the data is cached: relaunch under torchrun
+            return distributed.launch(args.nproc, "strl.cli", ["train", *_without_nproc(sys.argv[1:] if argv is None else argv)])
         grid, maze2d_path = parse_data_spec(args.data)
         run = run_config(args.preset, kind=args.model, attention=args.attention, data=data_cfg, state_dim=dataset.state_dim,
                          maze2d_only=bool(maze2d_path) and not grid, epochs=args.epochs, max_steps=args.max_steps,
@@ -115,6 +135,9 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         model_cfg, train_cfg = replace(run.model, **over), run.train
         result = train(model_cfg, data_cfg, train_cfg, args.out, dataset=dataset, cache_dir=args.cache_dir, resume=not args.no_resume,
                        device=device, precision=args.precision)
+        distributed.close(distributed.from_env(device))
+        if int(os.environ.get("RANK", "0")) != 0:  # the other ranks of a data-parallel run print nothing
+            return 0
         print(f"strl-train: best checkpoint {result.best}", file=sys.stderr)
         if args.format == "json":
             emit(to_json({"best": str(result.best), "history": result.history, **result.test}), args.output)
@@ -123,6 +146,19 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         return 0
 
     return run_main("strl-train", body)
+
+
+def _without_nproc(argv: Sequence[str]) -> list[str]:
+    """The command line without its --nproc (a torchrun rank trains; it does not relaunch)."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--nproc":
+            skip = True
+        elif not a.startswith("--nproc="):
+            out.append(a)
+    return out
 
 
 def summary_row(name: str, metrics: dict) -> dict[str, Any]:
@@ -186,3 +222,11 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
         return 0
 
     return run_main("strl-eval", body)
+
+
+if __name__ == "__main__":  # `python -m strl.cli train ...`: how `strl-train --nproc N` runs each torchrun rank
+    _MAINS = {"train": train_main, "eval": eval_main, "data": data_main}
+    if len(sys.argv) < 2 or sys.argv[1] not in _MAINS:
+        print(f"usage: python -m strl.cli {{{','.join(_MAINS)}}} ...", file=sys.stderr)
+        raise SystemExit(2)
+    raise SystemExit(_MAINS[sys.argv[1]](sys.argv[2:]))

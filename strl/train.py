@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
+import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
@@ -35,12 +36,13 @@ from strl.checkpoint import CheckpointError, build_model, load_checkpoint, save_
 from strl.config import DataConfig, ModelConfig, TrainConfig
 from strl.data import load_or_build
 from strl.device import autocast, check_precision, model_device, move_batch, resolve_device
+from strl.distributed import Ranks, all_sum, barrier, from_env, shard, wrap
 from strl.errors import ConfigError
 from strl.evaluate import evaluate, evaluate_split, masked_loss_and_correct
 from strl.files import write_json, write_text
 from strl.lif import set_lif_kernel
 from strl.sources import Dataset
-from strl.trajectories import iter_batches, model_inputs
+from strl.trajectories import iter_batches, model_inputs, to_batch, trim_batch
 
 __all__ = ["TrainResult", "ResumeState", "train", "final_evaluation"]
 
@@ -104,17 +106,43 @@ def _save_history(out_dir: Path, history: list[dict]) -> None:
 
 
 def _step(model: nn.Module, batch: dict[str, torch.Tensor], opt: torch.optim.Optimizer, sched: Any, clip: float,
-          precision: str = "fp32") -> tuple[float, int]:
+          precision: str = "fp32", ranks: Ranks | None = None) -> tuple[float, int, int]:
     """One optimiser step (forward and loss under the precision's autocast, backward and the
-    update outside it); returns the loss and the number of correct tokens."""
-    with autocast(batch["mask"].device, precision):
-        loss, correct = masked_loss_and_correct(model(*model_inputs(batch)), batch["actions"], batch["mask"])
+    update outside it); returns the loss, the number of correct tokens and of tokens, over all
+    ranks. Data-parallel (strl.distributed): this rank's token sum over the global token count,
+    times the world size that DDP's gradient averaging divides by."""
+    ranks = ranks or Ranks()
+    mask = batch["mask"]
+    with autocast(mask.device, precision):
+        logits = model(*model_inputs(batch))
+        if ranks.enabled:
+            tokens = int(all_sum(float(mask.sum()), ranks, mask.device))
+            loss_sum = F.cross_entropy(logits[mask].float(), batch["actions"][mask], reduction="sum")
+            loss = loss_sum * (ranks.world / max(tokens, 1))
+            correct = (logits.argmax(-1) == batch["actions"])[mask].sum()
+        else:
+            loss, correct = masked_loss_and_correct(logits, batch["actions"], mask)
+            tokens = int(mask.sum())
     opt.zero_grad(set_to_none=True)
     loss.backward()
     torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
     opt.step()
     sched.step()
-    return float(loss.detach()), int(correct)
+    if ranks.enabled:
+        return (all_sum(float(loss_sum.detach()), ranks, mask.device) / max(tokens, 1),
+                int(all_sum(float(correct), ranks, mask.device)), tokens)
+    return float(loss.detach()), int(correct), tokens
+
+
+def _rank_batches(train_set: Any, norm: Any, n_actions: int, batch_size: int, order: np.ndarray, ranks: Ranks):
+    """This rank's share of each global batch (strl.distributed.shard); a rank left without a
+    trajectory (a last batch smaller than the world) gets one with every token masked out."""
+    for start in range(0, len(order), batch_size):
+        idx = shard(order[start : start + batch_size], ranks)
+        batch = to_batch(train_set.subset(idx if len(idx) else order[start : start + 1]), norm, n_actions)
+        if not len(idx):
+            batch["mask"] = torch.zeros_like(batch["mask"])
+        yield trim_batch(batch)
 
 
 def train(
@@ -134,6 +162,10 @@ def train(
     """Train one model in out_dir (resuming from out_dir/last.pt when it exists), on `device`
     ("cpu", "cuda", "auto") in `precision` ("fp32" or "bf16" autocast; `strl.device`)."""
     dev, precision = resolve_device(device), check_precision(precision)
+    ranks = from_env(dev)
+    if ranks.enabled and dev.type == "cuda":  # one GPU per process
+        dev = torch.device("cuda", ranks.local_rank)
+        torch.cuda.set_device(dev)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if dataset is None:
@@ -154,41 +186,50 @@ def train(
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total)
     last, best = out_dir / "last.pt", out_dir / "best.pt"
     state = ResumeState.load(last, model, opt, sched) if resume and last.exists() else ResumeState()
+    net = wrap(model, ranks, dev)  # the model itself on one process; DDP over the ranks otherwise
 
     def save_last() -> None:
-        save_checkpoint(last, model, model_cfg, train_cfg, data_cfg, norm, {"history": state.history}, info,
-                        resume=state.to_blob(opt, sched, dev))
+        if ranks.main:
+            save_checkpoint(last, model, model_cfg, train_cfg, data_cfg, norm, {"history": state.history}, info,
+                            resume=state.to_blob(opt, sched, dev))
 
-    bar = tqdm(total=total, initial=state.step, desc=f"train {model_cfg.kind}", unit="batch", disable=None if progress else True)
+    bar = tqdm(total=total, initial=state.step, desc=f"train {model_cfg.kind}", unit="batch",
+               disable=None if progress and ranks.main else True)
     while state.step < total:
         epoch, k0 = divmod(state.step, steps_per_epoch)
         order = np.random.default_rng([train_cfg.seed, epoch]).permutation(len(train_set))
         t0 = time.perf_counter()
         model.train()
-        for k, batch in enumerate(iter_batches(train_set, norm, model_cfg.n_actions, train_cfg.batch_size,
-                                               order=order[k0 * train_cfg.batch_size :]), start=k0):
+        rest = order[k0 * train_cfg.batch_size :]
+        batches = (_rank_batches(train_set, norm, model_cfg.n_actions, train_cfg.batch_size, rest, ranks) if ranks.enabled
+                   else iter_batches(train_set, norm, model_cfg.n_actions, train_cfg.batch_size, order=rest))
+        for k, batch in enumerate(batches, start=k0):
             batch = move_batch(batch, dev)
-            loss, correct = _step(model, batch, opt, sched, train_cfg.grad_clip, precision)
+            loss, correct, tokens = _step(net, batch, opt, sched, train_cfg.grad_clip, precision, ranks)
             state.step += 1
             state.epoch_losses.append(loss)
             state.epoch_correct += correct
-            state.epoch_tokens += int(batch["mask"].sum())
+            state.epoch_tokens += tokens
             bar.update(1)
             bar.set_postfix(epoch=epoch + 1, loss=f"{loss:.3f}")
             if state.step >= total:
                 break
             if state.step % train_cfg.save_every == 0 and k + 1 < steps_per_epoch:
                 save_last()  # a mid-epoch resume point
-        with autocast(dev, precision):
-            _end_epoch(state, model, val_set, norm, model_cfg, train_cfg, epoch, sched, t0)
-        if state.history[-1]["val_accuracy"] > state.best_val_accuracy:
-            state.best_val_accuracy = state.history[-1]["val_accuracy"]
-            save_checkpoint(best, model, model_cfg, train_cfg, data_cfg, norm, {"history": state.history, "best_epoch": epoch + 1}, info)
-        _save_history(out_dir, state.history)
+        if ranks.main:  # validation, the best checkpoint and the history: rank 0 alone
+            with autocast(dev, precision):
+                _end_epoch(state, model, val_set, norm, model_cfg, train_cfg, epoch, sched, t0)
+            if state.history[-1]["val_accuracy"] > state.best_val_accuracy:
+                state.best_val_accuracy = state.history[-1]["val_accuracy"]
+                save_checkpoint(best, model, model_cfg, train_cfg, data_cfg, norm, {"history": state.history, "best_epoch": epoch + 1},
+                                info)
+            _save_history(out_dir, state.history)
         state.end_epoch()
         save_last()
+        barrier(ranks)
     bar.close()
-    test = final_evaluation(best, dataset, dev) if evaluate_at_end else {}
+    test = final_evaluation(best, dataset, dev) if evaluate_at_end and ranks.main else {}
+    barrier(ranks)
     if test:
         write_json(out_dir / "test_metrics.json", test)
     return TrainResult(out_dir, best, last, state.history, test)

@@ -24,6 +24,7 @@ import torch
 from strl.errors import ConfigError, DataError
 
 __all__ = [
+    "trim_batch",
     "NORM_EPS",
     "Trajectories",
     "Normalization",
@@ -133,7 +134,7 @@ class SplitDataset:
         return Normalization.fit(self.split("train"), self.rtg_scale)
 
 
-def _trim(batch: Batch) -> Batch:
+def trim_batch(batch: Batch) -> Batch:
     """Drop trailing positions that are padding in every row (masked anyway; saves compute)."""
     s = max(int(batch["mask"].sum(1).max()), 1) if batch["mask"].numel() else 1
     return {k: v[:, :s] for k, v in batch.items()}
@@ -169,7 +170,7 @@ def iter_batches(traj: Trajectories, norm: Normalization, n_actions: int, batch_
     idx = np.arange(len(traj)) if order is None else np.asarray(order)
     idx = idx[:limit] if limit is not None else idx
     for start in range(0, len(idx), batch_size):
-        yield _trim(to_batch(traj.subset(idx[start : start + batch_size]), norm, n_actions))
+        yield trim_batch(to_batch(traj.subset(idx[start : start + batch_size]), norm, n_actions))
 
 
 def model_inputs(batch: Batch) -> tuple[torch.Tensor, ...]:
