@@ -29,7 +29,7 @@ $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q "$(TORCH_SPEC)"
-	$(BIN)/python -m pip install -q -e ".[test,maze2d,fast]"
+	$(BIN)/python -m pip install -q -e ".[test,maze2d,fast,ray]"
 	# NeuroBench 2.3.0 for the energy cross-check: --no-deps skips numba, tonic, torchaudio (its metrics need only torch, numpy, tqdm, snntorch)
 	$(BIN)/python -m pip install -q --no-deps "neurobench==2.3.0" "snntorch==1.0.0"
 	# Norse 1.1.0, the second NIR reader the export tests check spike for spike (its deps torch, numpy, nir, nirtorch are above)

@@ -30,6 +30,11 @@ def _parser() -> Parser:
     r.add_argument("--maze2d", type=Path, default=None,
                    help="maze2d HDF5 file of the maze2d-* rows (default: regenerated once into the cache, needs mujoco)")
     r.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    r.add_argument("--executor", choices=["local", "ray"], default="local",
+                   help="local: one run after another here; ray: each (model, seed) a Ray task (pip install 'strl[ray]')")
+    r.add_argument("--address", default=None, help="ray: the cluster to join (default: start a local Ray instance)")
+    r.add_argument("--cpus-per-run", type=float, default=1.0, help="ray: CPUs each run declares")
+    r.add_argument("--gpus-per-run", type=float, default=0.0, help="ray: GPUs each run declares (use with --device cuda)")
     add_cache_dir(r)
     add_device(r, precision=True)
     r.add_argument("--out", type=Path, default=Path("runs/reproduce"))
@@ -55,8 +60,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                 import torch
 
                 torch.set_num_threads(args.threads)
+            if args.executor == "local" and (args.address or args.cpus_per_run != 1.0 or args.gpus_per_run):
+                from strl.cliutil import UserError
+
+                raise UserError("--address, --cpus-per-run and --gpus-per-run apply to --executor ray")
+            if args.cpus_per_run <= 0 or args.gpus_per_run < 0:
+                from strl.cliutil import UserError
+
+                raise UserError("--cpus-per-run must be > 0 and --gpus-per-run >= 0")
             run_grid(spec, args.out, args.cache_dir, energy=None if args.no_energy else energy_report_json,
-                     device=args.device, precision=args.precision)
+                     device=args.device, precision=args.precision, executor=args.executor, address=args.address,
+                     cpus_per_run=args.cpus_per_run, gpus_per_run=args.gpus_per_run)
             root = args.out
         else:
             root = args.results

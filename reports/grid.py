@@ -43,7 +43,7 @@ from strl.files import write_json
 from strl.sources import load_training_data
 from strl.train import train
 
-__all__ = ["GRID_MODELS", "GridSpec", "run_grid", "energy_report_json", "maze2d_file"]
+__all__ = ["GRID_MODELS", "EXECUTORS", "GridSpec", "run_grid", "run_one", "energy_report_json", "maze2d_file"]
 
 # kind, attention, obs; "data": "maze" (the 21x21 grids, default) or "maze2d"; "model": ModelConfig overrides.
 GRID_MODELS: dict[str, dict] = {
@@ -130,23 +130,30 @@ def _merge_grid(path: Path, grid: dict) -> None:
     write_json(path, grid)
 
 
+EXECUTORS = ("local", "ray")
+
+
 def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progress: bool = True,
              energy: Callable[[Path, Path, int, Path | None], None] | None = energy_report_json, *,
-             device: str = "cpu", precision: str = "fp32") -> Path:
+             device: str = "cpu", precision: str = "fp32", executor: str = "local", address: str | None = None,
+             cpus_per_run: float = 1.0, gpus_per_run: float = 0.0) -> Path:
     """Train and evaluate every (model, seed) of the grid into out_dir on `device` in `precision`
     (`strl.train.train`); returns out_dir.
 
-    `energy=None` skips the energy reports (a later run with them fills in what is missing); the
-    default counts on `device` too (a callable of your own is called with the four positional
-    arguments only: bind a device into it, e.g. with functools.partial)."""
+    `executor`: "local" runs them one after another in this process; "ray" makes each a Ray task
+    (`reports.executors.run_on_ray`: `cpus_per_run` / `gpus_per_run` declared, a local Ray or
+    the cluster at `address`), writing the same files. `energy=None` skips the energy reports (a
+    later run with them fills in what is missing); the default counts on `device` too (a callable
+    of your own is called with the four positional arguments only: bind a device into it, e.g.
+    with functools.partial)."""
+    if executor not in EXECUTORS:
+        raise ConfigError(f"executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
     dev, precision = resolve_device(device), check_precision(precision)
     if energy is energy_report_json:
         energy = partial(energy_report_json, device=str(dev))
     out_dir = Path(out_dir)
     preset = get_preset(spec.preset)
-    data_over = {k: v for k, v in {"n_mazes": spec.mazes, "t_max": spec.t_max}.items() if v is not None}
-    train_over = {k: v for k, v in {"epochs": spec.epochs, "max_steps": spec.max_steps, "rollouts": spec.rollouts,
-                                    "rollout_t_max": spec.rollout_t_max}.items() if v is not None}
+    data_over, train_over = _overrides(spec)
     grid = {
         "preset": spec.preset, "seeds": spec.seeds, "models": {m: GRID_MODELS[m] for m in spec.models},
         "model_config": to_dict(preset.model), "data_config": to_dict(replace(preset.data, **data_over)),
@@ -156,27 +163,62 @@ def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progr
     }
     _merge_grid(out_dir / "grid.json", grid)
     datasets: dict[str, object] = {}
-    for seed in range(spec.seeds):  # seed-major: an interrupted grid holds every row at fewer seeds
-        for name in spec.models:
-            over = GRID_MODELS[name]
-            data_cfg = replace(preset.data, obs=over["obs"], **data_over)
-            maze2d = over.get("data") == "maze2d"
-            key = "maze2d" if maze2d else over["obs"]
-            if key not in datasets:
-                datasets[key] = dataset = _dataset(spec, data_cfg, maze2d, cache_dir, progress)
-                base_path = out_dir / f"baselines-{key}.json"
-                if not base_path.exists():
-                    write_json(base_path, blind_baselines(dataset.split("train"), dataset.split(dataset.held_out)))
-            dataset = datasets[key]
-            run = run_config(spec.preset, kind=over["kind"], attention=over["attention"], data=data_cfg, seed=seed,
-                             state_dim=dataset.state_dim, maze2d_only=maze2d, model=over.get("model"), **train_over)
-            run_dir = out_dir / name / f"seed{seed}"
-            if not (run_dir / "test_metrics.json").exists():
-                train(run.model, run.data, run.train, run_dir, dataset=dataset, progress=progress, device=dev, precision=precision)
-            if energy is not None and not (run_dir / "energy.json").exists():
-                energy(run_dir / "best.pt", run_dir / "energy.json", spec.energy_trajectories, cache_dir)
+    for name in spec.models:  # every dataset built (cached) and its blind baselines written once, here
+        key = _data_key(name)
+        if key not in datasets:
+            datasets[key] = dataset = _dataset(spec, _data_cfg(spec, name), GRID_MODELS[name].get("data") == "maze2d", cache_dir, progress)
+            base_path = out_dir / f"baselines-{key}.json"
+            if not base_path.exists():
+                write_json(base_path, blind_baselines(dataset.split("train"), dataset.split(dataset.held_out)))
+    # seed-major: an interrupted grid holds every row at fewer seeds
+    jobs = [(name, seed) for seed in range(spec.seeds) for name in spec.models
+            if not ((out_dir / name / f"seed{seed}" / "test_metrics.json").exists()
+                    and (energy is None or (out_dir / name / f"seed{seed}" / "energy.json").exists()))]
+    run = partial(run_one, spec, out_dir, cache_dir, energy, str(dev), precision)
+    if executor == "ray":
+        from reports.executors import run_on_ray
+
+        run_on_ray(jobs, run, address=address, cpus=cpus_per_run, gpus=gpus_per_run, progress=progress)
+    else:
+        for name, seed in jobs:
+            run(name, seed, dataset=datasets[_data_key(name)], progress=progress)
             _merge_grid(out_dir / "grid.json", grid)  # again: a concurrent call may have written it meanwhile
+    _merge_grid(out_dir / "grid.json", grid)
     return out_dir
+
+
+def _overrides(spec: GridSpec) -> tuple[dict, dict]:
+    data_over = {k: v for k, v in {"n_mazes": spec.mazes, "t_max": spec.t_max}.items() if v is not None}
+    train_over = {k: v for k, v in {"epochs": spec.epochs, "max_steps": spec.max_steps, "rollouts": spec.rollouts,
+                                    "rollout_t_max": spec.rollout_t_max}.items() if v is not None}
+    return data_over, train_over
+
+
+def _data_key(name: str) -> str:
+    over = GRID_MODELS[name]
+    return "maze2d" if over.get("data") == "maze2d" else over["obs"]
+
+
+def _data_cfg(spec: GridSpec, name: str) -> DataConfig:
+    return replace(get_preset(spec.preset).data, obs=GRID_MODELS[name]["obs"], **_overrides(spec)[0])
+
+
+def run_one(spec: GridSpec, out_dir: Path, cache_dir: Path | None, energy: Callable | None, device: str, precision: str,
+            name: str, seed: int, *, dataset: object | None = None, progress: bool = False) -> str:
+    """One (model, seed) of the grid: train and evaluate it (resuming), then its energy report;
+    the dataset is read from the cache when not given (a Ray worker). Returns the run folder."""
+    data_cfg = _data_cfg(spec, name)
+    maze2d = GRID_MODELS[name].get("data") == "maze2d"
+    if dataset is None:
+        dataset = _dataset(spec, data_cfg, maze2d, cache_dir, False)
+    run = run_config(spec.preset, kind=GRID_MODELS[name]["kind"], attention=GRID_MODELS[name]["attention"], data=data_cfg, seed=seed,
+                     state_dim=dataset.state_dim, maze2d_only=maze2d, model=GRID_MODELS[name].get("model"), **_overrides(spec)[1])
+    run_dir = out_dir / name / f"seed{seed}"
+    if not (run_dir / "test_metrics.json").exists():
+        train(run.model, run.data, run.train, run_dir, dataset=dataset, progress=progress, device=device, precision=precision)
+    if energy is not None and not (run_dir / "energy.json").exists():
+        energy(run_dir / "best.pt", run_dir / "energy.json", spec.energy_trajectories, cache_dir)
+    return str(run_dir)
 
 
 def _dataset(spec: GridSpec, data_cfg: DataConfig, maze2d: bool, cache_dir: Path | None, progress: bool):
