@@ -44,11 +44,15 @@ def train_seconds(preset: str, steps: int, nproc: int, cache: Path, out: Path) -
 
 
 def grid_seconds(executor: str, root: Path) -> float:
+    from dataclasses import replace
+
     from reports.grid import GridSpec, run_grid
+    from strl.config import get_preset
+    from strl.data import load_or_build
 
     spec = GridSpec(preset="tiny", seeds=2, models=("strl-causal", "dt"), epochs=1, max_steps=4, mazes=60, t_max=30, rollouts=2,
                     rollout_t_max=10)
-    run_grid(spec, root / "cache-warm", cache_dir=root / "cache", progress=False, energy=None) if not (root / "cache").exists() else None
+    load_or_build(replace(get_preset("tiny").data, n_mazes=60, t_max=30), root / "cache", progress=False)  # both time a warm cache
     t0 = time.perf_counter()
     run_grid(spec, root / executor, cache_dir=root / "cache", progress=False, energy=None, executor=executor)
     return time.perf_counter() - t0
