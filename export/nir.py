@@ -20,8 +20,8 @@ each host op, its inputs and outputs.
 With tau = dt/(1-alpha) and r = 1 the forward-Euler NIR LIF, v <- v + dt/tau (v_leak - v + r I),
 is v <- alpha v + (1 - alpha) I: v is (1 - alpha) times our U, so the threshold is theta (1 - alpha)
 (the portable convention of issue 16: a reader that ignores r, as Norse was found to, reads the
-same neuron; the older r = tau/dt, threshold theta form relied on every reader honouring r.
-Norse is not installed here, so only snnTorch is checked in the tests). snnTorch 1.0.0's
+same neuron; the older r = tau/dt, threshold theta form relied on every reader honouring r;
+the tests read every segment with snnTorch and Norse, export.readers with any reader). snnTorch 1.0.0's
 `import_from_nir` hard-codes dt = 1e-4 s, so DT_S is 1e-4 s (recorded in the metadata, as is
 the reset mode); the spikes equal ours exactly (tested at alpha 0.5, 0.73 and 0.2).
 
