@@ -38,10 +38,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         from energy.costs import load_profiles, resolve
         from energy.render import render
         from energy.report import build_report
-        from strl.cliutil import UserError
+        from strl.cliutil import UserError, refuse_output_over_input
 
         if args.batch_size < 1:
             raise UserError(f"--batch-size must be >= 1, got {args.batch_size}")
+        refuse_output_over_input(args.output, args.checkpoint, args.baseline, *args.profile_file)
         profiles = load_profiles(args.profile_file)
         chosen = resolve(args.profile, profiles)
         report = build_report(args.checkpoint, args.split, profiles, chosen, baseline=args.baseline,

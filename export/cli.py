@@ -18,7 +18,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from strl.cliutil import UserError, add_batch_size, add_cache_dir, add_split, emit, make_parser, render_table, run_main, to_json
+from strl.cliutil import (
+    UserError,
+    add_batch_size,
+    add_cache_dir,
+    add_split,
+    emit,
+    make_parser,
+    refuse_output_over_input,
+    render_table,
+    run_main,
+    to_json,
+)
 
 __all__ = ["Target", "TARGETS", "main"]
 
@@ -36,6 +47,7 @@ class Target:
 def _need_output(args: argparse.Namespace) -> Path:
     if args.output is None:
         raise UserError(f"--to {args.to} needs -o PATH")
+    refuse_output_over_input(args.output, args.checkpoint)  # --force must not overwrite the checkpoint read
     return Path(args.output)
 
 

@@ -17,6 +17,7 @@ from strl.cliutil import (
     add_split,
     emit,
     make_parser,
+    refuse_output_over_input,
     render_table,
     run_main,
     to_json,
@@ -204,6 +205,7 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
         from strl.sources import dataset_for
 
         device = resolve_device(args.device)
+        refuse_output_over_input(args.output, args.checkpoint)
         ckpt = load_checkpoint(args.checkpoint)
         over = {k: v for k, v in {"rollouts": args.rollouts, "rollout_t_max": args.rollout_t_max}.items() if v is not None}
         ckpt = replace(ckpt, train_config=replace(ckpt.train_config, **over))

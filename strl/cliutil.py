@@ -27,6 +27,7 @@ from strl.files import write_text
 
 __all__ = [
     "UserError",
+    "refuse_output_over_input",
     "Parser",
     "make_parser",
     "add_common",
@@ -110,6 +111,17 @@ def render_table(title: str, rows: list[dict[str, Any]]) -> str:
     console = Console(width=160, record=True, file=io.StringIO(), force_terminal=False)  # recorded, not printed
     console.print(table)
     return console.export_text()
+
+
+def refuse_output_over_input(output: Path | None, *inputs: Path | None) -> None:
+    """An output that is one of the command's inputs (resolved paths) is refused before any work:
+    `-o CKPT` must never overwrite the checkpoint it reads (issue 18)."""
+    if output is None:
+        return
+    out = Path(output).resolve()
+    for path in inputs:
+        if path is not None and Path(path).resolve() == out:
+            raise UserError(f"{output}: the output would overwrite the input {path}; choose another -o")
 
 
 def emit(text: str, output: Path | None) -> None:
