@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -146,4 +147,18 @@ def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
         build_model(ckpt.model_config).load_state_dict(ckpt.state_dict)
     except (TypeError, ValueError, KeyError, RuntimeError) as exc:
         raise CheckpointError(f"{path}: invalid checkpoint contents ({str(exc).splitlines()[0][:160]})") from None
+    _check_finite(path, ckpt)
     return ckpt
+
+
+def _check_finite(path: Path, ckpt: Checkpoint) -> None:
+    """Refuse NaN or infinite weights and normalisation (they pass every shape check, then poison
+    every number computed from them) and a top-level kind the config contradicts."""
+    if ckpt.kind != ckpt.model_config.kind:
+        raise CheckpointError(f"{path}: its kind {ckpt.kind!r} contradicts its model config's {ckpt.model_config.kind!r}")
+    bad = [k for k, v in ckpt.state_dict.items() if torch.is_tensor(v) and v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad:
+        raise CheckpointError(f"{path}: non-finite values (NaN or inf) in {', '.join(bad[:3])}{' ...' if len(bad) > 3 else ''}")
+    norm = ckpt.normalization.to_dict()
+    if not all(np.isfinite(np.asarray(v, dtype=np.float64)).all() for v in norm.values() if isinstance(v, (list, float, int))):
+        raise CheckpointError(f"{path}: non-finite values in its state normalisation")

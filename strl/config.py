@@ -7,10 +7,13 @@ model rebuilds from the file alone.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
 
 from strl.errors import ConfigError
+
+MAX_T_STEPS = 64  # micro-steps per token; the paper uses 4, and an edited checkpoint must not run until killed
 
 __all__ = [
     "ModelConfig",
@@ -88,13 +91,17 @@ class ModelConfig:
             raise ConfigError("the spike-driven variant is a spiking STRL with the fixed attention scale (no softmax to sharpen)")
         if self.neuron == "relu" and self.t_steps != 1:
             raise ConfigError(f"the ANN twin (neuron='relu') runs one pass: t_steps must be 1, got {self.t_steps}")
+        for name in ("state_dim", "n_actions", "d_model", "n_layers", "n_heads", "d_hidden", "t_steps", "max_len"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.d_model % self.n_heads:
             raise ConfigError(f"d_model={self.d_model} is not divisible by n_heads={self.n_heads}")
         if not 0.0 <= self.alpha < 1.0:
             raise ConfigError(f"alpha must lie in [0, 1), got {self.alpha}")
-        for name in ("state_dim", "n_actions", "d_model", "n_layers", "d_hidden", "t_steps", "max_len"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not (math.isfinite(self.theta) and self.theta > 0):  # a spike is U > theta: theta <= 0 fires on nothing at all
+            raise ConfigError(f"theta must be a finite number > 0, got {self.theta}")
+        if self.t_steps > MAX_T_STEPS:
+            raise ConfigError(f"t_steps must be <= {MAX_T_STEPS} (micro-steps per token), got {self.t_steps}")
 
 
 @dataclass(frozen=True)
@@ -115,8 +122,8 @@ class DataConfig:
     rtg_scale: float = 10.0
 
     def __post_init__(self) -> None:
-        if self.rtg_scale <= 0:
-            raise ConfigError(f"rtg_scale must be > 0, got {self.rtg_scale}")
+        if not (math.isfinite(self.rtg_scale) and self.rtg_scale > 0):
+            raise ConfigError(f"rtg_scale must be a finite number > 0, got {self.rtg_scale}")
         if self.size < 5 or self.size % 2 == 0:
             raise ConfigError(f"maze size must be odd and >= 5, got {self.size}")
         if self.n_mazes < 3:
@@ -155,8 +162,16 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.lif_kernel not in ("eager", "compiled"):
             raise ConfigError(f"lif_kernel must be 'eager' or 'compiled', got {self.lif_kernel!r}")
-        if self.lr <= 0 or self.batch_size < 1 or self.epochs < 1 or self.grad_clip <= 0:
-            raise ConfigError("lr, grad_clip must be > 0 and batch_size, epochs >= 1")
+        for name in ("lr", "grad_clip"):  # inf and nan fail this too
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ConfigError(f"{name} must be a finite number > 0, got {getattr(self, name)}")
+        if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
+            raise ConfigError(f"weight_decay must be a finite number >= 0, got {self.weight_decay}")
+        for name in ("batch_size", "epochs", "eval_batch_size", "rollout_t_max", "save_every"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.rollouts < 0:
+            raise ConfigError(f"rollouts must be >= 0, got {self.rollouts}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ConfigError(f"max_steps must be >= 1, got {self.max_steps}")
 

@@ -36,3 +36,53 @@ def test_refused_in_one_line_and_inputs_untouched(case: str, trained_run: Path, 
     assert len(lines) == 1 and needle in lines[0], proc.stderr
     assert hashlib.sha256(ckpt.read_bytes()).hexdigest() == before
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("*"))
+
+
+def _edit(blob: dict, what: str) -> None:
+    import torch
+
+    sd = blob["state_dict"]
+    first = next(k for k, v in sd.items() if v.is_floating_point())
+    if what == "all-nan weights":
+        for k, v in sd.items():
+            if v.is_floating_point():
+                sd[k] = torch.full_like(v, float("nan"))
+    elif what == "one nan weight":
+        sd[first] = sd[first].clone()
+        sd[first].view(-1)[0] = float("nan")
+    elif what == "inf weights":
+        sd[first] = torch.full_like(sd[first], float("inf"))
+    elif what == "nan normalisation mean":
+        blob["normalization"]["state_mean"][0] = float("nan")
+    elif what == "infinite rtg_scale":
+        blob["data_config"]["rtg_scale"] = float("inf")
+    elif what == "theta below zero":
+        blob["model_config"]["theta"] = -1.0
+    elif what == "n_heads 0":
+        blob["model_config"]["n_heads"] = 0
+    elif what == "t_steps 10**6":
+        blob["model_config"]["t_steps"] = 10**6
+    elif what == "kind contradicts the config":
+        blob["kind"] = "dt"
+    else:
+        raise AssertionError(what)
+
+
+EDITS = ["all-nan weights", "one nan weight", "inf weights", "nan normalisation mean", "infinite rtg_scale", "theta below zero",
+         "n_heads 0", "t_steps 10**6", "kind contradicts the config"]
+
+
+@pytest.mark.parametrize("what", EDITS)
+def test_edited_checkpoint_is_refused_by_every_command(what: str, trained_run: Path, tmp_path: Path) -> None:
+    import torch
+
+    blob = torch.load(trained_run / "best.pt", weights_only=True)
+    _edit(blob, what)
+    ckpt = tmp_path / "edited.pt"
+    torch.save(blob, ckpt)
+    for cmd in (["strl-eval", str(ckpt)], ["strl-energy", "report", str(ckpt)],
+                ["strl-export", "--to", "onnx", str(ckpt), "-o", str(tmp_path / "m.onnx")]):
+        proc = subprocess.run([str(BIN / cmd[0]), *cmd[1:]], capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 2, (what, cmd[0], proc.stderr[-500:])
+        assert len(proc.stderr.strip().splitlines()) == 1, (what, cmd[0], proc.stderr)
+    assert not (tmp_path / "m.onnx").exists()
