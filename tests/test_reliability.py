@@ -86,3 +86,23 @@ def test_edited_checkpoint_is_refused_by_every_command(what: str, trained_run: P
         assert proc.returncode == 2, (what, cmd[0], proc.stderr[-500:])
         assert len(proc.stderr.strip().splitlines()) == 1, (what, cmd[0], proc.stderr)
     assert not (tmp_path / "m.onnx").exists()
+
+
+def test_a_path_recorded_in_a_checkpoint_is_never_a_write_target(trained_run: Path, tmp_path: Path) -> None:
+    """The recorded dataset cache file is data: read when it holds the checkpoint's data, never
+    written; datasets are built only under --cache-dir / $STRL_CACHE."""
+    import os
+
+    import torch
+
+    blob = torch.load(trained_run / "best.pt", weights_only=True)
+    elsewhere = tmp_path / "unrelated" / "folder" / "maze-x.npz"
+    blob["dataset"]["cache_file"] = str(elsewhere)
+    ckpt = tmp_path / "ckpt.pt"
+    torch.save(blob, ckpt)
+    env = {**os.environ, "STRL_CACHE": str(tmp_path / "cache")}
+    proc = subprocess.run([str(BIN / "strl-energy"), "report", str(ckpt), "--max-trajectories", "2", "--format", "json"],
+                          capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-500:]
+    assert not (tmp_path / "unrelated").exists()
+    assert any((tmp_path / "cache").glob("maze-*.npz"))
