@@ -179,6 +179,14 @@ def _over_twin(results: Results, model: str, twin: str) -> dict[str, float]:
     return out
 
 
+def _per_op_words(ratios: dict[str, float]) -> str:
+    cmos = [ratios[p] for p in ("cmos45-fp32", "cmos45-int8") if p in ratios]
+    if not cmos:
+        return ""
+    word = "more" if min(cmos) > 1 else "less" if max(cmos) < 1 else "about as much"
+    return f" Without weight reuse over the micro-steps (per-op) it costs {word} than its twin on CMOS."
+
+
 def tradeoff_text(results: Results) -> str:
     """The spike-driven study's sentences, from the measured numbers (reports.tradeoff)."""
     pct = lambda v: "n/a" if v is None else f"{100 * v:.2f}%"  # noqa: E731
@@ -200,6 +208,13 @@ def tradeoff_text(results: Results) -> str:
         lines.append("- Micro-steps (walls observed): " + "; ".join(
             f"T_s {t}: {pct(_acc(results, m))} per step, {pct(_success(results, m))} success, "
             f"{tradeoff.model_joules(results, m, 'cmos45-int8'):.3e} J on cmos45-int8" for t, m in sweep) + ".")
+    flows = tradeoff.dataflow_ratios(results, "sd-causal-walls")
+    if flows:
+        lines.append("- The verdict depends on the dataflow (sd-causal-walls, seed 0, against its twin under the same terms): " + "; ".join(
+            f"{df}: {r.get('cmos45-fp32', float('nan')):.2f}x on cmos45-fp32, {r.get('cmos45-int8', float('nan')):.2f}x on cmos45-int8, "
+            f"{r.get('loihi', float('nan')):.2f}x on loihi" for df, r in flows.items())
+                     + "." + _per_op_words(flows.get("per-op", {}))
+                     + (" Under `none` Loihi's all-in per-event figures (memory inside) meet a compute-only ANN." if "none" in flows else ""))
     for t in tradeoff.targets(results):
         lines.append(f"- Target: {t['target']}: measured {t['measured']}, " + ("met." if t["met"] else f"missed ({t['gap']})."))
     runs = [r for r in results.runs.get("sd-causal-walls", []) if r.energy]

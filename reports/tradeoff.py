@@ -22,7 +22,7 @@ from reports.results import Results
 from reports.tables import dense_ann_energy, fmt, mean_std, twin_of
 
 __all__ = ["STUDY", "TARGETS", "spiking", "t_steps", "model_joules", "blocks_host_share", "host_layers", "tradeoff_table",
-           "targets", "pareto_points", "dataflow_table"]
+           "targets", "pareto_points", "dataflow_table", "dataflow_ratios"]
 
 # per observation: the paper STRL, the spike-driven STRL, the twin, the DT; then the T_s sweep
 STUDY = ("strl-causal", "sd-causal", "ann", "dt",
@@ -118,7 +118,7 @@ def targets(results: Results, model: str = "sd-causal-walls", paper: str = "strl
     for p in COST_PROFILES:
         j, tj = model_joules(results, model, p), model_joules(results, twin, p) if twin else None
         if j and tj:
-            out.append({"target": f"J/decision on {p} <= {TARGETS['over_twin']}x the trained twin ({twin})",
+            out.append({"target": f"J/decision on {p} at most {TARGETS['over_twin']}x the trained twin ({twin})",
                         "measured": f"{j / tj:.2f}x", "met": j / tj <= TARGETS["over_twin"],
                         "gap": f"{j / tj / TARGETS['over_twin']:.2f}x the target" if j / tj > TARGETS["over_twin"] else ""})
     if results.runs.get(paper):
@@ -132,7 +132,7 @@ def targets(results: Results, model: str = "sd-causal-walls", paper: str = "strl
     if shares:
         s = mean_std(shares)[0]
         limit = TARGETS["loihi_blocks_host_share"]
-        out.append({"target": f"Loihi: host share of the blocks' energy < {100 * limit:.0f}%", "measured": f"{100 * s:.1f}%",
+        out.append({"target": f"Loihi: host share of the blocks' energy below {100 * limit:.0f}%", "measured": f"{100 * s:.1f}%",
                     "met": s < limit, "gap": f"{100 * (s - limit):.1f} points over" if s >= limit else ""})
     return out
 
@@ -172,3 +172,15 @@ def dataflow_table(results: Results, seed: int = 0) -> pd.DataFrame:
             row[f"/ twin {p}"] = f"{e['joules_per_decision'] / twin[p]['joules_per_decision']:.2f}" if twin and p in twin else "-"
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def dataflow_ratios(results: Results, model: str, seed: int = 0) -> dict[str, dict[str, float]]:
+    """dataflow -> profile -> the model's joules over its twin's under that dataflow (seed `seed`'s
+    reports under energy-dataflows/; empty when absent)."""
+    df = dataflow_table(results, seed)
+    if df.empty:
+        return {}
+    out: dict[str, dict[str, float]] = {}
+    for _, row in df[df["model"] == model].iterrows():
+        out[row["dataflow"]] = {c.removeprefix("/ twin "): float(row[c]) for c in df.columns if c.startswith("/ twin ") and row[c] != "-"}
+    return out
