@@ -214,7 +214,8 @@ def tradeoff_text(results: Results) -> str:
             f"{df}: {r.get('cmos45-fp32', float('nan')):.2f}x on cmos45-fp32, {r.get('cmos45-int8', float('nan')):.2f}x on cmos45-int8, "
             f"{r.get('loihi', float('nan')):.2f}x on loihi" for df, r in flows.items())
                      + "." + _per_op_words(flows.get("per-op", {}))
-                     + (" Under `none` Loihi's all-in per-event figures (memory inside) meet a compute-only ANN." if "none" in flows else ""))
+                     + (" Under `none` Loihi's all-in per-event figures (memory inside) meet a compute-only ANN."
+                        if "none" in flows else ""))
     for t in tradeoff.targets(results):
         lines.append(f"- Target: {t['target']}: measured {t['measured']}, " + ("met." if t["met"] else f"missed ({t['gap']})."))
     runs = [r for r in results.runs.get("sd-causal-walls", []) if r.energy]
