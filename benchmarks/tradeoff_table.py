@@ -6,7 +6,8 @@ Prints, for every row of the issue-15 study present (the paper STRL, the spike-d
 trained ANN twin and the DT, with (x, y) and with walls observed, and the spike-driven model at
 T_s 1 and 2), the seeds, per-step test accuracy, closed-loop success, joules per decision on
 cmos45-fp32, cmos45-int8 and Loihi with the ratio to the row's trained twin, and Loihi's host
-share of the blocks' energy; then each target with its measured value. Nothing is measured
+share of the blocks' energy; then each target with its measured value, and seed 0's ratio to the
+twin under every dataflow (reports/results/energy-dataflows). Nothing is measured
 here (tests/test_readme_tables.py checks that the README holds exactly this output).
 """
 
@@ -20,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from reports.results import load_results  # noqa: E402
-from reports.tradeoff import targets, tradeoff_table  # noqa: E402
+from reports.tradeoff import dataflow_ratios, targets, tradeoff_table  # noqa: E402
 
 PROFILES = ("cmos45-fp32", "cmos45-int8", "loihi")
 
@@ -34,6 +35,11 @@ def render(results_dir: Path) -> str:
     cols += [c for p in PROFILES for c in (f"J {p}", f"/ twin {p}")] + ["loihi blocks on host"]
     lines = [df[cols].to_markdown(index=False, disable_numparse=True)]
     lines += ["", *(f"- {t['target']}: {t['measured']}, " + ("met" if t["met"] else f"missed ({t['gap']})") for t in targets(r))]
+    for model in ("sd-causal-walls", "strl-causal-walls"):
+        flows = dataflow_ratios(r, model)
+        if flows:
+            lines.append(f"- {model} against its twin by dataflow (seed 0, both sides under the same terms): " + "; ".join(
+                f"{df} " + ", ".join(f"{ratio:.2f}x {p}" for p, ratio in ratios.items() if p in PROFILES) for df, ratios in flows.items()))
     return "\n".join(lines)
 
 
