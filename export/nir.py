@@ -34,7 +34,8 @@ MLP (fc1, lif1, fc2, lif2) is one; the residual stream's fan-out and sums are wh
 in units of its synaptic input a (threshold vth_mant, leak from dv; du, dv, vth_mant in its
 metadata); a spike-fed Linear as mantissa * 2^weight_exp (the mantissas, weight_exp, sign mode
 and bias mantissa/exponent in its metadata); a host-fed Linear scaled by vth / theta, its output
-rounded by the host to the graded integer a. NIR's float LIF has no integer truncation, so the
+rounded by the host to the graded integer a; a LIF the host feeds directly (encode) behind a
+`nir.Scale` node `encode.input_scale` holding vth / theta. NIR's float LIF has no integer truncation, so the
 file describes the integer model; `export.fixed_point` runs it bit-exactly.
 """
 
@@ -187,7 +188,7 @@ def _params(model: nn.Module, prefix: str) -> dict[str, list[int]]:
 
 def build_graph(model: STRL, weights: Callable[[str, nn.Linear], Any] | None = None,
                 lif_node: Callable[[str, LIF, int], Any] | None = None, quantized: bool = False,
-                bias_free: str = "affine") -> ExportedGraph:
+                bias_free: str = "affine", input_scale: Callable[[str], Any] | None = None) -> ExportedGraph:
     """The whole STRL as a NIR graph with host boundaries (see the module docstring).
 
     `weights(name, linear)` and `lif_node(name, lif, n)` build the nodes; the defaults write the
@@ -205,7 +206,7 @@ def build_graph(model: STRL, weights: Callable[[str, nn.Linear], Any] | None = N
     if cfg.variant == "spike-driven":
         _spike_driven_nodes(b, model, mk_linear, mk_lif)
     else:
-        _paper_nodes(b, model, mk_linear, mk_lif)
+        _paper_nodes(b, model, mk_linear, mk_lif, input_scale)
     _check_partition(cfg, b)
     metadata = _graph_metadata(model, b.host_ops, quantized)
     graph = nir.NIRGraph(nodes=b.nodes, edges=b.edges, metadata=metadata)
@@ -229,14 +230,19 @@ def _mean_op(b: "_Builder", sources: tuple[str, ...], width: int, t_s: int, what
     return "from_host.head.mean"
 
 
-def _paper_nodes(b: "_Builder", model: STRL, mk_linear: Callable, mk_lif: Callable) -> None:
-    """The paper's STRL: softmax attention and LayerNorm on the host, the head after the mean."""
+def _paper_nodes(b: "_Builder", model: STRL, mk_linear: Callable, mk_lif: Callable, input_scale: Callable | None = None) -> None:
+    """The paper's STRL: softmax attention and LayerNorm on the host, the head after the mean.
+    `input_scale(lif)` (the quantized graph) gives the Scale node between a host output and a LIF
+    it feeds directly (encode), so the units the host must send are in the graph."""
     import nir
 
     cfg = model.cfg
     d = cfg.d_model
     mask_kind = "causal" if cfg.attention == "causal" else "bidirectional"
-    x = (b.node("encode", mk_lif("encode", model.encode, d), "from_host.embed"),)  # X_0: spikes
+    source = "from_host.embed"
+    if input_scale is not None:
+        source = b.node("encode.input_scale", input_scale("encode"), source)
+    x = (b.node("encode", mk_lif("encode", model.encode, d), source),)  # X_0: spikes
     for i, block in enumerate(model.blocks):
         p = f"blocks.{i}"
         att = block.attn
@@ -313,7 +319,7 @@ def _check_partition(cfg: Any, b: "_Builder") -> None:
     if [op.name for op in b.host_ops] != [name for name, _ in host_units(cfg)]:
         raise AssertionError(f"host ops {[op.name for op in b.host_ops]} differ from strl.partition's host units")
     compute = [n for n, node in b.nodes.items() if not isinstance(node, (nir.Input, nir.Output))]
-    off = [n for n in compute if place.get(n) not in (CHIP, GRADED)]
+    off = [n for n in compute if place.get(n.removesuffix(".input_scale")) not in (CHIP, GRADED)]  # a LIF's input scale is the LIF's
     if off:
         raise AssertionError(f"NIR nodes {off} are not chip or graded modules in strl.partition")
 
@@ -549,4 +555,12 @@ def quantized_graph(model: STRL) -> ExportedGraph:
         bias = None if linear.bias is None else (linear.bias.detach().double().numpy() * scale).astype(np.float32)
         return _affine(w, bias, meta)
 
-    return build_graph(model, weights=weights, lif_node=lif_node, quantized=True)
+    def input_scale(name: str) -> Any:
+        import nir
+
+        ql = by_lif[name]
+        return nir.Scale(scale=np.full(ql.params.n_out, ql.current_scale, dtype=np.float64),
+                         metadata={"current_scale": ql.current_scale,
+                                   "host_rounding": "the host sends a = clip(round(current_scale x), +-2^17) as a graded spike"})
+
+    return build_graph(model, weights=weights, lif_node=lif_node, quantized=True, input_scale=input_scale)

@@ -322,6 +322,11 @@ def test_quantized_graph_holds_the_fixed_point_integers(ckpt, tmp_path: Path) ->
             np.testing.assert_allclose(lin.weight, w * layer.current_scale, rtol=1e-6)
     assert {k for k, n in back.nodes.items() if isinstance(n, (nir.Linear, nir.Affine))} == {
         k for k, n in exported.graph.nodes.items() if isinstance(n, (nir.Linear, nir.Affine))}
+    # issue 16: the units the host sends to a LIF it feeds directly are in the graph, not only in metadata
+    scale = back.nodes["encode.input_scale"]
+    assert isinstance(scale, nir.Scale) and np.allclose(scale.scale, q.layer("encode").current_scale)
+    edges = [tuple(e) for e in back.edges]
+    assert ("from_host.embed", "encode.input_scale") in edges and ("encode.input_scale", "encode") in edges
 
 
 def test_cli_refuses_flags_of_other_targets(trained_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
