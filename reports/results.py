@@ -8,7 +8,9 @@ from pathlib import Path
 
 from strl.errors import DataError
 
-__all__ = ["RunResult", "Results", "load_results"]
+__all__ = ["RunResult", "Results", "load_results", "GRID_KEYS"]
+
+GRID_KEYS = ("preset", "seeds", "models", "model_config", "data_config", "train_config")  # what the renderer reads
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,11 @@ def load_results(root: Path) -> Results:
     if not (root / "grid.json").is_file():
         raise DataError(f"{root}: not a results folder (no grid.json)")
     grid = _read(root / "grid.json")
+    missing = [k for k in GRID_KEYS if not isinstance(grid, dict) or k not in grid]
+    if missing or not isinstance(grid["models"], dict) or not all(isinstance(m, str) and "/" not in m and m not in (".", "..")
+                                                                 for m in grid["models"]):
+        what = f"lacks {', '.join(missing)}" if missing else "has a models entry that is not a mapping of row names"
+        raise DataError(f"{root / 'grid.json'}: not a grid description ({what})")
     runs: dict[str, list[RunResult]] = {}
     for model in grid["models"]:
         for seed_dir in sorted((root / model).glob("seed*"), key=lambda p: int(p.name[4:])):

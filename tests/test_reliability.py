@@ -106,3 +106,14 @@ def test_a_path_recorded_in_a_checkpoint_is_never_a_write_target(trained_run: Pa
     assert proc.returncode == 0, proc.stderr[-500:]
     assert not (tmp_path / "unrelated").exists()
     assert any((tmp_path / "cache").glob("maze-*.npz"))
+
+
+@pytest.mark.parametrize("grid", ["[1, 2, 3]", "{}", '{"preset": "tiny", "seeds": 1, "models": [], "model_config": {}, '
+                                  '"data_config": {}, "train_config": {}}',
+                                  '{"preset": "tiny", "seeds": 1, "models": {"../x": {}}, "model_config": {}, "data_config": {}, '
+                                  '"train_config": {}}', "not json"])
+def test_render_refuses_a_malformed_grid_json(grid: str, tmp_path: Path) -> None:
+    (tmp_path / "grid.json").write_text(grid)
+    proc = subprocess.run([str(BIN / "strl-reproduce"), "render", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert not (tmp_path / "reproduction.md").exists()
