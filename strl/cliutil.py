@@ -146,7 +146,11 @@ def run_main(prog: str, body: Callable[[], int]) -> int:
     """Run a command body, turning user errors into one line on stderr and exit 2."""
     try:
         return body()
-    except (StrlError, FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
+    except (NotADirectoryError, FileExistsError) as exc:  # a folder asked for under a regular file (-o, --out, --cache-dir, --plots)
+        where = exc.filename if exc.filename else _one_line(exc)
+        print(f"{prog}: error: {where}: a file is in the way (a part of this path is a file, not a folder)", file=sys.stderr)
+        return 2
+    except (StrlError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -20,6 +20,10 @@ CASES = {
     "export --force -o CKPT": (["strl-export", "--to", "onnx", "CKPT", "-o", "CKPT", "--force"], "overwrite the input"),
     "export nir --verify-with unknown": (["strl-export", "--to", "nir", "CKPT", "-o", "OUT/x.nir", "--verify-with", "spyx"], "spyx"),
     "train --nproc 0": (["strl-train", "--preset", "tiny", "--nproc", "0", "--out", "OUT/run"], "--nproc"),
+    "train --out under a file": (["strl-train", "--preset", "tiny", "--mazes", "20", "--max-steps", "1", "--out", "CKPT/run",
+                                  "--cache-dir", "OUT/cache"], "in the way"),
+    "energy --plots under a file": (["strl-energy", "report", "CKPT", "--max-trajectories", "1", "--plots", "CKPT/plots"], "in the way"),
+    "eval --cache-dir under a file": (["strl-eval", "CKPT", "--cache-dir", "CKPT/cache"], "in the way"),
 }
 
 
@@ -35,7 +39,7 @@ def test_refused_in_one_line_and_inputs_untouched(case: str, trained_run: Path, 
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], proc.stderr
     assert hashlib.sha256(ckpt.read_bytes()).hexdigest() == before
-    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("*"))
+    assert not (tmp_path / "out").exists() or not any(p.is_file() for p in (tmp_path / "out").rglob("*") if "cache" not in p.parts)
 
 
 def _edit(blob: dict, what: str) -> None:
