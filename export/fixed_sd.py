@@ -27,7 +27,6 @@ stream's mapping).
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,8 +57,10 @@ from export.quantize import (
     SpikingLayer,
     checked_dense,
     leak_to_dv,
+    params_arrays,
     quantize_bias,
     quantize_spike_fed,
+    write_fixed_point,
 )
 from strl.config import ModelConfig, to_dict
 from strl.lif import LIF
@@ -170,15 +171,9 @@ class QuantizedSpikeDriven:
     def save(self, out_dir: Path, force: bool = False) -> list[Path]:
         """fixed_point.npz (`<name>/<field>` as export.quantize writes them, for populations and
         stream Dense layers alike) and fixed_point.json, atomically; refuses existing files unless force."""
-        from export.output import atomic_output, check_targets
-
         arrays: dict[str, np.ndarray] = {}
         for name, p in [(q.lif, q.params) for q in self.layers] + [(s.linear, s.params) for s in self.stream]:
-            for f in ("weights", "bias_mant", "bias_exp"):
-                arrays[f"{name}/{f}"] = np.asarray(getattr(p, f), dtype=np.int32)
-            for f in ("vth", "weight_exp", "num_weight_bits", "du", "dv"):
-                arrays[f"{name}/{f}"] = np.array(getattr(p, f), dtype=np.int32)
-            arrays[f"{name}/sign_mode"] = np.array(int(p.sign_mode), dtype=np.int32)
+            arrays.update(params_arrays(name, p))
         manifest = {
             "format_version": FORMAT_VERSION, "variant": "spike-driven",
             "target": "lava-nc 0.10.0 Loihi2SimCfg(select_tag='fixed_pt'): Dense + LIF; a stream population sums every "
@@ -189,15 +184,7 @@ class QuantizedSpikeDriven:
             "stream": [s.linear for s in self.stream], "attention_shift": self.attention_shift,
             "report": self.report_rows(),
         }
-        out_dir = Path(out_dir)
-        npz, js = out_dir / "fixed_point.npz", out_dir / "fixed_point.json"
-        check_targets([npz, js], force)
-        with atomic_output(npz, force) as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, **arrays)
-        with atomic_output(js, force) as tmp:
-            tmp.write_text(json.dumps(manifest, indent=2) + "\n")
-        return [npz, js]
+        return write_fixed_point(out_dir, arrays, manifest, force)
 
 
 def _check_lifs(model: nn.Module, known: set[str]) -> None:

@@ -68,6 +68,8 @@ __all__ = [
     "quantize_dense",
     "quantize_bias",
     "quantize_spike_fed",
+    "params_arrays",
+    "write_fixed_point",
     "leak_to_dv",
     "quantize_model",
     "FORMAT_VERSION",
@@ -272,17 +274,9 @@ class QuantizedSTRL:
         rebuilds each layer (graded layers hold an identity Dense). Refuses existing files
         unless force.
         """
-        from export.output import atomic_output, check_targets
-
-        out_dir = Path(out_dir)
         arrays: dict[str, np.ndarray] = {}
         for q in self.layers:
-            p = q.params
-            for field_name in ("weights", "bias_mant", "bias_exp"):
-                arrays[f"{q.lif}/{field_name}"] = np.asarray(getattr(p, field_name), dtype=np.int32)
-            for field_name in ("vth", "weight_exp", "num_weight_bits", "du", "dv"):
-                arrays[f"{q.lif}/{field_name}"] = np.array(getattr(p, field_name), dtype=np.int32)
-            arrays[f"{q.lif}/sign_mode"] = np.array(int(p.sign_mode), dtype=np.int32)
+            arrays.update(params_arrays(q.lif, q.params))
         manifest = {
             "format_version": FORMAT_VERSION,
             "target": "lava-nc 0.10.0 Loihi2SimCfg(select_tag='fixed_pt'): Dense (sign_mode numbered as lava SignMode) + LIF",
@@ -291,14 +285,30 @@ class QuantizedSTRL:
                         "current_scale": q.current_scale} for q in self.layers],
             "report": self.report_rows(),
         }
-        npz, js = out_dir / "fixed_point.npz", out_dir / "fixed_point.json"
-        check_targets([npz, js], force)
-        with atomic_output(npz, force) as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, **arrays)
-        with atomic_output(js, force) as tmp:
-            tmp.write_text(json.dumps(manifest, indent=2) + "\n")
-        return [npz, js]
+        return write_fixed_point(out_dir, arrays, manifest, force)
+
+
+def params_arrays(name: str, p: LayerParams) -> dict[str, np.ndarray]:
+    """The npz entries `<name>/<field>` of one layer's integers (int32), as fixed_point.npz holds them."""
+    arrays = {f"{name}/{f}": np.asarray(getattr(p, f), dtype=np.int32) for f in ("weights", "bias_mant", "bias_exp")}
+    arrays.update({f"{name}/{f}": np.array(getattr(p, f), dtype=np.int32) for f in ("vth", "weight_exp", "num_weight_bits", "du", "dv")})
+    arrays[f"{name}/sign_mode"] = np.array(int(p.sign_mode), dtype=np.int32)
+    return arrays
+
+
+def write_fixed_point(out_dir: Path, arrays: dict[str, np.ndarray], manifest: dict[str, Any], force: bool = False) -> list[Path]:
+    """Write out_dir/fixed_point.npz and fixed_point.json atomically; refuses existing files unless force."""
+    from export.output import atomic_output, check_targets
+
+    out_dir = Path(out_dir)
+    npz, js = out_dir / "fixed_point.npz", out_dir / "fixed_point.json"
+    check_targets([npz, js], force)
+    with atomic_output(npz, force) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+    with atomic_output(js, force) as tmp:
+        tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    return [npz, js]
 
 
 @torch.no_grad()

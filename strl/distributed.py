@@ -17,7 +17,6 @@ draws its own dropout masks).
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -107,6 +106,4 @@ def launch(nproc: int, module: str, argv: Sequence[str]) -> int:
     if nproc < 1:
         raise ConfigError(f"--nproc must be >= 1, got {nproc}")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={nproc}", "-m", module, *argv]
-    if shutil.which(sys.executable) is None:
-        raise ConfigError(f"cannot find the Python interpreter {sys.executable}")
     return subprocess.run(cmd).returncode

@@ -33,6 +33,15 @@ from export.loihi import GRADED_MESSAGE_BITS
 __all__ = ["run_case", "recording_lif_model", "main"]
 
 
+def _record_step(model, spikes) -> None:  # noqa: ANN001 - a lava process model
+    """Keep this step's u, v and spikes; on the last step save them to the `record_path` proc param."""
+    hist = model.__dict__.setdefault("_history", [])
+    hist.append((model.u.copy(), model.v.copy(), np.asarray(spikes).copy()))
+    if model.time_step == model.proc_params["record_steps"]:
+        u, v, s = (np.stack(col) for col in zip(*hist))
+        np.savez(model.proc_params["record_path"], u=u, v=v, s=s)
+
+
 def recording_lif_model():
     """A process model for LIF that is lava's PyLifModelBitAcc, unchanged, plus a recorder.
 
@@ -53,11 +62,7 @@ def recording_lif_model():
     class RecordingPyLifModelBitAcc(PyLifModelBitAcc):
         def run_spk(self) -> None:
             super().run_spk()  # lava-nc's bit-accurate LIF step, untouched
-            hist = self.__dict__.setdefault("_history", [])
-            hist.append((self.u.copy(), self.v.copy(), np.asarray(self.s_out_buff).copy()))
-            if self.time_step == self.proc_params["record_steps"]:
-                u, v, s = (np.stack(col) for col in zip(*hist))
-                np.savez(self.proc_params["record_path"], u=u, v=v, s=s)
+            _record_step(self, self.s_out_buff)
 
     return RecordingPyLifModelBitAcc
 
@@ -81,11 +86,7 @@ def recording_lif_reset_model():
 
         def run_spk(self) -> None:
             super().run_spk()  # lava-nc's bit-accurate LIF-with-reset step, untouched
-            hist = self.__dict__.setdefault("_history", [])
-            hist.append((self.u.copy(), self.v.copy(), np.asarray(self._spikes).copy()))
-            if self.time_step == self.proc_params["record_steps"]:
-                u, v, s = (np.stack(col) for col in zip(*hist))
-                np.savez(self.proc_params["record_path"], u=u, v=v, s=s)
+            _record_step(self, self._spikes)
 
     return RecordingPyLifResetModelBitAcc
 
