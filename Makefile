@@ -1,6 +1,7 @@
 # Two commands do all set-up on a fresh machine:
 #   make run    create .venv, install, train tiny STRL, its ANN twin and the DT, evaluate, report energy, export (runs/demo/)
 #   make test   create .venv, install, run ruff (pyproject [tool.ruff]) and the test suite
+#   make readers-env, make nir-matrix  .venv-readers with every NIR reader (Spyx brings JAX) and the README's matrix
 #   make lava-env  build .venv-lava (Python 3.10, lava-nc 0.10.0, numpy<2, no torch) for the live
 #                  bit-exactness tests of export/fixed_point.py; skipped (exit 0) without Python 3.10
 PY ?= python3
@@ -20,8 +21,12 @@ LAVA_SPEC := lava-nc==0.10.0 numpy<2 h5py
 # which netx's fixed-point path does not use (export/lava/netx_run.py stubs lava-dl's torch-only modules).
 LAVA_DL_SPEC := lava-dl==0.6.0
 PY310 ?=
+SINABS_SPEC := "sinabs==3.1.3" "pbr>=6"
+# .venv-readers: every NIR reader of export/readers.py, Spyx 1.0.0 (JAX, flax) included, for benchmarks/nir_matrix.py
+READERS_VENV := .venv-readers
+READERS_STAMP := $(READERS_VENV)/.installed
 
-.PHONY: run test test-slow venv clean lava-env bench
+.PHONY: run test test-slow venv clean lava-env readers-env nir-matrix bench
 
 venv: $(STAMP)
 
@@ -34,6 +39,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q --no-deps "neurobench==2.3.0" "snntorch==1.0.0"
 	# Norse 1.1.0, the second NIR reader the export tests check spike for spike (its deps torch, numpy, nir, nirtorch are above)
 	$(BIN)/python -m pip install -q --no-deps "norse==1.1.0"
+	# Sinabs 3.1.3, a third NIR reader the tests run: --no-deps because it pins nir<=1.0.4, which cannot read our
+	# files (no v_reset), and pulls samna (hardware drivers) its NIR import does not use
+	$(BIN)/python -m pip install -q --no-deps $(SINABS_SPEC)
 	touch $(STAMP)
 
 run: $(STAMP)
@@ -69,6 +77,21 @@ lava-env:
 	$(LAVA_VENV)/bin/python -c "import lava.proc.lif.models, lava.proc.dense.models" && \
 	touch $(LAVA_STAMP)
 
+readers-env: $(READERS_STAMP)
+
+$(READERS_STAMP): pyproject.toml
+	test -d $(READERS_VENV) || $(PY) -m venv $(READERS_VENV)
+	$(READERS_VENV)/bin/python -m pip install -q --upgrade pip
+	$(READERS_VENV)/bin/python -m pip install -q "$(TORCH_SPEC)"
+	$(READERS_VENV)/bin/python -m pip install -q -e ".[test]"
+	# Spyx 1.0.0 with its dependencies (JAX, flax, scipy); Rockpool 3.1.0 --no-deps (it pins nir<=1.0.4, like Sinabs)
+	$(READERS_VENV)/bin/python -m pip install -q "spyx==1.0.0"
+	$(READERS_VENV)/bin/python -m pip install -q --no-deps "snntorch==1.0.0" "norse==1.1.0" "rockpool==3.1.0" $(SINABS_SPEC)
+	touch $(READERS_STAMP)
+
+nir-matrix: readers-env
+	$(READERS_VENV)/bin/python benchmarks/nir_matrix.py --spike-driven reports/results/sd-causal-walls/seed0/best.pt
+
 bench: $(STAMP) lava-env
 	# SpikingJelly 2.0.0, the training-step peer: --no-deps (it pulls torchvision and torchaudio, which the LIFNode does not use)
 	$(BIN)/python -m pip install -q --no-deps "spikingjelly==2.0.0" "loguru>=0.7"
@@ -81,4 +104,4 @@ bench: $(STAMP) lava-env
 	$(BIN)/python benchmarks/collect.py
 
 clean:
-	rm -rf $(VENV) $(LAVA_VENV) runs .pytest_cache
+	rm -rf $(VENV) $(LAVA_VENV) $(READERS_VENV) runs .pytest_cache

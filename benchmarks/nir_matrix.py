@@ -2,7 +2,8 @@
 on the segments of a checkpoint's export (the paper STRL of `make run`, and a spike-driven one
 when given), through `strl-export --to nir --verify-with`.
 
-    .venv/bin/python benchmarks/nir_matrix.py [--checkpoint runs/demo/strl-causal/best.pt]
+    make readers-env   # .venv-readers: every reader of export/readers.py (Spyx brings JAX)
+    .venv-readers/bin/python benchmarks/nir_matrix.py [--checkpoint runs/demo/strl-causal/best.pt]
         [--spike-driven CKPT] [--limit 8] [--out benchmarks/results/nir_matrix.json]
 
 Writes the JSON (each reader's per-segment verdicts, the machine facts) and prints the Markdown
@@ -45,25 +46,59 @@ def measure(ckpt: Path, readers: list[str], limit: int, cache_dir: Path | None, 
     return json.loads(out.getvalue())["verify_with"]
 
 
-def _why(row: dict) -> str:
-    if row["error"]:
-        return row["error"]
-    if row["spike_agreement"] is not None and row["spike_agreement"] < 1:
-        return f"spike agreement {row['spike_agreement']:.3f}"
-    return "output differs"
+# Why a reader is not exact, read from its importer's source (the versions the matrix names). A
+# cause stated here is checked by the matrix itself: the reader's row shows the mismatch it predicts.
+CAUSES: dict[str, str] = {
+    "snntorch": "-",
+    "norse": "-",
+    "nirtorch": "`nir_interpreter.py` `_default_map_affine` sets `module.weight.bias`, not `module.bias`: every Affine keeps torch's "
+                "random bias; `--bias-free linear` rescues only the bias-free layers (our LIF for it follows the NIR equations)",
+    "sinabs": "`sinabs/nir.py` maps `nir.LIF` to `LIFSqueeze(tau_mem=tau)`: tau read in time steps (decay exp(-1/tau)), `r` ignored, "
+              "trunc(v / v_threshold) spikes a step (MultiSpike), each subtracting the threshold (tested); pins nir <= 1.0.4 "
+              "(installed with --no-deps on nir 1.0.8)",
+    "rockpool": "`rockpool/nn/modules/torch/nir.py` reads `node.tau_mem` of a `nir.LIF`, which has `tau`; pins nir <= 1.0.4 "
+                "(installed with --no-deps on nir 1.0.8)",
+    "spyx": "`spyx.nn.LIF` spikes from the membrane before this step's input (one step late), subtracts the threshold, ignores `r`; "
+            "builds only the chain from `input` to `output`; JAX's float32 matmul rounds differently from torch's",
+}
+NOT_ON_PYPI = ("the NIR project's Lava converter (`paper/nir_to_lava.py` in neuromorphs/NIR) is a script, not a package, "
+               "so it is not measured; our Lava path is `--to netx` / `--to lava` (README, Export)")
+
+
+def _not_exact(segments: dict[str, dict]) -> str:
+    """The segments that are not exact, summarised: each distinct error, the range of spike agreement,
+    and the largest output difference of those whose spikes agree."""
+    bad = {s: r for s, r in segments.items() if not r["exact"]}
+    if not bad:
+        return "-"
+    parts = []
+    errors = sorted({r["error"] for r in bad.values() if r["error"]})
+    parts += [f"{sum(r['error'] == e for r in bad.values())} fail: {e}" for e in errors]
+    agree = [r["spike_agreement"] for r in bad.values() if not r["error"] and r["spike_agreement"] is not None and r["spike_agreement"] < 1]
+    if agree:
+        parts.append(f"{len(agree)} with spike agreement {min(agree):.3f}-{max(agree):.3f}")
+    rest = [s for s, r in bad.items() if not r["error"] and (r["spike_agreement"] is None or r["spike_agreement"] == 1)]
+    if rest:
+        diffs = [bad[s].get("output_max_abs_diff") for s in rest]
+        worst = max((d for d in diffs if d is not None), default=None)
+        parts.append(f"{', '.join(rest)}: output differs" + (f" (max {worst:.2g})" if worst is not None else ""))
+    return "; ".join(parts)
 
 
 def render(results: dict[str, dict], missing: list[str]) -> str:
-    lines = ["| model | bias-free layers | reader | version | segments imported / run / spike-exact | whole graph | not exact |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| model | bias-free layers | reader | version | segments imported / run / spike-exact | whole graph | not exact "
+             "| cause (its source) |",
+             "|---|---|---|---|---|---|---|---|"]
     for key, report in results.items():
         model, bias_free = key.rsplit(" / ", 1)
         for name, r in report.items():
-            bad = [f"{s} ({_why(row)})" for s, row in r["segments"].items() if not row["exact"]]
             counts = f"{r['imported']} / {r['ran']} / {r['exact']} of {r['segments_total']}"
-            lines.append(f"| {model} | {bias_free} | {name} | {r['version']} | {counts} | {r['whole_graph']} | {', '.join(bad) or '-'} |")
+            cause = CAUSES.get(name, "-") if r["exact"] != r["segments_total"] else "-"
+            lines.append(f"| {model} | {bias_free} | {name} | {r['version']} | {counts} | {r['whole_graph']} | "
+                         f"{_not_exact(r['segments'])} | {cause} |")
     if missing:
-        lines.append(f"\nnot installed here, not measured: {', '.join(missing)}")
+        lines.append(f"\nnot installed here, not measured: {', '.join(missing)} (`make readers-env` installs every reader)")
+    lines.append(f"\nNot measured: {NOT_ON_PYPI}.")
     return "\n".join(lines)
 
 

@@ -131,8 +131,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--segments", action="store_true", help="nir: also write each NIR-expressible segment as its own graph")
     p.add_argument("--quantized", action="store_true", help="nir: write the fixed-point integer parameters instead of floats")
     p.add_argument("--verify-with", default=None, metavar="READERS",
-                   help="nir: import every segment with each NIR reader (comma-separated: snntorch, norse, nirtorch), feed it "
-                        "the model's host-boundary inputs and compare spike trains (writes the segments; exit 1 unless exact)")
+                   help="nir: import every segment with each NIR reader (comma-separated: snntorch, norse, nirtorch, sinabs, "
+                        "rockpool, spyx), feed it the model's host-boundary inputs and compare spike trains (writes the "
+                        "segments; exit 1 unless exact)")
     p.add_argument("--bias-free", choices=["affine", "linear"], default=None,
                    help="nir: write a bias-free layer as Affine with a zero bias (default; Sinabs drops bias-free Linear) or "
                         "as Linear (nirtorch's generic Affine mapping leaves a random bias)")

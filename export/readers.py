@@ -1,7 +1,8 @@
 """Foreign NIR readers, run on our exported segments: `strl-export --to nir --verify-with R1,R2`.
 
 Each segment file of `export.nir` is imported with each named reader (snnTorch's
-`import_from_nir`, Norse's `from_nir`, nirtorch's generic interpreter), fed the host-boundary
+`import_from_nir`, Norse's `from_nir`, nirtorch's generic interpreter, Sinabs', Rockpool's and
+Spyx's `from_nir`), fed the host-boundary
 input that our own float model gives it (the reference runner's values, which equal the model's:
 tests/test_export_nir.py), stepped over the T_s micro-steps, and its spike trains compared with
 ours, LIF node by LIF node. So each segment is judged on its own: a reader's error in one
@@ -146,6 +147,91 @@ def _nirtorch(graph: Any, segment: Segment, lifs: set[str]) -> Stepper:
     return _stateful(net, segment, lifs)
 
 
+def _sinabs(graph: Any, segment: Segment, lifs: set[str]) -> Stepper:
+    """Sinabs 3.1.3's `from_nir` (nirtorch's deprecated GraphExecutor). Its layers are "Squeeze"
+    layers over (batch x time, n); built with num_timesteps=1 they keep their state between
+    calls, so one call is one micro-step."""
+    from sinabs.nir import from_nir
+
+    with warnings.catch_warnings():  # nirtorch.load's DeprecationWarning
+        warnings.simplefilter("ignore")
+        net = from_nir(graph, num_timesteps=1)
+
+    def step(x: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        seen = _hooked(net, segment.nodes, lifs)
+        lead, n = x.shape[1:-1], x.shape[-1]
+        outs = [net(x_t.reshape(-1, n))[0] for x_t in x]
+        spikes = {k: torch.stack(v).reshape(x.shape[0], *lead, -1) for k, v in seen.items()}
+        return torch.stack(outs).reshape(x.shape[0], *lead, -1), spikes
+
+    return step
+
+
+def _rockpool(graph: Any, segment: Segment, lifs: set[str]) -> Stepper:
+    """Rockpool 3.1.0's `from_nir` (torch backend): its modules take (batch, time, n) at once."""
+    from rockpool.nn.modules.torch.nir import from_nir
+
+    with warnings.catch_warnings():  # nirtorch.load's DeprecationWarning
+        warnings.simplefilter("ignore")
+        net = from_nir(graph)
+
+    def step(x: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        seen = _hooked(net, segment.nodes, lifs)
+        t, lead, n = x.shape[0], x.shape[1:-1], x.shape[-1]
+        y = net(x.reshape(t, -1, n).transpose(0, 1))[0]  # (batch, time, n)
+
+        def back(v: Tensor) -> Tensor:
+            return v.transpose(0, 1).reshape(t, *lead, -1)
+
+        return back(y), {k: back(v[0]) for k, v in seen.items()}
+
+    return step
+
+
+def _spyx(graph: Any, segment: Segment, lifs: set[str]) -> Stepper:
+    """Spyx 1.0.0 (JAX, flax nnx): `from_nir` builds a Sequential of the chain from "input" to
+    "output"; we step its layers ourselves to record each LIF's spikes. A node Spyx builds no
+    layer for would shift that record, so a graph whose layer count differs is refused."""
+    import jax.numpy as jnp
+    import nir
+    import numpy as np
+    from spyx.nir import from_nir
+
+    chain, node = [], "input"
+    nxt = dict(graph.edges)
+    while node in nxt and nxt[node] != "output":
+        node = nxt[node]
+        chain.append(node)
+    n_in = int(np.prod(graph.nodes["input"].input_type["input"]))
+    model, _ = from_nir(graph, jnp.zeros((1, 1, n_in), dtype=jnp.float32), dt=DT_S)
+    built = (nir.Affine, nir.Linear, nir.LIF, nir.IF, nir.CubaLIF)
+    kept = [c for c in chain if isinstance(graph.nodes[c], built)]
+    if len(kept) != len(chain) or len(model.layers) != len(kept):
+        dropped = [c for c in chain if c not in kept]
+        raise StrlError(f"Spyx built {len(model.layers)} layers for {len(chain)} nodes (no layer for {', '.join(dropped) or '?'})")
+
+    def step(x: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        t, lead, n = x.shape[0], x.shape[1:-1], x.shape[-1]
+        xs = jnp.asarray(x.reshape(t, -1, n).numpy())
+        state = model.initial_state(xs.shape[1])
+        outs, seen = [], {k: [] for k in kept if k in lifs}
+        for x_t in xs:
+            h, new = x_t, []
+            for key, layer, s in zip(kept, model.layers, state, strict=True):
+                if s is None:
+                    h = layer(h)
+                else:
+                    h, s = layer(h, s)
+                new.append(s)
+                if key in seen:
+                    seen[key].append(torch.from_numpy(np.asarray(h)).reshape(*lead, -1))
+            state = new
+            outs.append(torch.from_numpy(np.asarray(h)).reshape(*lead, -1))
+        return torch.stack(outs), {k: torch.stack(v) for k, v in seen.items()}
+
+    return step
+
+
 @dataclass(frozen=True)
 class Reader:
     """A foreign NIR reader: its PyPI distribution and how to build a stepper from a NIR graph."""
@@ -164,6 +250,9 @@ READERS: dict[str, Reader] = {
     "snntorch": Reader("snntorch", _snntorch),
     "norse": Reader("norse", _norse),
     "nirtorch": Reader("nirtorch", _nirtorch),
+    "sinabs": Reader("sinabs", _sinabs),
+    "rockpool": Reader("rockpool", _rockpool),
+    "spyx": Reader("spyx", _spyx),
 }
 
 
@@ -215,7 +304,8 @@ def verify_with(exported: ExportedGraph, model: torch.nn.Module, batch: dict[str
             x = values[seg.sources[0]]
             for s in seg.sources[1:]:
                 x = x + values[s]
-            row: dict[str, Any] = {"imported": False, "ran": False, "spike_agreement": None, "exact": False, "error": None}
+            row: dict[str, Any] = {"imported": False, "ran": False, "spike_agreement": None, "output_max_abs_diff": None,
+                                   "exact": False, "error": None}
             try:
                 with _quiet(), _time_limit(timeout, f"{name}'s importer on {seg.name}"):
                     step = reader.build(nir.read(seg_dir / f"{seg.name}.nir"), seg, lifs)
@@ -226,6 +316,8 @@ def verify_with(exported: ExportedGraph, model: torch.nn.Module, batch: dict[str
                 agree = [float((spikes[n] == ours[n]).float().mean()) for n in seg.nodes if n in lifs]
                 row["spike_agreement"] = min(agree) if agree else None  # None: a segment without neurons (the head)
                 ref = values[seg.nodes[-1]]
+                if y.shape == ref.shape:
+                    row["output_max_abs_diff"] = float((y.to(ref.dtype) - ref).abs().max())
                 row["exact"] = (all(torch.equal(spikes[n], ours[n]) for n in seg.nodes if n in lifs)
                                 and y.shape == ref.shape and torch.equal(y.to(ref.dtype), ref))
             except Exception as exc:  # noqa: BLE001 - reported per segment

@@ -3,6 +3,7 @@ stepped, reproduces our float spike trains exactly; host ops at the boundaries g
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -431,11 +432,56 @@ def test_verify_with_readers_exact_and_refusals(trained_run: Path, tmp_path: Pat
         assert r["exact"] == r["ran"] == r["imported"] == r["segments_total"] == len(list((tmp_path / "m.segments").glob("*.nir")))
         assert all(row["spike_agreement"] in (1.0, None) for row in r["segments"].values())  # None: the head, no neurons
         assert "\n" not in r["whole_graph"]
-    rc = main(["--to", "nir", str(trained_run / "best.pt"), "-o", str(tmp_path / "x.nir"), "--verify-with", "spyx"])
-    err = capsys.readouterr().err
-    assert rc == 2 and "spyx" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "x.nir").exists()
+    for bad in ("brian2", "spyx" if importlib.util.find_spec("spyx") is None else "brian2"):  # unknown; known, not installed
+        rc = main(["--to", "nir", str(trained_run / "best.pt"), "-o", str(tmp_path / "x.nir"), "--verify-with", bad])
+        err = capsys.readouterr().err
+        assert rc == 2 and bad in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "x.nir").exists()
     rc = main(["--to", "onnx", str(trained_run / "best.pt"), "-o", str(tmp_path / "x.onnx"), "--verify-with", "norse"])
     assert rc == 2 and "--verify-with applies to --to nir" in capsys.readouterr().err
+
+
+def test_verify_with_sinabs_runs_every_segment_and_reports_its_mismatch(trained_run: Path, tmp_path: Path,
+                                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    """Sinabs 3.1.3 (installed --no-deps by `make test`) imports and runs every segment; its LIF is
+    another neuron (next test), so the spiking segments disagree, the export exits 1 with the
+    report, and the head (no neurons) is exact."""
+    pytest.importorskip("sinabs")
+    rc = main(["--to", "nir", str(trained_run / "best.pt"), "-o", str(tmp_path / "m.nir"), "--verify-with", "sinabs",
+               "--limit", "2", "--format", "json"])
+    captured = capsys.readouterr()
+    assert rc == 1 and "sinabs:" in captured.err and len(captured.err.strip().splitlines()) == 1
+    r = json.loads(captured.out)["verify_with"]["sinabs"]
+    assert r["imported"] == r["ran"] == r["segments_total"] and r["exact"] >= 1
+    assert r["segments"]["head"]["exact"] and r["segments"]["head"]["output_max_abs_diff"] == 0.0
+    spiking = [row for name, row in r["segments"].items() if name != "head"]
+    assert all(0.0 <= row["spike_agreement"] <= 1.0 for row in spiking) and r["exact"] < r["segments_total"]
+    assert any(row["spike_agreement"] < 1.0 for row in spiking)
+
+
+def test_sinabs_lif_is_the_neuron_the_matrix_says() -> None:
+    """The matrix's cause for Sinabs, checked: its import of our `nir.LIF` runs
+    v <- exp(-1/tau) v + x, emits trunc(v / v_threshold) spikes a step and subtracts them times the
+    threshold (tau read in time steps, r ignored), where ours is v <- alpha v + (1 - alpha) x with
+    at most one spike and a reset to 0."""
+    pytest.importorskip("sinabs")
+    from export.readers import READERS
+
+    n, steps = 16, 6
+    lif = LIF(alpha=0.73, theta=0.61)
+    graph = nir.NIRGraph(nodes={"input": nir.Input(np.array([n])), "lif": enir._lif_node(n, lif), "output": nir.Output(np.array([n]))},
+                         edges=[("input", "lif"), ("lif", "output")])
+    seg = enir.Segment("lif", ("lif",), ("input",), ("output",), graph)
+    x = torch.rand(steps, 3, n) * 2.0
+    _, spikes = READERS["sinabs"].build(graph, seg, {"lif"})(x)
+    node = graph.nodes["lif"]
+    decay, vth = float(np.exp(-1.0 / node.tau[0])), float(node.v_threshold[0])
+    v, expect = torch.zeros(3, n), []
+    for x_t in x:
+        v = decay * v + x_t
+        s = (v > 0) * torch.div(v, vth, rounding_mode="trunc")  # sinabs' default MultiSpike: several spikes a step
+        v = v - s * vth
+        expect.append(s)
+    assert torch.equal(spikes["lif"], torch.stack(expect))
 
 
 def test_reader_time_limit_interrupts_a_hanging_importer() -> None:

@@ -18,7 +18,7 @@ CASES = {
     "eval -o CKPT": (["strl-eval", "CKPT", "-o", "CKPT"], "overwrite the input"),
     "energy -o CKPT": (["strl-energy", "report", "CKPT", "-o", "CKPT"], "overwrite the input"),
     "export --force -o CKPT": (["strl-export", "--to", "onnx", "CKPT", "-o", "CKPT", "--force"], "overwrite the input"),
-    "export nir --verify-with unknown": (["strl-export", "--to", "nir", "CKPT", "-o", "OUT/x.nir", "--verify-with", "spyx"], "spyx"),
+    "export nir --verify-with unknown": (["strl-export", "--to", "nir", "CKPT", "-o", "OUT/x.nir", "--verify-with", "brian2"], "brian2"),
     "train --nproc 0": (["strl-train", "--preset", "tiny", "--nproc", "0", "--out", "OUT/run"], "--nproc"),
     "train --out under a file": (["strl-train", "--preset", "tiny", "--mazes", "20", "--max-steps", "1", "--out", "CKPT/run",
                                   "--cache-dir", "OUT/cache"], "in the way"),
