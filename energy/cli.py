@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from strl.cliutil import add_batch_size, add_cache_dir, add_device, add_split, emit, make_parser, run_main
+from strl.cliutil import COUNT, add_batch_size, add_cache_dir, add_device, add_split, emit, make_parser, run_main
 
 __all__ = ["main"]
 
@@ -19,7 +19,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("command", choices=["report"], help="report: count, price and compare")
     p.add_argument("checkpoint", type=Path, help="an STRL or DT checkpoint (best.pt)")
     add_split(p, "the split of the checkpoint's own data to count over")
-    p.add_argument("--max-trajectories", type=int, default=None, help="count only the first N trajectories of the split")
+    p.add_argument("--max-trajectories", type=COUNT, default=None, help="count only the first N trajectories of the split")
     p.add_argument("--profile", action="append", default=None, metavar="NAME",
                    help="price on this profile (repeatable; default: all built-in and user profiles)")
     p.add_argument("--profile-file", action="append", default=[], type=Path, metavar="TOML",
@@ -38,17 +38,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         from energy.costs import load_profiles, resolve
         from energy.render import render
         from energy.report import build_report
-        from strl.cliutil import UserError, refuse_output_over_input
+        from strl.cliutil import UserError, check_output
 
         if args.batch_size < 1:
             raise UserError(f"--batch-size must be >= 1, got {args.batch_size}")
-        refuse_output_over_input(args.output, args.checkpoint, args.baseline, *args.profile_file)
+        check_output(args.output, args.force, args.checkpoint, args.baseline, *args.profile_file)
         profiles = load_profiles(args.profile_file)
         chosen = resolve(args.profile, profiles)
         report = build_report(args.checkpoint, args.split, profiles, chosen, baseline=args.baseline,
                               max_trajectories=args.max_trajectories, batch_size=args.batch_size,
                               cache_dir=args.cache_dir, progress=True, device=args.device, dataflow=args.dataflow)
-        emit(render(report, args.format), args.output)
+        emit(render(report, args.format), args.output, args.force)
         if args.plots is not None:
             from energy.plots import write_plots
 

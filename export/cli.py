@@ -19,11 +19,13 @@ from pathlib import Path
 from typing import Any
 
 from strl.cliutil import (
+    COUNT,
     UserError,
     add_batch_size,
     add_cache_dir,
     add_split,
     emit,
+    finite_float,
     make_parser,
     refuse_output_over_input,
     render_table,
@@ -127,7 +129,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument("checkpoint", type=Path, help="checkpoint file (best.pt of a strl-train run)")
     p.add_argument("--to", required=True, choices=list(TARGETS), help="export target")
-    p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--segments", action="store_true", help="nir: also write each NIR-expressible segment as its own graph")
     p.add_argument("--quantized", action="store_true", help="nir: write the fixed-point integer parameters instead of floats")
     p.add_argument("--verify-with", default=None, metavar="READERS",
@@ -137,13 +138,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bias-free", choices=["affine", "linear"], default=None,
                    help="nir: write a bias-free layer as Affine with a zero bias (default; Sinabs drops bias-free Linear) or "
                         "as Linear (nirtorch's generic Affine mapping leaves a random bias)")
-    p.add_argument("--reader-timeout", type=float, default=20.0, metavar="S",
+    p.add_argument("--reader-timeout", type=finite_float(above=0.0), default=20.0, metavar="S",
                    help="nir --verify-with: seconds a reader's importer may take on one graph (some never return)")
     p.add_argument("--verify", action="store_true",
                    help="check the written file against the model on its held-out split (test; val for maze2d)")
     add_cache_dir(p)
     add_split(p, "fixed-point: the split --verify runs on")
-    p.add_argument("--limit", type=int, default=None,
+    p.add_argument("--limit", type=COUNT, default=None,
                    help="fixed-point: verify on at most this many trajectories; nir --verify-with: feed this many (default 8); "
                         "lava: run this many (default 16)")
     add_batch_size(p, 64, "fixed-point: trajectories per --verify batch")

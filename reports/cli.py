@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Sequence
 
 from strl import __version__
-from strl.cliutil import Parser, add_cache_dir, add_common, add_device, emit, run_main, to_json
+from strl.cliutil import COUNT, Parser, add_cache_dir, add_common, add_device, emit, finite_float, int_at_least, run_main, to_json
 
 __all__ = ["main"]
 
@@ -19,22 +19,23 @@ def _parser() -> Parser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
     r = sub.add_parser("run", help="train and evaluate every (model, seed); resumes; then renders")
     r.add_argument("--preset", default="cpu", help="tiny | small | cpu | paper (default cpu: the reproduction preset)")
-    r.add_argument("--seeds", type=int, default=5)
+    r.add_argument("--seeds", type=COUNT, default=5)
     r.add_argument("--models", nargs="+", default=list(GRID_MODELS), help=f"subset of {', '.join(GRID_MODELS)}")
-    r.add_argument("--epochs", type=int, default=None)
-    r.add_argument("--max-steps", type=int, default=None)
-    r.add_argument("--mazes", type=int, default=None)
-    r.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes per run (default: the preset's)")
-    r.add_argument("--energy-trajectories", type=int, default=200, help="test trajectories counted per energy report")
+    r.add_argument("--epochs", type=COUNT, default=None)
+    r.add_argument("--max-steps", type=COUNT, default=None)
+    r.add_argument("--mazes", type=int_at_least(3), default=None)
+    r.add_argument("--rollouts", type=int_at_least(0), default=None, help="closed-loop episodes per run (default: the preset's)")
+    r.add_argument("--energy-trajectories", type=COUNT, default=200, help="test trajectories counted per energy report")
     r.add_argument("--no-energy", action="store_true", help="skip the energy reports (a later run fills them in)")
     r.add_argument("--maze2d", type=Path, default=None,
                    help="maze2d HDF5 file of the maze2d-* rows (default: regenerated once into the cache, needs mujoco)")
-    r.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    r.add_argument("--threads", type=COUNT, default=None, help="torch intra-op threads (default: torch's)")
     r.add_argument("--executor", choices=["local", "ray"], default="local",
                    help="local: one run after another here; ray: each (model, seed) a Ray task (pip install 'strl[ray]')")
     r.add_argument("--address", default=None, help="ray: the cluster to join (default: start a local Ray instance)")
-    r.add_argument("--cpus-per-run", type=float, default=1.0, help="ray: CPUs each run declares")
-    r.add_argument("--gpus-per-run", type=float, default=0.0, help="ray: GPUs each run declares (use with --device cuda)")
+    r.add_argument("--cpus-per-run", type=finite_float(above=0.0), default=1.0, help="ray: CPUs each run declares")
+    r.add_argument("--gpus-per-run", type=finite_float(at_least=0.0), default=0.0,
+                   help="ray: GPUs each run declares (use with --device cuda)")
     add_cache_dir(r)
     add_device(r, precision=True)
     r.add_argument("--out", type=Path, default=Path("runs/reproduce"))
@@ -76,7 +77,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             root = args.results
         md = render(root)
         summary = {"report": str(md), "html": str(md.with_suffix(".html"))}
-        emit(to_json(summary) if args.format == "json" else f"report: {md}", args.output)
+        emit(to_json(summary) if args.format == "json" else f"report: {md}", args.output, args.force)
         return 0
 
     return run_main("strl-reproduce", body)

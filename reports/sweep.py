@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from strl.checkpoint import load_checkpoint
+from strl.cliutil import COUNT, int_at_least
 from strl.config import get_preset, run_config, to_dict
 from strl.data import load_or_build
 from strl.files import write_json
@@ -146,11 +147,11 @@ if __name__ == "__main__":
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=Path("reports/results/sweep"))
-    p.add_argument("--steps", type=int, default=2000)
-    p.add_argument("--mazes", type=int, default=3000)
+    p.add_argument("--steps", type=COUNT, default=2000)
+    p.add_argument("--mazes", type=int_at_least(3), default=3000)
     p.add_argument("--cache-dir", type=Path, default=None)
     p.add_argument("--only", nargs="+", default=None, help="run only the points of these names")
-    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    p.add_argument("--threads", type=COUNT, default=None, help="torch intra-op threads (default: torch's)")
     a = p.parse_args()
     if a.threads:
         import torch

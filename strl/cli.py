@@ -10,14 +10,17 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from strl.cliutil import (
-    UserError,
+    COUNT,
+    SEED,
     add_batch_size,
     add_cache_dir,
     add_device,
     add_split,
+    check_output,
     emit,
+    finite_float,
+    int_at_least,
     make_parser,
-    refuse_output_over_input,
     render_table,
     run_main,
     to_json,
@@ -28,9 +31,9 @@ __all__ = ["data_main", "train_main", "eval_main", "summary_row"]
 
 def _add_data_options(p) -> None:
     p.add_argument("--preset", default="tiny", help="tiny | small | cpu | paper")
-    p.add_argument("--mazes", type=int, default=None, help="number of mazes (default: the preset's)")
-    p.add_argument("--data-seed", type=int, default=None, help="seed of the maze generator")
-    p.add_argument("--t-max", type=int, default=None, help="episode truncation T_max (paper: 100)")
+    p.add_argument("--mazes", type=int_at_least(3), default=None, help="number of mazes (default: the preset's)")
+    p.add_argument("--data-seed", type=SEED, default=None, help="seed of the maze generator")
+    p.add_argument("--t-max", type=COUNT, default=None, help="episode truncation T_max (paper: 100)")
     p.add_argument("--obs", choices=["xy", "xy+walls"], default=None, help="observation: (x, y), or plus 4 wall bits")
     add_cache_dir(p)
 
@@ -57,6 +60,7 @@ def data_main(argv: Sequence[str] | None = None) -> int:
     def body() -> int:
         from strl.data import load_or_build
 
+        check_output(args.output, args.force)
         cfg = _data_config(args)
         t0 = time.perf_counter()
         ds, path = load_or_build(cfg, args.cache_dir, progress=True)
@@ -67,7 +71,7 @@ def data_main(argv: Sequence[str] | None = None) -> int:
             "reached_goal_within_t_max": float((ds.trajectories.path_length <= cfg.t_max).mean()),
         }
         rows = [{"field": k, "value": v} for k, v in out.items()]
-        emit(to_json(out) if args.format == "json" else render_table("maze dataset", rows), args.output)
+        emit(to_json(out) if args.format == "json" else render_table("maze dataset", rows), args.output, args.force)
         return 0
 
     return run_main("strl-data", body)
@@ -84,13 +88,13 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--attention-scale", choices=["fixed", "learnable"], default=None,
                    help="STRL variant: a learnable gain per head on Q K^T / sqrt(d_h) (learnable; not the paper's model; "
                         "default: the preset's)")
-    p.add_argument("--epochs", type=int, default=None)
-    p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimiser steps")
+    p.add_argument("--epochs", type=COUNT, default=None)
+    p.add_argument("--max-steps", type=COUNT, default=None, help="stop after this many optimiser steps")
     add_batch_size(p, None, "trajectories per optimiser step (default: the preset's)")
-    p.add_argument("--lr", type=float, default=None)
-    p.add_argument("--seed", type=int, default=None, help="training seed")
-    p.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes on test mazes")
-    p.add_argument("--rollout-t-max", type=int, default=None, help="closed-loop horizon")
+    p.add_argument("--lr", type=finite_float(above=0.0), default=None)
+    p.add_argument("--seed", type=SEED, default=None, help="training seed")
+    p.add_argument("--rollouts", type=int_at_least(0), default=None, help="closed-loop episodes on test mazes")
+    p.add_argument("--rollout-t-max", type=COUNT, default=None, help="closed-loop horizon")
     p.add_argument("--variant", choices=["paper", "spike-driven"], default="paper",
                    help="STRL as the paper builds it, or spike-driven: every Linear after the embedding sees only spikes "
                         "(strl/spike_driven.py; not the paper's model)")
@@ -103,7 +107,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--maze2d-obs", choices=["xy", "xy+goal"], default="xy", help="maze2d state: (x, y) as the paper, or plus the goal")
     p.add_argument("--maze2d-rewards", choices=["goal", "dataset"], default="goal",
                    help="maze2d rewards: -0.1 per step and +1 at the goal, or the file's own rewards")
-    p.add_argument("--nproc", type=int, default=1,
+    p.add_argument("--nproc", type=COUNT, default=1,
                    help="data-parallel processes on this machine (torchrun; gloo on the CPU, NCCL on GPUs: strl/distributed.py); "
                         "the global batch stays --batch-size")
     add_device(p, precision=True)
@@ -116,9 +120,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         from strl.sources import load_training_data, parse_data_spec
         from strl.train import train
 
+        check_output(args.output, args.force)
         device = resolve_device(args.device)  # before the data: a missing GPU is reported at once
-        if args.nproc < 1:
-            raise UserError(f"--nproc must be >= 1, got {args.nproc}")
         data_cfg = _data_config(args)
         dataset = load_training_data(args.data, data_cfg, args.cache_dir, args.maze2d_obs, args.maze2d_rewards, progress=True)
         if args.nproc > 1 and distributed.IN_TORCHRUN not in os.environ:  # the data is cached: relaunch under torchrun
@@ -141,9 +144,10 @@ def train_main(argv: Sequence[str] | None = None) -> int:
             return 0
         print(f"strl-train: best checkpoint {result.best}", file=sys.stderr)
         if args.format == "json":
-            emit(to_json({"best": str(result.best), "history": result.history, **result.test}), args.output)
+            emit(to_json({"best": str(result.best), "history": result.history, **result.test}), args.output, args.force)
         else:
-            emit(render_table(f"{model_cfg.kind} training", result.history) + _summary_table(model_cfg.kind, result.test), args.output)
+            emit(render_table(f"{model_cfg.kind} training", result.history) + _summary_table(model_cfg.kind, result.test),
+                 args.output, args.force)
         return 0
 
     return run_main("strl-train", body)
@@ -187,9 +191,9 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
     p = make_parser("strl-eval", "Evaluate a checkpoint: test-split accuracy, confusion, path fidelity, closed loop.")
     p.add_argument("checkpoint", type=Path)
     add_split(p, "the split to evaluate (closed loop: on its mazes)")
-    p.add_argument("--rollouts", type=int, default=None, help="closed-loop episodes (default: the checkpoint's)")
-    p.add_argument("--rollout-t-max", type=int, default=None, help="closed-loop horizon on grid mazes (default: the checkpoint's)")
-    p.add_argument("--target-return", type=float, default=None, help="conditioning return (default: median G_1 of train)")
+    p.add_argument("--rollouts", type=int_at_least(0), default=None, help="closed-loop episodes (default: the checkpoint's)")
+    p.add_argument("--rollout-t-max", type=COUNT, default=None, help="closed-loop horizon on grid mazes (default: the checkpoint's)")
+    p.add_argument("--target-return", type=finite_float(), default=None, help="conditioning return (default: median G_1 of train)")
     p.add_argument("--rollout", choices=("incremental", "full", "check"), default="incremental",
                    help="closed-loop decoding: a causal model decides from cached keys and values while the history "
                         "fits max_len (incremental, the default), or recomputes its window every step (full), or "
@@ -205,7 +209,7 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
         from strl.sources import dataset_for
 
         device = resolve_device(args.device)
-        refuse_output_over_input(args.output, args.checkpoint)
+        check_output(args.output, args.force, args.checkpoint)
         ckpt = load_checkpoint(args.checkpoint)
         over = {k: v for k, v in {"rollouts": args.rollouts, "rollout_t_max": args.rollout_t_max}.items() if v is not None}
         ckpt = replace(ckpt, train_config=replace(ckpt.train_config, **over))
@@ -216,11 +220,11 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
         result = {"checkpoint": str(args.checkpoint), "kind": ckpt.kind, "attention": ckpt.model_config.attention,
                   "dataset": dataset.name, "split": split, **metrics}
         if args.format == "json":
-            emit(to_json(result), args.output)
+            emit(to_json(result), args.output, args.force)
         else:
             name = f"{ckpt.kind} ({ckpt.model_config.attention})"
             extra = _summary_table(f"{name} on maze2d", result["maze2d"]) if "maze2d" in result else ""  # mixed data
-            emit(render_table(f"{split} split and closed loop", [summary_row(name, result)]) + extra, args.output)
+            emit(render_table(f"{split} split and closed loop", [summary_row(name, result)]) + extra, args.output, args.force)
         return 0
 
     return run_main("strl-eval", body)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -27,7 +28,12 @@ from strl.files import write_text
 
 __all__ = [
     "UserError",
+    "COUNT",
+    "SEED",
+    "int_at_least",
+    "finite_float",
     "refuse_output_over_input",
+    "check_output",
     "Parser",
     "make_parser",
     "add_common",
@@ -69,6 +75,47 @@ def add_common(p: argparse.ArgumentParser, formats: Sequence[str] = ("table", "j
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     p.add_argument("--format", choices=list(formats), default=formats[0], help="output format")
     p.add_argument("-o", "--output", type=Path, default=None, help=output_help)
+    p.add_argument("--force", action="store_true", help="overwrite an existing output (every command refuses without it)")
+
+
+def int_at_least(lo: int) -> Callable[[str], int]:
+    """An argparse type: an integer >= lo (a count, a size, a seed), refused in one line otherwise."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {value}")
+        return value
+
+    parse.__name__ = f"integer >= {lo}"
+    return parse
+
+
+def finite_float(above: float | None = None, at_least: float | None = None) -> Callable[[str], float]:
+    """An argparse type: a finite float (nan and inf refused), optionally > above or >= at_least."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+        if above is not None and not value > above:
+            raise argparse.ArgumentTypeError(f"must be > {above:g}, got {value:g}")
+        if at_least is not None and value < at_least:
+            raise argparse.ArgumentTypeError(f"must be >= {at_least:g}, got {value:g}")
+        return value
+
+    parse.__name__ = "finite number"
+    return parse
+
+
+COUNT = int_at_least(1)  # trajectories, steps, epochs, mazes, threads: at least one
+SEED = int_at_least(0)  # numpy's generators take seeds >= 0
 
 
 def add_cache_dir(p: argparse.ArgumentParser) -> None:
@@ -83,7 +130,7 @@ def add_split(p: argparse.ArgumentParser, what: str = "the split to use") -> Non
 
 
 def add_batch_size(p: argparse.ArgumentParser, default: int | None, what: str = "trajectories per forward pass") -> None:
-    p.add_argument("--batch-size", type=int, default=default, help=what)
+    p.add_argument("--batch-size", type=COUNT, default=default, help=what)
 
 
 def add_device(p: argparse.ArgumentParser, precision: bool = False) -> None:
@@ -124,9 +171,18 @@ def refuse_output_over_input(output: Path | None, *inputs: Path | None) -> None:
             raise UserError(f"{output}: the output would overwrite the input {path}; choose another -o")
 
 
-def emit(text: str, output: Path | None) -> None:
-    """Print text, or write it atomically to output."""
+def check_output(output: Path | None, force: bool, *inputs: Path | None) -> None:
+    """The one overwrite rule (issue 18), checked before any work: an output is never one of the
+    inputs, and an existing output is replaced only with --force."""
+    refuse_output_over_input(output, *inputs)
+    if output is not None and not force and (Path(output).exists() or Path(output).is_symlink()):
+        raise UserError(f"{output} exists; pass --force to overwrite it")
+
+
+def emit(text: str, output: Path | None, force: bool = True) -> None:
+    """Print text, or write it atomically to output (an existing one only with `force`)."""
     text = text if text.endswith("\n") else text + "\n"
+    check_output(output, force)
     if output is None:
         sys.stdout.write(text)
     else:

@@ -22,6 +22,7 @@ from strl.config import DataConfig, config_from_dict, to_dict
 from strl.errors import DataError
 from strl.files import atomic_write
 from strl.maze import Maze, astar, generate_maze, path_actions, wall_bits
+from strl.memory import require_memory
 from strl.trajectories import SplitDataset, Trajectories, returns_to_go
 
 __all__ = [
@@ -114,8 +115,17 @@ def _pad(items: list[dict[str, np.ndarray]], cfg: DataConfig) -> Trajectories:
     return out
 
 
+def dataset_bytes(cfg: DataConfig) -> int:
+    """About what building cfg's dataset holds at once: the padded arrays of `Trajectories`
+    (states float32 x state_dim, actions int64, rewards and rtg float32, mask bool per step)
+    and each maze's unpadded trajectory beside them while they are copied in."""
+    per_step = 4 * cfg.state_dim + 8 + 4 + 4 + 1
+    return 2 * cfg.n_mazes * (cfg.t_max * per_step + 64)
+
+
 def build_dataset(cfg: DataConfig, workers: int | None = None, progress: bool = False) -> MazeDataset:
     """Generate cfg.n_mazes mazes, their expert trajectories and the split by layout."""
+    require_memory(dataset_bytes(cfg), f"{cfg.n_mazes} mazes of T_max {cfg.t_max}")
     workers = workers or min(os.cpu_count() or 1, 8)
     jobs = [(cfg, i) for i in range(cfg.n_mazes)]
     if workers > 1 and cfg.n_mazes >= 2000:

@@ -33,7 +33,7 @@ from torch import nn
 from tqdm import tqdm
 
 from strl.checkpoint import CheckpointError, build_model, load_checkpoint, save_checkpoint
-from strl.config import DataConfig, ModelConfig, TrainConfig
+from strl.config import DataConfig, ModelConfig, TrainConfig, to_dict
 from strl.data import load_or_build
 from strl.device import autocast, check_precision, model_device, move_batch, resolve_device
 from strl.distributed import Ranks, all_sum, barrier, from_env, shard, wrap
@@ -73,10 +73,12 @@ class ResumeState:
         self.epoch_losses, self.epoch_correct, self.epoch_tokens = [], 0, 0
 
     @classmethod
-    def load(cls, last: Path, model: nn.Module, opt: torch.optim.Optimizer, sched: Any) -> "ResumeState":
-        """Restore model, optimiser, scheduler and RNG from last.pt; refuse one without resume state.
-        The model must already be on its device (the optimiser state is cast to its parameters')."""
-        previous = load_checkpoint(last)
+    def load(cls, last: Path, model: nn.Module, opt: torch.optim.Optimizer, sched: Any,
+             previous: Any | None = None) -> "ResumeState":
+        """Restore model, optimiser, scheduler and RNG from last.pt (or its loaded `previous`);
+        refuse one without resume state. The model must already be on its device (the optimiser
+        state is cast to its parameters')."""
+        previous = previous if previous is not None else load_checkpoint(last)
         blob = previous.resume or {}
         missing = {"optimizer", "scheduler", "step", "history", "best_val_accuracy", "torch_rng"} - set(blob)
         if missing:
@@ -98,6 +100,44 @@ class ResumeState:
         if device is not None and device.type == "cuda":
             blob["cuda_rng"] = torch.cuda.get_rng_state(device)
         return blob
+
+
+# Settings that change only the final evaluation or how fast the same numbers come (strl.lif: the
+# compiled kernel gives the eager one's results): a resumed run may change them.
+RESUMABLE_CHANGES = frozenset({"train.rollouts", "train.rollout_t_max", "train.lif_kernel", "train.eval_batch_size"})
+
+
+def settings_difference(previous: Any, model_cfg: ModelConfig, data_cfg: DataConfig, train_cfg: TrainConfig) -> list[str]:
+    """What differs between the run a checkpoint records and the one asked for, as
+    'data.n_mazes 200 -> 300'; empty when the run may be resumed."""
+    pairs = {"model": (previous.model_config, model_cfg), "data": (previous.data_config, data_cfg),
+             "train": (previous.train_config, train_cfg)}
+    out = []
+    for room, (old, new) in pairs.items():
+        a, b = to_dict(old), to_dict(new)
+        for key in sorted(set(a) | set(b)):
+            if a.get(key) != b.get(key) and f"{room}.{key}" not in RESUMABLE_CHANGES:
+                out.append(f"{room}.{key} {a.get(key)!r} -> {b.get(key)!r}")
+    return out
+
+
+def _resumable(out_dir: Path, model_cfg: ModelConfig, data_cfg: DataConfig, train_cfg: TrainConfig) -> Any | None:
+    """The run folder's last.pt when it holds this run, None when there is nothing to resume.
+    Refused (one line): a best.pt with no last.pt beside it (not a run of ours to resume, and
+    training would overwrite it), and a last.pt made with other settings (resuming it would
+    train the old run on the new settings and append duplicate epochs to its history)."""
+    last, best = out_dir / "last.pt", out_dir / "best.pt"
+    if not last.exists():
+        if best.exists():
+            raise ConfigError(f"{out_dir}: holds a best.pt but no last.pt to resume from; use another --out, "
+                              "or --no-resume to replace it")
+        return None
+    previous = load_checkpoint(last)
+    diff = settings_difference(previous, model_cfg, data_cfg, train_cfg)
+    if diff:
+        raise ConfigError(f"{out_dir}: its run was made with other settings ({'; '.join(diff)}); use another --out, "
+                          "or --no-resume to start over")
+    return previous
 
 
 def _save_history(out_dir: Path, history: list[dict]) -> None:
@@ -185,7 +225,8 @@ def train(
         total = min(total, train_cfg.max_steps)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total)
     last, best = out_dir / "last.pt", out_dir / "best.pt"
-    state = ResumeState.load(last, model, opt, sched) if resume and last.exists() else ResumeState()
+    previous = _resumable(out_dir, model_cfg, data_cfg, train_cfg) if resume else None
+    state = ResumeState.load(last, model, opt, sched, previous) if previous is not None else ResumeState()
     net = wrap(model, ranks, dev)  # the model itself on one process; DDP over the ranks otherwise
 
     def save_last() -> None:

@@ -15,7 +15,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from strl.cliutil import UserError, emit, make_parser, render_table, run_main, to_json
+from strl.cliutil import COUNT, SEED, UserError, check_output, emit, make_parser, render_table, run_main, to_json
+from strl.errors import StrlError
+from strl.files import atomic_path
 from strl.maze import ACTION_NAMES
 from strl.maze2d.reader import Maze2dConfig, build_maze2d, read_d4rl
 
@@ -43,8 +45,8 @@ def summarize(path: Path) -> dict[str, Any]:
 def maze2d_data_main(argv: Sequence[str] | None = None) -> int:
     p = make_parser("strl-data maze2d", "Regenerate D4RL maze2d-umaze-v1 with MuJoCo (the D4RL recipe), or check a maze2d file.",
                     output_help="the maze2d HDF5 file to write (the summary goes to stdout)")
-    p.add_argument("--steps", type=int, default=1_000_000, help="env steps to generate (D4RL: 1e6)")
-    p.add_argument("--seed", type=int, default=0, help="generator seed (same seed, same file)")
+    p.add_argument("--steps", type=COUNT, default=1_000_000, help="env steps to generate (D4RL: 1e6)")
+    p.add_argument("--seed", type=SEED, default=0, help="generator seed (same seed, same file)")
     p.add_argument("--check", type=Path, default=None, help="only read and summarise this maze2d HDF5 file")
     args = p.parse_args(argv)
 
@@ -54,6 +56,7 @@ def maze2d_data_main(argv: Sequence[str] | None = None) -> int:
             return 0
         if args.output is None:
             raise UserError("give the HDF5 file to write with -o PATH (or --check PATH to read one)")
+        check_output(args.output, args.force)
         from strl.maze2d.generator import MAX_EPISODE_STEPS, generate, write_d4rl
 
         try:
@@ -62,8 +65,14 @@ def maze2d_data_main(argv: Sequence[str] | None = None) -> int:
             seconds = time.perf_counter() - t0
         except ImportError as exc:
             raise UserError(str(exc)) from None
-        write_d4rl(args.output, data, {"generator": "strl.maze2d.generator", "seed": args.seed, "max_episode_steps": MAX_EPISODE_STEPS})
-        out = {**summarize(args.output), "seed": args.seed, "generate_seconds": round(seconds, 2),
+        attrs = {"generator": "strl.maze2d.generator", "seed": args.seed, "max_episode_steps": MAX_EPISODE_STEPS}
+        with atomic_path(args.output) as tmp:  # the file appears only once it reads back as a usable dataset
+            write_d4rl(tmp, data, attrs)
+            try:
+                summary = summarize(tmp)
+            except StrlError as exc:  # named by the file asked for, not the temp file
+                raise UserError(f"{str(exc).replace(str(tmp), str(args.output))} (nothing written)") from None
+        out = {**summary, "file": str(args.output), "seed": args.seed, "generate_seconds": round(seconds, 2),
                "steps_per_second": round(args.steps / seconds, 1)}
         emit(_render(out, args.format), None)
         return 0

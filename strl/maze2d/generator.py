@@ -35,6 +35,7 @@ import numpy as np
 
 from strl.errors import ConfigError
 from strl.files import atomic_path
+from strl.memory import require_memory
 
 __all__ = [
     "U_MAZE",
@@ -248,10 +249,16 @@ class _Draw:
         return i + float(u[0]), j + float(u[1])
 
 
+# What one step costs in the arrays below: observations 16, actions 8, goals 8, rewards 4, the
+# qpos/qvel copies 16, timeouts and terminals 2 bytes; twice that while the HDF5 file is written.
+BYTES_PER_STEP = 2 * (16 + 8 + 8 + 4 + 16 + 2)
+
+
 def generate(steps: int, seed: int = 0, spec: str = U_MAZE, progress: bool = False) -> dict[str, np.ndarray]:
     """Run the recipe for `steps` env steps; arrays in the D4RL maze2d schema (keys as in the file)."""
     if steps < 1:
         raise ConfigError(f"steps must be >= 1, got {steps}")
+    require_memory(steps * BYTES_PER_STEP, f"--steps {steps}")
     rng = np.random.default_rng(seed)
     draw = _Draw(rng, free_cells(spec))
     sim = PointMass(spec)
