@@ -156,6 +156,7 @@ def train_run(name: str, extra: list[str], args: argparse.Namespace, data: Path,
             "--out", str(_rel(out)), "--no-resume", "--format", "json", "-o", str(_rel(out / "train.json"))]
     rec = _done(out / "done.json", argv, args.fresh)
     if rec is None:
+        (out / "train.json").unlink(missing_ok=True)  # a rerun's -o (strl-train refuses an existing one without --force)
         seconds = _run(argv, out / "train.log")
         rec = {"command": _display(argv), "wall_seconds": round(seconds, 2)}
         write_json(out / "done.json", rec)

@@ -71,7 +71,7 @@ def test_bad_options_are_one_line(tmp_path: Path) -> None:
     out = run("strl-data", "--obs", "pixels")
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
     out = run("strl-data", "--mazes", "1", "--cache-dir", str(tmp_path))
-    assert out.returncode == 2 and "n_mazes" in out.stderr
+    assert out.returncode == 2 and "--mazes" in out.stderr and len(out.stderr.strip().splitlines()) == 1
 
 
 def test_ann_twin_trains_and_is_the_energy_baseline(tmp_path: Path) -> None:
