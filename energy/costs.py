@@ -35,6 +35,11 @@ class ProfileError(StrlError, ValueError):
     """A malformed, unknown or clashing cost profile."""
 
 
+# No op costs a millijoule (a DRAM access is about 2,000 pJ: DESIGN section 6); the bound keeps
+# every total finite (1e9 pJ times 1e15 ops is 1e12 J), so a report is always valid JSON.
+MAX_PJ = 1e9
+
+
 @dataclass(frozen=True)
 class OpCost:
     """The price of one op kind: `pj` per op, or `host` (priced at the host profile)."""
@@ -47,8 +52,9 @@ class OpCost:
     def __post_init__(self) -> None:
         if self.host == (self.pj is not None):
             raise ValueError("give either pj or host = true")
-        if self.pj is not None and (not isinstance(self.pj, (int, float)) or not math.isfinite(self.pj) or self.pj < 0):
-            raise ValueError(f"pj must be a finite number >= 0, got {self.pj!r}")
+        if self.pj is not None and (isinstance(self.pj, bool) or not isinstance(self.pj, (int, float))
+                                    or not math.isfinite(self.pj) or not 0 <= self.pj <= MAX_PJ):
+            raise ValueError(f"pj must be a number in 0..{MAX_PJ:g} (pJ per op), got {self.pj!r}")
         if not self.unit or not self.source:
             raise ValueError("unit and source must be non-empty")
 
@@ -87,10 +93,12 @@ class CostProfile:
         for k, v in d["ops"].items():
             if not isinstance(v, dict) or set(v) - {"pj", "unit", "source", "host"}:
                 raise ValueError(f"op {k!r} must be a table of pj or host, unit, source")
-            ops[k] = OpCost(v.get("pj"), str(v.get("unit", "")), str(v.get("source", "")), bool(v.get("host", False)))
+            if not isinstance(v.get("host", False), bool):
+                raise ValueError(f"op {k!r}: host must be true or false, got {v['host']!r}")
+            ops[k] = OpCost(v.get("pj"), str(v.get("unit", "")), str(v.get("source", "")), v.get("host", False))
         bits = d.get("weight_bits")
-        if bits is not None and (not isinstance(bits, int) or bits < 1):
-            raise ValueError(f"weight_bits must be a positive integer, got {bits!r}")
+        if bits is not None and (isinstance(bits, bool) or not isinstance(bits, int) or not 1 <= bits <= 64):
+            raise ValueError(f"weight_bits must be an integer in 1..64, got {bits!r}")
         return cls(name, str(d.get("description", "")), str(d.get("kind", "")), ops,
                    tuple(str(a) for a in d.get("assumptions", ())), d.get("host"), origin, bits)
 

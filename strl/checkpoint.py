@@ -13,6 +13,8 @@ code is refused before anything runs. Anything that is not a checkpoint of ours 
 from __future__ import annotations
 
 import os
+import pickle
+import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -111,6 +113,16 @@ def save_checkpoint(
     atomic_write(path, lambda fh: torch.save(blob, fh))
 
 
+def _load_failure(exc: BaseException) -> str:
+    """Why torch.load refused a file, in our words. A pickle that needs more than tensors and
+    plain containers (a class, a function: code a full unpickle would run) gets our sentence,
+    not torch's advice on how such a file "can still be loaded", which is the one thing to avoid."""
+    if isinstance(exc, pickle.UnpicklingError) or "weights only load failed" in str(exc).lower():
+        return "it holds Python objects beyond tensors, which only a full unpickle (that can run code) would build; nothing was run"
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()  # no terminal colour codes
+    return f"{type(exc).__name__}: {text.splitlines()[0][:160]}" if text else type(exc).__name__
+
+
 def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
     """Load and validate a checkpoint; raise CheckpointError (one line) for anything else."""
     path = Path(path)
@@ -123,8 +135,7 @@ def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
             warnings.simplefilter("ignore")
             blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # truncated zip, random bytes, a pickle with code: all refused
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise CheckpointError(f"{path}: not a strl checkpoint ({type(exc).__name__}: {reason[:160]})") from None
+        raise CheckpointError(f"{path}: not a strl checkpoint ({_load_failure(exc)})") from None
     if not isinstance(blob, dict) or not all(k in blob for k in _REQUIRED):
         raise CheckpointError(f"{path}: not a strl checkpoint (missing keys)")
     if blob["format_version"] != FORMAT_VERSION:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -21,7 +22,7 @@ import numpy as np
 from strl.config import DataConfig, config_from_dict, to_dict
 from strl.errors import DataError
 from strl.files import atomic_write
-from strl.maze import Maze, astar, generate_maze, path_actions, wall_bits
+from strl.maze import ACTION_NAMES, Maze, astar, generate_maze, path_actions, wall_bits
 from strl.memory import require_memory
 from strl.trajectories import SplitDataset, Trajectories, returns_to_go
 
@@ -180,15 +181,51 @@ def save_dataset(ds: MazeDataset, path: Path) -> None:
     atomic_write(path, lambda fh: np.savez(fh, meta=np.array(meta), **arrays))
 
 
+_DTYPES = {"states": "f", "actions": "iu", "rewards": "f", "rtg": "f", "mask": "b", "maze_index": "iu", "path_length": "iu"}
+
+
+def check_dataset(ds: MazeDataset, path: Path) -> None:
+    """Refuse (DataError naming the file and the array) a dataset whose arrays are not what
+    `build_dataset` writes for its config: shapes (N, T_max[, state_dim]), dtypes, finite
+    values, actions in range, a split that indexes every trajectory once."""
+    cfg, t = ds.config, ds.trajectories
+    n = len(t.actions)
+    want = {"states": (n, cfg.t_max, cfg.state_dim), "actions": (n, cfg.t_max), "rewards": (n, cfg.t_max),
+            "rtg": (n, cfg.t_max), "mask": (n, cfg.t_max), "maze_index": (n,), "path_length": (n,)}
+    for name, shape in want.items():
+        arr = getattr(t, name)
+        if arr.shape != shape:
+            raise DataError(f"{path}: {name} has shape {arr.shape}, expected {shape}")
+        if arr.dtype.kind not in _DTYPES[name]:
+            raise DataError(f"{path}: {name} has dtype {arr.dtype}")
+        if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+            raise DataError(f"{path}: {name} has NaN or infinite values")
+    if t.actions.min(initial=0) < 0 or t.actions.max(initial=0) >= len(ACTION_NAMES):
+        raise DataError(f"{path}: actions outside 0..{len(ACTION_NAMES) - 1}")
+    if not (t.maze_index.min(initial=0) >= 0 and t.maze_index.max(initial=0) < cfg.n_mazes):
+        raise DataError(f"{path}: maze indices outside 0..{cfg.n_mazes - 1}")
+    index = np.concatenate([np.asarray(ds.splits[k]) for k in ("train", "val", "test")])
+    if index.dtype.kind not in "iu" or len(index) != n or not np.array_equal(np.sort(index), np.arange(n)):
+        raise DataError(f"{path}: the train/val/test split does not index each of its {n} trajectories once")
+
+
 def load_dataset(path: Path) -> MazeDataset:
-    """Read a dataset file written by `save_dataset` (ValueError/KeyError/OSError if it is not one)."""
+    """Read a dataset file written by `save_dataset` and check it (`check_dataset`); anything
+    that is not one raises (DataError, or numpy's and zipfile's own errors for broken bytes)."""
     with np.load(path, allow_pickle=False) as z:
         meta = json.loads(str(z["meta"]))
-        if meta.get("format") != DATASET_FORMAT:
-            raise DataError(f"{path}: dataset format {meta.get('format')} is not {DATASET_FORMAT}")
+        if not isinstance(meta, dict) or meta.get("format") != DATASET_FORMAT:
+            raise DataError(f"{path}: dataset format is not {DATASET_FORMAT}")
         traj = Trajectories(**{k: z[f"traj_{k}"] for k in Trajectories.__dataclass_fields__})
         splits = {k: z[f"split_{k}"] for k in ("train", "val", "test")}
-    return MazeDataset(config_from_dict(DataConfig, meta["config"]), traj, splits, meta["duplicates_removed"], str(path))
+    ds = MazeDataset(config_from_dict(DataConfig, meta["config"]), traj, splits, int(meta["duplicates_removed"]), str(path))
+    check_dataset(ds, path)
+    return ds
+
+
+def _why(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0][:160]}" if text else type(exc).__name__
 
 
 def cache_path(cfg: DataConfig, cache_dir: Path | None = None) -> Path:
@@ -201,9 +238,13 @@ def load_or_build(cfg: DataConfig, cache_dir: Path | None = None, progress: bool
     path = cache_path(cfg, cache_dir)
     if path.exists():
         try:
-            return load_dataset(path), path
-        except (OSError, ValueError, KeyError):
-            path.unlink(missing_ok=True)  # a corrupt cache entry is rebuilt
+            ds = load_dataset(path)
+            if ds.config != cfg:
+                raise DataError(f"{path}: holds another dataset than its name says")
+            return ds, path
+        except Exception as exc:  # noqa: BLE001 - truncated, empty, edited, NaN: any broken entry is rebuilt
+            print(f"strl: rebuilding the broken dataset cache entry {path} ({_why(exc)})", file=sys.stderr)
+            path.unlink(missing_ok=True)
     ds = build_dataset(cfg, progress=progress)
     save_dataset(ds, path)
     return replace(ds, cache_file=str(path)), path

@@ -113,7 +113,7 @@ def _grid_for(cfg: DataConfig, recorded: str | None, cache_dir: Path | None) -> 
     if cache_dir is None and recorded and Path(recorded).is_file():
         try:
             ds = load_dataset(Path(recorded))
-        except (OSError, ValueError, KeyError):
+        except Exception:  # noqa: BLE001 - a broken recorded file is only not used (never rewritten: it is not ours to write)
             ds = None
         if ds is not None and ds.config == cfg:
             return ds

@@ -33,6 +33,7 @@ import h5py
 import numpy as np
 
 from strl.errors import ConfigError, DataError
+from strl.memory import require_memory
 from strl.trajectories import SplitDataset, Trajectories, returns_to_go
 
 __all__ = [
@@ -121,10 +122,11 @@ def read_d4rl(path: str | Path) -> dict[str, np.ndarray]:
         for key, tail in SCHEMA.items():
             if key not in f or not isinstance(f[key], h5py.Dataset):
                 raise DataError(f"{path}: missing key {key!r}")
-            arr = f[key][()]
-            if arr.ndim != 1 + len(tail) or tuple(arr.shape[1:]) != tail:
-                raise DataError(f"{path}: key {key!r} has shape {arr.shape}, expected (N, {', '.join(map(str, tail))})".replace(", )", ")"))
-            out[key] = arr
+            shape = tuple(f[key].shape)
+            if len(shape) != 1 + len(tail) or shape[1:] != tail:
+                raise DataError(f"{path}: key {key!r} has shape {shape}, expected (N, {', '.join(map(str, tail))})".replace(", )", ")"))
+            require_memory(int(f[key].size) * f[key].dtype.itemsize, f"{path}: key {key!r} of shape {shape}")  # before reading it
+            out[key] = f[key][()]
     n = len(out["observations"])
     for key, arr in out.items():
         if len(arr) != n:
