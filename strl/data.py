@@ -13,6 +13,8 @@ import hashlib
 import json
 import os
 import sys
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -21,7 +23,7 @@ import numpy as np
 
 from strl.config import DataConfig, config_from_dict, to_dict
 from strl.errors import DataError
-from strl.files import atomic_write
+from strl.files import atomic_write, remove_stale_temps
 from strl.maze import ACTION_NAMES, Maze, astar, generate_maze, path_actions, wall_bits
 from strl.memory import require_memory
 from strl.trajectories import SplitDataset, Trajectories, returns_to_go
@@ -105,6 +107,25 @@ def _one(args: tuple[DataConfig, int]) -> tuple[bytes, dict[str, np.ndarray]]:
     return hashlib.sha1(maze.grid.tobytes()).digest(), expert_trajectory(maze, cfg)
 
 
+def _die_with_parent(main: int) -> None:
+    """Pool worker initializer: end this worker when the command that started it is gone.
+    A parent killed with SIGKILL cannot tell its workers, and they would wait on the job queue
+    forever (about 165 MB each); a daemon thread polls twice a second instead."""
+    spawner = os.getppid()
+
+    def watch() -> None:
+        while True:
+            time.sleep(0.5)
+            try:
+                os.kill(main, 0)
+            except ProcessLookupError:
+                os._exit(1)
+            if os.getppid() != spawner:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="strl-die-with-parent", daemon=True).start()
+
+
 def _pad(items: list[dict[str, np.ndarray]], cfg: DataConfig) -> Trajectories:
     out = Trajectories.empty(len(items), cfg.t_max, cfg.state_dim)
     for i, it in enumerate(items):
@@ -114,6 +135,11 @@ def _pad(items: list[dict[str, np.ndarray]], cfg: DataConfig) -> Trajectories:
         out.mask[i, :k] = True
         out.path_length[i] = it["path_length"]
     return out
+
+
+# A cache may be shared by processes building the same entry at once (the grid runs two): a temp
+# file nobody has written to for 10 minutes belongs to a killed writer (a save takes seconds).
+STALE_TEMP_S = 600.0
 
 
 def dataset_bytes(cfg: DataConfig) -> int:
@@ -130,7 +156,7 @@ def build_dataset(cfg: DataConfig, workers: int | None = None, progress: bool = 
     workers = workers or min(os.cpu_count() or 1, 8)
     jobs = [(cfg, i) for i in range(cfg.n_mazes)]
     if workers > 1 and cfg.n_mazes >= 2000:
-        with ProcessPoolExecutor(workers) as pool:
+        with ProcessPoolExecutor(workers, initializer=_die_with_parent, initargs=(os.getpid(),)) as pool:
             results = list(_progress(pool.map(_one, jobs, chunksize=500), cfg.n_mazes, progress))
     else:
         results = [_one(j) for j in _progress(jobs, cfg.n_mazes, progress)]
@@ -245,6 +271,7 @@ def load_or_build(cfg: DataConfig, cache_dir: Path | None = None, progress: bool
         except Exception as exc:  # noqa: BLE001 - truncated, empty, edited, NaN: any broken entry is rebuilt
             print(f"strl: rebuilding the broken dataset cache entry {path} ({_why(exc)})", file=sys.stderr)
             path.unlink(missing_ok=True)
+    remove_stale_temps(path, older_than_s=STALE_TEMP_S)
     ds = build_dataset(cfg, progress=progress)
     save_dataset(ds, path)
     return replace(ds, cache_file=str(path)), path

@@ -110,6 +110,8 @@ def rollout(model: nn.Module, mazes: list[Maze], norm: Normalization, data_cfg: 
     `mode`: "incremental" (causal models decide from caches while the history fits max_len) or "full"."""
     model.eval()
     n = len(mazes)
+    if n == 0:  # --rollouts 0: no closed loop (its rate reads 0 of 0 episodes)
+        return RolloutResult(0.0, 0.0, None, 0, t_max, float(target_return), "full")
     envs = [MazeEnv(m, data_cfg.step_reward, data_cfg.goal_reward) for m in mazes]
     window = PolicyWindow(n, t_max, data_cfg.state_dim, len(ACTIONS))
     policy = WindowPolicy(model, window, norm, max_len, mode)

@@ -8,15 +8,17 @@ On any error the temp file is removed and the target is untouched.
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import tempfile
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_path", "atomic_write", "write_text", "write_json"]
+__all__ = ["atomic_path", "atomic_write", "remove_stale_temps", "write_text", "write_json"]
 
 
 def _umask() -> int:
@@ -49,6 +51,25 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def remove_stale_temps(path: str | os.PathLike[str], older_than_s: float = 0.0) -> list[Path]:
+    """Remove the temp files `atomic_path` left beside `path` when a kill stopped it mid-write
+    (`.NAME.*.tmp`), those not modified for `older_than_s` seconds: 0 where the caller is the
+    folder's only writer (a run folder), more where another process may be writing now (a shared
+    dataset cache). Returns what was removed."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        return []
+    now, gone = time.time(), []
+    for tmp in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+        try:
+            if now - tmp.stat().st_mtime >= older_than_s:
+                tmp.unlink()
+                gone.append(tmp)
+        except FileNotFoundError:  # its writer finished (or cleaned up) meanwhile
+            pass
+    return gone
 
 
 def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], Any]) -> None:

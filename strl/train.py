@@ -39,7 +39,7 @@ from strl.device import autocast, check_precision, model_device, move_batch, res
 from strl.distributed import Ranks, all_sum, barrier, from_env, shard, wrap
 from strl.errors import ConfigError
 from strl.evaluate import evaluate, evaluate_split, masked_loss_and_correct
-from strl.files import write_json, write_text
+from strl.files import remove_stale_temps, write_json, write_text
 from strl.lif import set_lif_kernel
 from strl.sources import Dataset
 from strl.trajectories import iter_batches, model_inputs, to_batch, trim_batch
@@ -225,6 +225,9 @@ def train(
         total = min(total, train_cfg.max_steps)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total)
     last, best = out_dir / "last.pt", out_dir / "best.pt"
+    if ranks.main:  # a kill mid-save leaves a temp file beside its target; this run is the folder's one writer
+        for name in ("last.pt", "best.pt", "metrics.json", "metrics.csv"):
+            remove_stale_temps(out_dir / name)
     previous = _resumable(out_dir, model_cfg, data_cfg, train_cfg) if resume else None
     state = ResumeState.load(last, model, opt, sched, previous) if previous is not None else ResumeState()
     net = wrap(model, ranks, dev)  # the model itself on one process; DDP over the ranks otherwise
