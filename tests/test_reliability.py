@@ -25,6 +25,8 @@ CASES = {
                                   "--cache-dir", "OUT/cache"], "in the way"),
     "energy --plots under a file": (["strl-energy", "report", "CKPT", "--max-trajectories", "1", "--plots", "CKPT/plots"], "in the way"),
     "eval --cache-dir under a file": (["strl-eval", "CKPT", "--cache-dir", "CKPT/cache"], "in the way"),
+    "eval -o under a file": (["strl-eval", "CKPT", "-o", "CKPT/report.json"], "in the way"),
+    "data -o under a file": (["strl-data", "--mazes", "20", "--cache-dir", "OUT/cache", "-o", "CKPT/data.json"], "in the way"),
     # one overwrite rule: an existing -o is replaced only with --force
     "eval -o existing": (["strl-eval", "CKPT", "-o", "EXISTING"], "--force"),
     "energy -o existing": (["strl-energy", "report", "CKPT", "-o", "EXISTING"], "--force"),
