@@ -132,6 +132,8 @@ def test_closed_loop_drives_the_point_mass(generated: Path) -> None:
     res = closed_loop(Constant(2), ds.normalization(), ds.config, target_return=-5.0, episodes=8, seed=0, t_max=60)
     assert 0 < res.success_rate <= 1 and res.t_max == 60 and res.target_return == -5.0
     assert res.normalized_score == pytest.approx(100 * (res.mean_return - 23.85) / (161.86 - 23.85))
+    none = closed_loop(Constant(2), ds.normalization(), ds.config, target_return=-5.0, episodes=0)  # --rollouts 0
+    assert none.episodes == 0 and none.success_rate == 0.0
 
 
 def test_train_on_maze2d_and_mixed(generated: Path, dataset, model_cfg, tmp_path: Path) -> None:

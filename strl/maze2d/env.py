@@ -89,6 +89,8 @@ def _run(policy: Callable[[int, np.ndarray, np.ndarray], np.ndarray], episodes: 
 
 def _result(ret: np.ndarray, first: np.ndarray, t_max: int, target: float | None, policy: str) -> Maze2dRollout:
     ok = first >= 0
+    if len(ret) == 0:
+        return Maze2dRollout(0.0, 0.0, normalized_score(0.0), None, 0, t_max, target, policy)
     return Maze2dRollout(float(ok.mean()), float(ret.mean()), normalized_score(float(ret.mean())),
                          float(first[ok].mean()) if ok.any() else None, len(ret), t_max, target, policy)
 
@@ -99,6 +101,8 @@ def closed_loop(model: nn.Module, norm: Normalization, cfg: Maze2dConfig, target
     """Greedy STRL/DT policy in the MuJoCo maze (discrete action -> unit force); `mode` as in
     `strl.decode.WindowPolicy` ("incremental" or "full")."""
     model.eval()
+    if episodes == 0:  # --rollouts 0: no closed loop (its rates read 0 of 0 episodes)
+        return _result(np.zeros(0), np.zeros(0, int), t_max, float(target_return), "model")
     goal = np.array(goal_cell(spec), np.float32)
     window = PolicyWindow(episodes, t_max, cfg.state_dim, len(ACTIONS))
     decide = WindowPolicy(model, window, norm, max_len, mode)
