@@ -48,7 +48,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         report = build_report(args.checkpoint, args.split, profiles, chosen, baseline=args.baseline,
                               max_trajectories=args.max_trajectories, batch_size=args.batch_size,
                               cache_dir=args.cache_dir, progress=True, device=args.device, dataflow=args.dataflow)
-        emit(render(report, args.format), args.output, args.force)
+        emit(render(report, args.format), args.output)
         if args.plots is not None:
             from energy.plots import write_plots
 

@@ -162,8 +162,7 @@ class QuantizedSpikeDriven:
         raise KeyError(f"no stream Dense {linear!r}")
 
     def report_rows(self) -> list[dict[str, Any]]:
-        rows = [{"layer": q.lif, "kind": q.kind, "linear": q.linear, "shape": list(q.params.weights.shape), "vth": q.params.vth,
-                 "weight_exp": q.params.weight_exp, "du": q.params.du, "dv": q.params.dv, **q.report} for q in self.layers]
+        rows = [{**q.describe(), **q.report} for q in self.layers]
         rows += [{"layer": s.linear, "kind": "stream-dense", "linear": s.linear, "shape": list(s.params.weights.shape),
                   "vth": s.params.vth, "weight_exp": s.params.weight_exp, "du": "-", "dv": "-", **s.report} for s in self.stream]
         return rows

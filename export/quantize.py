@@ -192,6 +192,12 @@ class QuantLayer:
         if self.kind == "graded" and not self.params.graded:
             raise QuantizationError(f"{self.lif}: a graded layer needs graded=True parameters")
 
+    def describe(self) -> dict[str, Any]:
+        """The report row's fields of this layer (its error report is added by the caller)."""
+        p = self.params
+        return {"layer": self.lif, "kind": self.kind, "linear": self.linear, "shape": list(p.weights.shape), "vth": p.vth,
+                "weight_exp": p.weight_exp, "du": p.du, "dv": p.dv}
+
     @property
     def current_scale(self) -> float:
         """Units of the synaptic input a per float unit of current: vth / theta."""
@@ -258,13 +264,8 @@ class QuantizedSTRL:
         raise KeyError(f"no quantised layer {lif!r}")
 
     def report_rows(self) -> list[dict[str, Any]]:
-        rows = []
-        for q in self.layers:
-            p = q.params
-            rows.append({"layer": q.lif, "kind": q.kind, "linear": q.linear, "shape": list(p.weights.shape),
-                         "vth": p.vth, "weight_exp": p.weight_exp, "du": p.du, "dv": p.dv,
-                         "alpha_error": abs((1 - p.dv / DECAY_UNITY) - self.model_config.alpha), **q.report})
-        return rows
+        return [{**q.describe(), "alpha_error": abs((1 - q.params.dv / DECAY_UNITY) - self.model_config.alpha), **q.report}
+                for q in self.layers]
 
     def save(self, out_dir: Path, force: bool = False) -> list[Path]:
         """Write fixed_point.npz (integers) and fixed_point.json (manifest and report), atomically.

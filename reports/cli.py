@@ -6,7 +6,19 @@ from pathlib import Path
 from typing import Sequence
 
 from strl import __version__
-from strl.cliutil import COUNT, Parser, add_cache_dir, add_common, add_device, emit, finite_float, int_at_least, run_main, to_json
+from strl.cliutil import (
+    COUNT,
+    Parser,
+    add_cache_dir,
+    add_common,
+    add_device,
+    check_output,
+    emit,
+    finite_float,
+    int_at_least,
+    run_main,
+    to_json,
+)
 
 __all__ = ["main"]
 
@@ -52,6 +64,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     def body() -> int:
         from reports.render import render
 
+        check_output(args.output, args.force)
+
         if args.command == "run":
             from reports.grid import GridSpec, energy_report_json, run_grid
 
@@ -65,10 +79,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                 from strl.cliutil import UserError
 
                 raise UserError("--address, --cpus-per-run and --gpus-per-run apply to --executor ray")
-            if args.cpus_per_run <= 0 or args.gpus_per_run < 0:
-                from strl.cliutil import UserError
-
-                raise UserError("--cpus-per-run must be > 0 and --gpus-per-run >= 0")
             run_grid(spec, args.out, args.cache_dir, energy=None if args.no_energy else energy_report_json,
                      device=args.device, precision=args.precision, executor=args.executor, address=args.address,
                      cpus_per_run=args.cpus_per_run, gpus_per_run=args.gpus_per_run)
@@ -77,7 +87,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             root = args.results
         md = render(root)
         summary = {"report": str(md), "html": str(md.with_suffix(".html"))}
-        emit(to_json(summary) if args.format == "json" else f"report: {md}", args.output, args.force)
+        emit(to_json(summary) if args.format == "json" else f"report: {md}", args.output)
         return 0
 
     return run_main("strl-reproduce", body)

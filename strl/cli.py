@@ -71,7 +71,7 @@ def data_main(argv: Sequence[str] | None = None) -> int:
             "reached_goal_within_t_max": float((ds.trajectories.path_length <= cfg.t_max).mean()),
         }
         rows = [{"field": k, "value": v} for k, v in out.items()]
-        emit(to_json(out) if args.format == "json" else render_table("maze dataset", rows), args.output, args.force)
+        emit(to_json(out) if args.format == "json" else render_table("maze dataset", rows), args.output)
         return 0
 
     return run_main("strl-data", body)
@@ -144,10 +144,10 @@ def train_main(argv: Sequence[str] | None = None) -> int:
             return 0
         print(f"strl-train: best checkpoint {result.best}", file=sys.stderr)
         if args.format == "json":
-            emit(to_json({"best": str(result.best), "history": result.history, **result.test}), args.output, args.force)
+            emit(to_json({"best": str(result.best), "history": result.history, **result.test}), args.output)
         else:
             emit(render_table(f"{model_cfg.kind} training", result.history) + _summary_table(model_cfg.kind, result.test),
-                 args.output, args.force)
+                 args.output)
         return 0
 
     return run_main("strl-train", body)
@@ -220,11 +220,11 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
         result = {"checkpoint": str(args.checkpoint), "kind": ckpt.kind, "attention": ckpt.model_config.attention,
                   "dataset": dataset.name, "split": split, **metrics}
         if args.format == "json":
-            emit(to_json(result), args.output, args.force)
+            emit(to_json(result), args.output)
         else:
             name = f"{ckpt.kind} ({ckpt.model_config.attention})"
             extra = _summary_table(f"{name} on maze2d", result["maze2d"]) if "maze2d" in result else ""  # mixed data
-            emit(render_table(f"{split} split and closed loop", [summary_row(name, result)]) + extra, args.output, args.force)
+            emit(render_table(f"{split} split and closed loop", [summary_row(name, result)]) + extra, args.output)
         return 0
 
     return run_main("strl-eval", body)

@@ -90,7 +90,6 @@ def int_at_least(lo: int) -> Callable[[str], int]:
             raise argparse.ArgumentTypeError(f"must be >= {lo}, got {value}")
         return value
 
-    parse.__name__ = f"integer >= {lo}"
     return parse
 
 
@@ -110,7 +109,6 @@ def finite_float(above: float | None = None, at_least: float | None = None) -> C
             raise argparse.ArgumentTypeError(f"must be >= {at_least:g}, got {value:g}")
         return value
 
-    parse.__name__ = "finite number"
     return parse
 
 
@@ -179,10 +177,9 @@ def check_output(output: Path | None, force: bool, *inputs: Path | None) -> None
         raise UserError(f"{output} exists; pass --force to overwrite it")
 
 
-def emit(text: str, output: Path | None, force: bool = True) -> None:
-    """Print text, or write it atomically to output (an existing one only with `force`)."""
+def emit(text: str, output: Path | None) -> None:
+    """Print text, or write it atomically to output (each command runs `check_output` first)."""
     text = text if text.endswith("\n") else text + "\n"
-    check_output(output, force)
     if output is None:
         sys.stdout.write(text)
     else:

@@ -132,9 +132,9 @@ def rollout(model: nn.Module, mazes: list[Maze], norm: Normalization, data_cfg: 
     optimal = np.array([len(astar(m)) - 1 for m in mazes], dtype=np.float64)
     success = done_at >= 0
     taken = np.where(success, done_at, 0).astype(np.float64)
-    spl = float(np.mean(np.where(success, optimal / np.maximum(taken, optimal), 0.0))) if n else 0.0
+    spl = float(np.mean(np.where(success, optimal / np.maximum(taken, optimal), 0.0)))
     ratio = float(np.mean(taken[success] / optimal[success])) if success.any() else None
-    return RolloutResult(float(success.mean()) if n else 0.0, spl, ratio, n, t_max, float(target_return),
+    return RolloutResult(float(success.mean()), spl, ratio, n, t_max, float(target_return),
                          "incremental" if policy.incremental else "full", policy.check if mode == "check" else None)
 
 
