@@ -34,6 +34,7 @@ $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q "$(TORCH_SPEC)"
+	$(BIN)/python -m pip uninstall -q -y strl 2>/dev/null || true  # the distribution's name before strl-snn
 	$(BIN)/python -m pip install -q -e ".[test,maze2d,fast,ray]"
 	# NeuroBench 2.3.0 for the energy cross-check: --no-deps skips numba, tonic, torchaudio (its metrics need only torch, numpy, tqdm, snntorch)
 	$(BIN)/python -m pip install -q --no-deps "neurobench==2.3.0" "snntorch==1.0.0"
@@ -60,6 +61,8 @@ test-slow: $(STAMP)
 
 lava-env:
 	@if [ -f $(LAVA_STAMP) ] && $(LAVA_VENV)/bin/python -c "import lava.proc.lif.models, h5py, importlib.util as u; assert u.find_spec('lava.lib.dl.netx')" 2>/dev/null; then \
+		$(LAVA_VENV)/bin/python -c "import strl.export.loihi.lava" 2>/dev/null || \
+			$(LAVA_VENV)/bin/python -m pip install -q --no-deps -e . ; \
 		echo "lava-env: $(LAVA_VENV) is up to date"; exit 0; fi; \
 	py="$(PY310)"; \
 	for cand in "$$(pyenv prefix 3.10 2>/dev/null | head -n1)/bin/python" python3.10 \
@@ -74,6 +77,7 @@ lava-env:
 	$(LAVA_VENV)/bin/python -m pip install -q --upgrade pip && \
 	$(LAVA_VENV)/bin/python -m pip install -q $(foreach s,$(LAVA_SPEC),"$(s)") && \
 	$(LAVA_VENV)/bin/python -m pip install -q --no-deps "$(LAVA_DL_SPEC)" && \
+	$(LAVA_VENV)/bin/python -m pip install -q --no-deps -e . && \
 	$(LAVA_VENV)/bin/python -c "import lava.proc.lif.models, lava.proc.dense.models" && \
 	touch $(LAVA_STAMP)
 

@@ -38,9 +38,9 @@ sys.path.insert(0, str(ROOT / "benchmarks"))  # _results
 
 from _results import default_path, machine, write_json  # noqa: E402
 
-from energy.hooks import count_ops  # noqa: E402
 from strl.checkpoint import build_model  # noqa: E402
 from strl.config import get_preset  # noqa: E402
+from strl.energy.hooks import count_ops  # noqa: E402
 from strl.lif import LIF  # noqa: E402
 
 

@@ -36,11 +36,11 @@ sys.path.insert(0, str(ROOT / "benchmarks"))  # _results
 
 from _results import default_path, machine, write_json  # noqa: E402
 
-from export.loihi.netx import export_netx  # noqa: E402
-from export.nir.writer import build_graph, export_nir, partition_summary  # noqa: E402
-from export.onnx import INPUT_NAMES, _session, export_onnx, to_onnx_bytes  # noqa: E402
 from strl.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from strl.config import get_preset  # noqa: E402
+from strl.export.loihi.netx import export_netx  # noqa: E402
+from strl.export.nir.writer import build_graph, export_nir, partition_summary  # noqa: E402
+from strl.export.onnx import INPUT_NAMES, _session, export_onnx, to_onnx_bytes  # noqa: E402
 from strl.model import STRL  # noqa: E402
 from strl.trajectories import Normalization  # noqa: E402
 

@@ -11,7 +11,7 @@ Row 3, `--batch` sequences through the "strl" chain: Lava has no batch axis, so 
 after another (the sum of its times); ours runs them as one (T, B, n) call, the simulator's use
 (the quantised STRL runs batch x sequence positions at once).
 
-Lava runs once in .venv-lava (`python -m export.loihi.lava.reference --timing`), as `run(1 step)`,
+Lava runs once in .venv-lava (`python -m strl.export.loihi.lava.reference --timing`), as `run(1 step)`,
 which compiles and starts its processes, then `run(T - 1 steps)`; u, v and spikes are copied
 out per step. Ours is `run_chain(record=True)` (u, v and spikes of every layer and step). The
 results are asserted equal bit for bit before any ratio is printed. Two comparisons:
@@ -49,8 +49,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))  # _results
 
 from _results import default_path, machine, write_json  # noqa: E402
 
-from export.loihi.fixed_point import LayerParams, SignMode, resolve_backend, run_chain  # noqa: E402
-from export.loihi.lava.cases import TIMING_FIELDS, Case, LayerSpec, load_cases, save_cases  # noqa: E402
+from strl.export.loihi.fixed_point import LayerParams, SignMode, resolve_backend, run_chain  # noqa: E402
+from strl.export.loihi.lava.cases import TIMING_FIELDS, Case, LayerSpec, load_cases, save_cases  # noqa: E402
 
 LAVA_PY = ROOT / ".venv-lava" / "bin" / "python"
 
@@ -92,8 +92,8 @@ import sys, time
 import numpy as np
 sys.path.insert(0, {bench!r})
 from bench_fixed_point import layer_params
-from export.loihi.fixed_point import run_chain
-from export.loihi.lava.cases import load_cases
+from strl.export.loihi.fixed_point import run_chain
+from strl.export.loihi.lava.cases import load_cases
 cases = load_cases({path!r})[{lo}:{hi}]
 x = np.stack([c.x for c in cases], axis=1)
 layers = layer_params(cases[0])
@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         save_cases(cases, Path(tmp) / "in.npz")
-        subprocess.run([str(LAVA_PY), "-m", "export.loihi.lava.reference", "--timing", str(Path(tmp) / "in.npz"),
+        subprocess.run([str(LAVA_PY), "-m", "strl.export.loihi.lava.reference", "--timing", str(Path(tmp) / "in.npz"),
                         str(Path(tmp) / "out.npz")], cwd=ROOT, check=True, capture_output=True)
         lava_results = load_cases(Path(tmp) / "out.npz")
         for label, (lo, hi) in zip(labels, bounds):

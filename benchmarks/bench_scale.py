@@ -49,9 +49,9 @@ def train_seconds(preset: str, steps: int, nproc: int, cache: Path, out: Path) -
 def grid_seconds(executor: str, root: Path) -> float:
     from dataclasses import replace
 
-    from reports.grid import GridSpec, run_grid
     from strl.config import get_preset
     from strl.data import load_or_build
+    from strl.reports.grid import GridSpec, run_grid
 
     spec = GridSpec(preset="tiny", seeds=2, models=("strl-causal", "dt"), epochs=1, max_steps=4, mazes=60,
                     t_max=30, rollouts=2,

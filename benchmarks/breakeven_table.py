@@ -17,8 +17,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from reports import breakeven_study as bs  # noqa: E402
-from reports.results import load_results  # noqa: E402
+from strl.reports import breakeven_study as bs  # noqa: E402
+from strl.reports.results import load_results  # noqa: E402
 
 COLUMNS = ("model", "profile", "twin (zero-skip)", "ratio", "firing rate", "break-even rate", "T_s", "break-even T_s")
 

@@ -28,8 +28,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from energy.costs import load_profiles, resolve  # noqa: E402
-from energy.report import build_report  # noqa: E402
+from strl.energy.costs import load_profiles, resolve  # noqa: E402
+from strl.energy.report import build_report  # noqa: E402
 from strl.files import write_json  # noqa: E402
 
 DATAFLOWS = ("per-token", "per-op", "none")
@@ -73,14 +73,14 @@ def report(layout: Layout, dataflow: str, model: str, cache_dir: Path | None) ->
 def _joules(rep: dict, profile: str, as_ann: bool) -> float:
     """A model's joules per decision; an ANN's as its report prices an ANN (zero-skip: an exact-zero
     input costs no MAC and no weight row; on a neuromorphic profile, its host-priced figure)."""
-    from reports.tables import ann_energy
+    from strl.reports.tables import ann_energy
 
     e = ann_energy(rep) if as_ann else rep["energy"]
     return e[profile]["joules_per_decision"]
 
 
 def _pricing(rep: dict) -> str:
-    from reports.tables import ann_pricing
+    from strl.reports.tables import ann_pricing
 
     memory = rep.get("pricing", {}).get("memory", "monolithic")
     return f"{memory} memory, twin and DT priced {ann_pricing(rep)}"
@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     layout = Layout(args.results, args.out, args.seed, args.run_dir)
     cache = args.cache_dir or (args.run_dir / "cache" if args.run_dir else None)
     if args.study and not args.run_dir:
-        from reports.tradeoff import STUDY
+        from strl.reports.tradeoff import STUDY
 
         for model in (m for m in STUDY if (layout.model_dir(m) / "best.pt").is_file()
                       or (layout.report_path("none", m)).is_file()):

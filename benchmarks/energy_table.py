@@ -8,7 +8,7 @@ Reads `<results>/<model>/seed*/energy.json` and `<results>/<baseline>/seed*/ener
 --format json` per run) and prints, per profile, the mean over seeds of: joules per decision, the
 host share, the same network priced as a dense ANN (ratio of means, as the reproduction report's
 energy table), the trained ANN twin's joules per decision and the baseline's, each priced as an ANN
-at its best (`reports.tables.ann_energy`: zero-skipped where its reports were priced so, else dense;
+at its best (`strl.reports.tables.ann_energy`: zero-skipped where its reports were priced so, else dense;
 on a neuromorphic profile, on its host), and the ratios, with the pricing (dataflow, memory, ANN)
 named, each model's test accuracy
 (`test_metrics.json`), and the SNN papers' formula (`literature`, energy/literature.py) beside
@@ -29,7 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from reports.tables import ann_energy, ann_pricing, pricing_label  # noqa: E402
+from strl.reports.tables import ann_energy, ann_pricing, pricing_label  # noqa: E402
 
 PROFILES = ("cmos45-fp32", "cmos45-int8", "loihi", "truenorth")
 # Work NeuroBench's hooks do not see (README "Against NeuroBench"): attention

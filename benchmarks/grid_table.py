@@ -18,8 +18,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from reports import tables  # noqa: E402
-from reports.results import load_results  # noqa: E402
+from strl.reports import tables  # noqa: E402
+from strl.reports.results import load_results  # noqa: E402
 
 PAPER = {"strl-causal": "99.64% (STRL)", "strl-bidirectional": "99.64% (STRL)", "dt": "79.82%"}
 

@@ -28,8 +28,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from _results import machine, write_json  # noqa: E402
 
-from export.cli import main as export_main  # noqa: E402
-from export.nir.readers import READERS  # noqa: E402
+from strl.export.cli import main as export_main  # noqa: E402
+from strl.export.nir.readers import READERS  # noqa: E402
 
 
 def measure(ckpt: Path, readers: list[str], limit: int, cache_dir: Path | None, bias_free: str) -> dict:

@@ -15,8 +15,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from reports import sparsity  # noqa: E402
-from reports.results import load_results  # noqa: E402
+from strl.reports import sparsity  # noqa: E402
+from strl.reports.results import load_results  # noqa: E402
 
 
 def render(results_dir: Path) -> str:

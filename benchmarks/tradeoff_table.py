@@ -20,8 +20,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from reports.results import load_results  # noqa: E402
-from reports.tradeoff import dataflow_ratios, targets, tradeoff_table  # noqa: E402
+from strl.reports.results import load_results  # noqa: E402
+from strl.reports.tradeoff import dataflow_ratios, targets, tradeoff_table  # noqa: E402
 
 PROFILES = ("cmos45-fp32", "cmos45-int8", "loihi")
 

@@ -25,8 +25,8 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any
 
-from energy.costs import CostProfile
-from energy.pricing import Pricing, Side, price_layers, price_model
+from strl.energy.costs import CostProfile
+from strl.energy.pricing import Pricing, Side, price_layers, price_model
 
 __all__ = ["DAMPFHOFFER_SPIKES_PER_SYNAPSE", "YAN_RATE_T5", "scale_spikes", "spikes_per_synapse", "breakeven_entry",
            "breakeven", "spike_budget"]

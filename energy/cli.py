@@ -13,11 +13,11 @@ __all__ = ["main"]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from energy.render import FORMATS
+    from strl.energy.render import FORMATS
 
     p = make_parser("strl-energy", "Energy accounting for strl checkpoints (README: Energy).", formats=FORMATS)
-    from energy.dataflow import DATAFLOWS, MEMORIES
-    from energy.pricing import ANN_PRICINGS
+    from strl.energy.dataflow import DATAFLOWS, MEMORIES
+    from strl.energy.pricing import ANN_PRICINGS
 
     p.add_argument("command", choices=["report", "reprice"],
                    help="report: count a checkpoint, price and compare; reprice: price a saved JSON report's "
@@ -51,11 +51,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     def body() -> int:
-        from energy.costs import load_profiles, resolve
-        from energy.pricing import Pricing
-        from energy.render import render
-        from energy.report import build_report, reprice
         from strl.cliutil import UserError, check_output
+        from strl.energy.costs import load_profiles, resolve
+        from strl.energy.pricing import Pricing
+        from strl.energy.render import render
+        from strl.energy.report import build_report, reprice
 
         if args.batch_size < 1:
             raise UserError(f"--batch-size must be >= 1, got {args.batch_size}")
@@ -75,7 +75,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                   allow_other_twin=args.allow_other_twin)
         emit(render(report, args.format), args.output)
         if args.plots is not None:
-            from energy.plots import write_plots
+            from strl.energy.plots import write_plots
 
             for path in write_plots(report, args.plots):
                 print(f"strl-energy: wrote {path}", file=sys.stderr)

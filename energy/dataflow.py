@@ -37,7 +37,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from energy.costs import CostProfile
+from strl.energy.costs import CostProfile
 
 __all__ = ["DATAFLOWS", "MEMORIES", "MEMORY_LEVELS", "DRAM_PJ_PER_64_BITS", "ACTIVATION_PJ_PER_BIT", "Memory",
            "memory_for", "weight_reads"]

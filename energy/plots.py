@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from energy.report import EnergyReport
+from strl.energy.report import EnergyReport
 from strl.files import atomic_path
 
 __all__ = ["plot_firing_rates", "plot_energy_by_profile", "plot_breakdown", "plot_breakeven", "write_plots",

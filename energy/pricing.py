@@ -3,14 +3,14 @@ assumptions (`Pricing`: the dataflow, the memory organisation and how an ANN is 
 
 Pure arithmetic on counts (no model runs here), so a saved report can be priced again under other
 assumptions from the counts it holds (`strl-energy reprice`), and the break-even search
-(`energy.breakeven`) prices the same counts many times.
+(`strl.energy.breakeven`) prices the same counts many times.
 
 ANN pricing (`Pricing.ann`, every ANN side alike: the twin or DT checkpoint, and a one-pass model's
 own network):
     zero-skip  an exact-zero operand costs no MAC, and a zero input fetches no weight row, per token,
                as a silent spike input does on the spiking side (sparse accelerators: Cnvlutin,
                Albericio et al., ISCA 2016; EIE, Han et al., ISCA 2016). Counted from the tensors
-               (`energy.hooks`, `mac_nz`). The default: the ANN at its best
+               (`strl.energy.hooks`, `mac_nz`). The default: the ANN at its best
     dense      every synaptic op a MAC, every weight read (the comparison most SNN papers make)
 Activations are read in full either way (a zero-skipping engine still reads its inputs to find
 the zeros).
@@ -46,8 +46,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from energy.costs import CostProfile, OpCost, op_counts, price
-from energy.dataflow import ACTIVATION_PJ_PER_BIT, DATAFLOWS, MEMORIES, memory_for, profile_width
+from strl.energy.costs import CostProfile, OpCost, op_counts, price
+from strl.energy.dataflow import ACTIVATION_PJ_PER_BIT, DATAFLOWS, MEMORIES, memory_for, profile_width
 from strl.errors import ConfigError
 
 __all__ = ["ANN_PRICINGS", "QNN_BASE", "qnn_profile", "qnn_bits", "integer_datapath", "Pricing", "Side",

@@ -8,7 +8,7 @@ import io
 import json
 from typing import Any
 
-from energy.report import EnergyReport
+from strl.energy.report import EnergyReport
 from strl.errors import ConfigError
 
 __all__ = ["FORMATS", "render", "layer_rows", "energy_rows", "literature_rows", "breakeven_rows"]

@@ -11,9 +11,9 @@ are exact integers, the same on every device (the hooks return Python numbers).
 
 Each side carries its policy's measured quality (`policy`: held-out accuracy and closed-loop
 success from its checkpoint), so joules are never read without what they buy; `literature`
-holds the SNN papers' formula for the same counts (`energy.literature`) beside the honest ones.
-Pricing (`energy.pricing`) is stated and the same on both sides: weight reads by `dataflow`
-(`energy.dataflow`: per-token reuse by default, per-op, none, or the profile's own price) from
+holds the SNN papers' formula for the same counts (`strl.energy.literature`) beside the honest ones.
+Pricing (`strl.energy.pricing`) is stated and the same on both sides: weight reads by `dataflow`
+(`strl.energy.dataflow`: per-token reuse by default, per-op, none, or the profile's own price) from
 the memory organisation (`memory`: one SRAM sized to the weights, banks, or PE-resident), and the
 ANN zero-skipped (default) or dense. Counting and pricing are separate: `reprice` prices a saved
 report's counts again under other assumptions, without the checkpoint.
@@ -32,15 +32,15 @@ import numpy as np
 import torch
 from torch import nn
 
-from energy.breakeven import breakeven, spike_budget
-from energy.costs import CostProfile
-from energy.dataflow import DATAFLOWS
-from energy.hooks import OpCounts, count_ops
-from energy.literature import literature_energy
-from energy.pricing import Pricing, Side, memory_summary, price_ann, price_layers, price_model, qnn_bits, ratio
 from strl.checkpoint import Checkpoint, load_checkpoint
 from strl.config import ModelConfig
 from strl.device import model_device, move_batch, resolve_device
+from strl.energy.breakeven import breakeven, spike_budget
+from strl.energy.costs import CostProfile
+from strl.energy.dataflow import DATAFLOWS
+from strl.energy.hooks import OpCounts, count_ops
+from strl.energy.literature import literature_energy
+from strl.energy.pricing import Pricing, Side, memory_summary, price_ann, price_layers, price_model, qnn_bits, ratio
 from strl.errors import ConfigError, DataError
 from strl.families import family_of
 from strl.partition import partition
@@ -192,7 +192,7 @@ def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostPr
                  allow_other_twin: bool = False) -> EnergyReport:
     """Count the checkpoint (and the baseline) over a split of its own data (default: the
     held-out split, `strl.sources.dataset_for`) on `device` and price on the chosen profiles
-    under the pricing (`energy.pricing.Pricing`: dataflow, memory organisation, ANN pricing). A
+    under the pricing (`strl.energy.pricing.Pricing`: dataflow, memory organisation, ANN pricing). A
     baseline of another architecture (the DT against STRL, one architecture's twin against
     another's) is refused in one line unless `allow_other_twin`, and then labelled."""
     pricing = Pricing(dataflow, memory, ann_pricing)

@@ -55,10 +55,10 @@ def _need_output(args: argparse.Namespace) -> Path:
 
 
 def _nir(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
-    from export.nir.writer import export_nir
+    from strl.export.nir.writer import export_nir
 
     if args.verify_with:
-        from export.nir.readers import export_verified, parse_readers
+        from strl.export.nir.readers import export_verified, parse_readers
 
         readers = parse_readers(args.verify_with)
         return export_verified(ckpt, _need_output(args), readers, force=args.force, limit=args.limit or 8,
@@ -70,32 +70,32 @@ def _nir(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _fixed_point(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
-    from export.loihi.fixed_strl import export_fixed_point
+    from strl.export.loihi.fixed_strl import export_fixed_point
 
     return export_fixed_point(ckpt, _need_output(args), force=args.force, verify=args.verify, split=args.split,
                               limit=args.limit, batch_size=args.batch_size, cache_dir=args.cache_dir)
 
 
 def _fixed_point_table(summary: dict[str, Any]) -> str:
-    from export.loihi.fixed_strl import render_table
+    from strl.export.loihi.fixed_strl import render_table
 
     return render_table(summary)
 
 
 def _onnx(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
-    from export.onnx import export_onnx
+    from strl.export.onnx import export_onnx
 
     return export_onnx(ckpt, _need_output(args), force=args.force, verify=args.verify, cache_dir=args.cache_dir)
 
 
 def _netx(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
-    from export.loihi.netx import export_netx
+    from strl.export.loihi.netx import export_netx
 
     return export_netx(ckpt, _need_output(args), force=args.force)
 
 
 def _lava(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
-    from export.loihi.lava_model import export_lava
+    from strl.export.loihi.lava_model import export_lava
 
     return export_lava(ckpt, _need_output(args), force=args.force, limit=args.limit or 16, split=args.split,
                        batch_size=args.batch_size, cache_dir=args.cache_dir)
@@ -174,8 +174,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     def body() -> int:
-        from export.output import VerificationError
         from strl.checkpoint import load_checkpoint
+        from strl.export.output import VerificationError
         from strl.families import family_of
 
         target = TARGETS[args.to]

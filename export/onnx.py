@@ -32,10 +32,10 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from export.output import VerificationError, atomic_output, check_targets
 from strl import __version__
 from strl.config import to_dict
 from strl.errors import ConfigError
+from strl.export.output import VerificationError, atomic_output, check_targets
 from strl.sources import dataset_for
 from strl.trajectories import Normalization, Trajectories, iter_batches
 

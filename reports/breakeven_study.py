@@ -1,5 +1,5 @@
 """The trade-off study's pricing sweep and break-even (issue 26), computed in memory from the
-committed energy reports' counts (`reports.repricing.repriced`, `energy.breakeven`; no file written):
+committed energy reports' counts (`strl.reports.repricing.repriced`, `strl.energy.breakeven`; no file written):
 
 - memory sweep: each model's joules per decision over its own twin's, the twin priced as an ANN at its
   best (zero-skip: no MAC and no weight row for a zero input), under every memory organisation
@@ -12,10 +12,10 @@ committed energy reports' counts (`reports.repricing.repriced`, `energy.breakeve
   per seed (F the spike-free joules, V the joules the spikes drive), averaged over seeds: a line that
   crosses 1 at the break-even rate.
 
-The memory sweep's twin is the row's own (`reports.tables.twin_info`: its family's ANN twin when it
+The memory sweep's twin is the row's own (`strl.reports.tables.twin_info`: its family's ANN twin when it
 has runs, else the paper STRL's, labelled another architecture); the break-even's is the
 strongest fair twin, per profile and dataflow the cheaper of that twin and the row's equal-bit QNN twin
-(`reports.tables.qnn_twin_of`: 3-bit activations, 8-bit weights) when it has runs. Twin joules are the
+(`strl.reports.tables.qnn_twin_of`: 3-bit activations, 8-bit weights) when it has runs. Twin joules are the
 mean over the twin's seeds; a model's figures are per seed against that mean, then averaged.
 """
 
@@ -26,13 +26,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
-from energy.breakeven import DAMPFHOFFER_SPIKES_PER_SYNAPSE, YAN_RATE_T5, breakeven, spike_budget
-from energy.dataflow import MEMORIES
-from energy.pricing import Pricing
-from energy.report import side_from_report
-from reports.repricing import report_profiles, repriced
-from reports.results import Results
-from reports.tables import ann_energy, mean_std, qnn_twin_of, twin_info, twin_reports
+from strl.energy.breakeven import DAMPFHOFFER_SPIKES_PER_SYNAPSE, YAN_RATE_T5, breakeven, spike_budget
+from strl.energy.dataflow import MEMORIES
+from strl.energy.pricing import Pricing
+from strl.energy.report import side_from_report
+from strl.reports.repricing import report_profiles, repriced
+from strl.reports.results import Results
+from strl.reports.tables import ann_energy, mean_std, qnn_twin_of, twin_info, twin_reports
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -103,7 +103,7 @@ def _mean_or_none(values: list[float | None]) -> float | None:
 
 def breakeven_rows(results: Results, models: tuple[str, ...] = SWEEP_MODELS,
                    memory: str = "monolithic") -> list[dict[str, Any]]:
-    """One row per (model, profile, dataflow of BREAKEVEN_DATAFLOWS): `energy.breakeven.breakeven`
+    """One row per (model, profile, dataflow of BREAKEVEN_DATAFLOWS): `strl.energy.breakeven.breakeven`
     of each seed's counts against the twin's zero-skip joules under the same dataflow and memory,
     mean over seeds (the break-even rate and T_s over the seeds that have one, and how many do)."""
     rows = []
@@ -175,7 +175,7 @@ def breakeven_table(results: Results, rows: list[dict] | None = None) -> pd.Data
 
 def spike_budget_rows(results: Results, models: tuple[str, ...] = SWEEP_MODELS) -> list[dict[str, Any]]:
     """Per model, the mean over seeds of its firing rate and spikes per synapse per inference
-    (`energy.breakeven.spike_budget`), beside Dampfhoffer's range and Yan's break-even rate."""
+    (`strl.energy.breakeven.spike_budget`), beside Dampfhoffer's range and Yan's break-even rate."""
     out = []
     for model in models:
         reps = _reports(results, model)

@@ -25,7 +25,7 @@ __all__ = ["main"]
 
 
 def _parser() -> Parser:
-    from reports.grid import GRID_MODELS, data_file_options
+    from strl.reports.grid import GRID_MODELS, data_file_options
 
     p = Parser(prog="strl-reproduce", description="Run the paper's experiment grid and render its report.")
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
@@ -56,8 +56,8 @@ def _parser() -> Parser:
     r.add_argument("--out", type=Path, default=Path("runs/reproduce"))
     d = sub.add_parser("render", help="render reproduction.md/.html and figures from a results folder")
     d.add_argument("results", type=Path)
-    from energy.dataflow import MEMORIES
-    from energy.pricing import ANN_PRICINGS
+    from strl.energy.dataflow import MEMORIES
+    from strl.energy.pricing import ANN_PRICINGS
 
     e = sub.add_parser("reprice", help="price every energy.json under a results folder again from its counts, "
                                        "in place (each keeps its dataflow; no checkpoint or data needed); "
@@ -78,12 +78,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
 
     def body() -> int:
-        from reports.render import render
+        from strl.reports.render import render
 
         check_output(args.output, args.force)
 
         if args.command == "reprice":
-            from reports.repricing import reprice_results
+            from strl.reports.repricing import reprice_results
 
             written, skipped = reprice_results(args.results, args.memory, args.ann_pricing)
             summary = {"results": str(args.results), "memory": args.memory, "ann_pricing": args.ann_pricing,
@@ -95,7 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             emit(to_json(summary) if args.format == "json" else text, args.output)
             return 0
         if args.command == "run":
-            from reports.grid import GridSpec, data_file_options, energy_report_json, run_grid
+            from strl.reports.grid import GridSpec, data_file_options, energy_report_json, run_grid
 
             spec = GridSpec(args.preset, args.seeds, tuple(args.models), args.epochs, args.max_steps, args.mazes,
                             rollouts=args.rollouts, energy_trajectories=args.energy_trajectories,

@@ -1,6 +1,6 @@
 """Where the grid's runs execute: `run_on_ray` makes each (model, seed) a Ray task (issue 17).
 
-Each task calls `reports.grid.run_one` with its CPU and GPU resources declared, so Ray places
+Each task calls `strl.reports.grid.run_one` with its CPU and GPU resources declared, so Ray places
 it on any node of the cluster (`address`; a local Ray instance when none is given) and the
 files land where the local executor writes them (the results folder must be on a file system
 every node sees). A task that fails is retried once (`max_retries=1, retry_exceptions=True`);

@@ -33,12 +33,12 @@ from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
-from energy.costs import load_profiles, resolve
-from energy.report import build_report
 from strl.baselines import blind_baselines
 from strl.config import DataConfig, ModelConfig, TrainConfig, config_from_dict, get_preset, to_dict
 from strl.data import default_cache_dir, load_or_build
 from strl.device import check_precision, resolve_device
+from strl.energy.costs import load_profiles, resolve
+from strl.energy.report import build_report
 from strl.errors import ConfigError
 from strl.families import run_config
 from strl.files import write_json
@@ -46,7 +46,7 @@ from strl.sources import GRID, SOURCES, load_training_data, train_defaults
 from strl.train import train
 
 if TYPE_CHECKING:
-    from reports.sections import Section
+    from strl.reports.sections import Section
 
 __all__ = ["GRID_MODELS", "EXECUTORS", "GridSpec", "data_file_options", "report_sections", "run_grid", "run_one",
            "energy_report_json", "maze2d_file"]
@@ -130,17 +130,17 @@ def report_sections() -> list[Section]:
     """The sections a study or data source adds to the rendered report, in report order
     (reports.render renders each that applies to a results folder and names none of them).
 
-    To add one: declare a `reports.sections.Section` in the study's or source's own module (a name,
+    To add one: declare a `strl.reports.sections.Section` in the study's or source's own module (a name,
     `applies`, and any of `parts`, `summary`, `among_tables`, `study` for its `<study>.json`),
     list it below, and give it a fixture in tests/test_reports.py."""
-    from reports import maze2d, sparsity, tradeoff
+    from strl.reports import maze2d, sparsity, tradeoff
 
     return [tradeoff.SECTION, sparsity.SECTION, maze2d.GRID_ROWS, maze2d.STUDY]
 
 
 def energy_report_json(checkpoint: Path, out: Path, max_trajectories: int, cache_dir: Path | None, *,
                        device: str = "cpu") -> None:
-    """The energy report (`energy.report.build_report`, every built-in profile, the data's held-out
+    """The energy report (`strl.energy.report.build_report`, every built-in profile, the data's held-out
     split) of a checkpoint, counted on `device`, written as JSON like `strl-energy report --format json`."""
     profiles = load_profiles()
     report = build_report(checkpoint, None, profiles, resolve(None, profiles), max_trajectories=max_trajectories,
@@ -190,7 +190,7 @@ def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progr
     (`strl.train.train`); returns out_dir.
 
     `executor`: "local" runs them one after another in this process; "ray" makes each a Ray task
-    (`reports.executors.run_on_ray`: `cpus_per_run` / `gpus_per_run` declared, a local Ray or
+    (`strl.reports.executors.run_on_ray`: `cpus_per_run` / `gpus_per_run` declared, a local Ray or
     the cluster at `address`), writing the same files. `energy=None` skips the energy reports (a
     later run with them fills in what is missing); the default counts on `device` too (a callable
     of your own is called with the four positional arguments only: bind a device into it, e.g.
@@ -228,7 +228,7 @@ def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progr
                     and (energy is None or (out_dir / name / f"seed{seed}" / "energy.json").exists()))]
     run = partial(run_one, spec, out_dir, cache_dir, energy, str(dev), precision)
     if executor == "ray":
-        from reports.executors import run_on_ray
+        from strl.reports.executors import run_on_ray
 
         run_on_ray(jobs, run, address=address, cpus=cpus_per_run, gpus=gpus_per_run, progress=progress)
     else:

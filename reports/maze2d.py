@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from reports.results import Results
-from reports.sections import Section, md, pct, stat
-from reports.tables import fmt, maze2d_models, spread
+from strl.reports.results import Results
+from strl.reports.sections import Section, md, pct, stat
+from strl.reports.tables import fmt, maze2d_models, spread
 
 __all__ = ["TABLE3_MAZE2D_EPOCHS", "MAZE2D_FINAL", "maze2d_grid_table", "maze2d_table", "GRID_ROWS", "STUDY"]
 

@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.axes import Axes
 
-from reports.paper import TABLE1_STRL_EPOCHS
-from reports.results import Results
-from reports.tables import ann_energy, ann_pricing, maze_models
 from strl.maze import ACTION_NAMES
+from strl.reports.paper import TABLE1_STRL_EPOCHS
+from strl.reports.results import Results
+from strl.reports.tables import ann_energy, ann_pricing, maze_models
 
 __all__ = ["plot_curves", "plot_compare", "plot_confusion", "plot_closed_loop", "plot_energy"]
 

@@ -1,26 +1,26 @@
 """Render a results folder as `reproduction.md`, `reproduction.html` and PNG figures.
 
-Reads only the folder (`reports.results.load_results`); trains and computes nothing. The grid's own
-sections are here; each study or data source adds its own (`reports.grid.report_sections`).
+Reads only the folder (`strl.reports.results.load_results`); trains and computes nothing. The grid's own
+sections are here; each study or data source adds its own (`strl.reports.grid.report_sections`).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from reports import plots, tables
-from reports.grid import GRID_MODELS, report_sections
-from reports.results import Results, load_results
-from reports.sections import Section
-from reports.sections import acc as _acc
-from reports.sections import acc_std as _acc_std
-from reports.sections import figure as _figure
-from reports.sections import md as _md
-from reports.sections import pct as _pct
-from reports.sections import pts as _pts
-from reports.sections import success as _success
-from reports.tables import mean_std
 from strl.files import write_text
+from strl.reports import plots, tables
+from strl.reports.grid import GRID_MODELS, report_sections
+from strl.reports.results import Results, load_results
+from strl.reports.sections import Section
+from strl.reports.sections import acc as _acc
+from strl.reports.sections import acc_std as _acc_std
+from strl.reports.sections import figure as _figure
+from strl.reports.sections import md as _md
+from strl.reports.sections import pct as _pct
+from strl.reports.sections import pts as _pts
+from strl.reports.sections import success as _success
+from strl.reports.tables import mean_std
 
 __all__ = ["render", "interpretation", "command"]
 

@@ -6,7 +6,7 @@ Each report keeps its own dataflow (a grid row's per-token, the energy-dataflows
 reports theirs) and is priced on the profiles it was priced on (the built-in definitions; one the
 built-ins lack keeps the report's own); the memory organisation and the ANN pricing are the
 command's (default: monolithic, zero-skip: the ANN at its best). Counts are exact and unchanged
-(`energy.report.reprice`). The folder is priced in memory first and written only when every
+(`strl.energy.report.reprice`). The folder is priced in memory first and written only when every
 report priced, each file atomically (`strl.files.write_json`).
 """
 
@@ -18,9 +18,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from energy.costs import CostProfile, load_profiles
-from energy.pricing import Pricing
-from energy.report import reprice
+from strl.energy.costs import CostProfile, load_profiles
+from strl.energy.pricing import Pricing
+from strl.energy.report import reprice
 from strl.errors import DataError
 from strl.files import write_json
 

@@ -1,4 +1,4 @@
-"""Load a results folder written by `reports.grid.run_grid` (the renderer computes nothing else)."""
+"""Load a results folder written by `strl.reports.grid.run_grid` (the renderer computes nothing else)."""
 
 from __future__ import annotations
 

@@ -1,8 +1,8 @@
 """What a study or data source adds to the rendered report (`Section`), and the helpers every part of
 the report is built from (Markdown tables, PNG figures, means over seeds, percentages).
 
-Each study or data source declares its own `Section` in its own module; `reports.grid.report_sections`
-lists them and `reports.render` renders those that apply, naming none of them.
+Each study or data source declares its own `Section` in its own module; `strl.reports.grid.report_sections`
+lists them and `strl.reports.render` renders those that apply, naming none of them.
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from typing import Callable
 
 import pandas as pd
 
-from reports.results import Results
-from reports.tables import mean_std
 from strl.files import atomic_path
+from strl.reports.results import Results
+from strl.reports.tables import mean_std
 
 __all__ = ["Section", "md", "figure", "stat", "acc", "acc_std", "success", "pct", "pts", "dataflows"]
 

@@ -4,12 +4,12 @@ LIFs' firing rate added to the loss; 0 the unpenalised reference, trained in the
 point priced against its strongest fair twin.
 
 The strongest fair twin of a point, per profile and memory organisation: the cheaper of the spike-driven
-STRL's own ANN twin (`reports.tables.twin_info`: `ann-sd-walls`, each LIF a ReLU, one pass) and its
-equal-bit QNN twin at the point's T_s (`reports.tables.qnn_twin_of`: that twin's row at K = ceil(log2(T_s + 1))
+STRL's own ANN twin (`strl.reports.tables.twin_info`: `ann-sd-walls`, each LIF a ReLU, one pass) and its
+equal-bit QNN twin at the point's T_s (`strl.reports.tables.qnn_twin_of`: that twin's row at K = ceil(log2(T_s + 1))
 bit activations, here with 8-bit weights, strl/quant.py: `qnn-sd-walls-a1`, `-a2`, `qnn-sd-walls`), each
 priced as an ANN at its best (zero-skip: no MAC and no weight row for an exact-zero input; a QNN at its
 own widths on every column). Both sides are the committed reports' counts priced again in memory
-(`reports.repricing.repriced`, per-token dataflow) under every memory organisation
+(`strl.reports.repricing.repriced`, per-token dataflow) under every memory organisation
 (energy.dataflow.MEMORIES), both alike; the headline, the Pareto figures and the break-even use
 `HEADLINE_MEMORY`. A point's figures are its seeds' mean (each seed against the twin's mean over its
 seeds), as in reports/breakeven_study.py.
@@ -31,16 +31,16 @@ from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
-from energy.breakeven import breakeven
-from energy.dataflow import MEMORIES
-from energy.pricing import Pricing
-from energy.report import side_from_report
-from reports.breakeven_study import twin_priced
-from reports.repricing import report_profiles, repriced
-from reports.results import Results
-from reports.sections import Section, figure, md
-from reports.tables import mean_std, qnn_twin_of, twin_info
+from strl.energy.breakeven import breakeven
+from strl.energy.dataflow import MEMORIES
+from strl.energy.pricing import Pricing
+from strl.energy.report import side_from_report
 from strl.files import write_json
+from strl.reports.breakeven_study import twin_priced
+from strl.reports.repricing import report_profiles, repriced
+from strl.reports.results import Results
+from strl.reports.sections import Section, figure, md
+from strl.reports.tables import mean_std, qnn_twin_of, twin_info
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes

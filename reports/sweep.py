@@ -1,6 +1,6 @@
 """Which CPU-sized STRL can read the next token? A sweep of bidirectional STRLs (issue 13 item 1).
 
-    .venv/bin/python -m reports.sweep [--out reports/results/sweep] [--steps 2000] [--mazes 3000]
+    .venv/bin/python -m strl.reports.sweep [--out reports/results/sweep] [--steps 2000] [--mazes 3000]
 
 The paper's 99.64% per-step accuracy needs the bidirectional model to read a_t from token t+1
 (README: What is implemented); the tiny preset does not learn to (76.6% after 1,500 steps). Each sweep point

@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from reports.paper import TABLE1_STRL_EPOCHS, TABLE2_TEST
-from reports.results import Results
+from strl.reports.paper import TABLE1_STRL_EPOCHS, TABLE2_TEST
+from strl.reports.results import Results
 
 __all__ = ["epoch_table", "test_table", "closed_loop_table", "baselines_table", "energy_table",
            "dense_ann_energy", "mean_std", "is_maze2d", "maze_models", "maze2d_models", "aligned_epochs",

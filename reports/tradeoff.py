@@ -5,10 +5,10 @@ the spike-driven model's micro-step sweep, the targets it is held to, and the Pa
 break-even against each model's own twin (reports/breakeven_study.py).
 
 Pricing, as everywhere in the report: a spiking model at its own counts on each profile; the
-twins and the DT as ANNs at their best (`reports.tables.ann_energy`: their network zero-skipped
+twins and the DT as ANNs at their best (`strl.reports.tables.ann_energy`: their network zero-skipped
 where the report was priced so, else dense; on a neuromorphic profile, their work on its fp32
 host), all under the same dataflow and memory. Each spiking row is compared with its own
-architecture's twin (`reports.tables.twin_info`: the spike-driven STRL's `ann-sd*`, the paper
+architecture's twin (`strl.reports.tables.twin_info`: the spike-driven STRL's `ann-sd*`, the paper
 STRL's `ann*`; a spike-driven row falls back to the paper STRL's twin, labelled, while its own
 has no runs). Targets (issue 15): the spike-driven STRL at <= 0.5x the twin's joules on
 cmos45-fp32 and cmos45-int8, per-step accuracy within 1 point and closed-loop success within 5
@@ -23,10 +23,10 @@ from typing import TYPE_CHECKING
 
 import pandas as pd
 
-from reports import breakeven_study
-from reports.results import Results
-from reports.sections import Section, acc, figure, md, pct, success
-from reports.tables import ann_energy, fmt, mean_std, pricing_label, twin_info, twin_of
+from strl.reports import breakeven_study
+from strl.reports.results import Results
+from strl.reports.sections import Section, acc, figure, md, pct, success
+from strl.reports.tables import ann_energy, fmt, mean_std, pricing_label, twin_info, twin_of
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -336,7 +336,7 @@ def pricing_parts(results: Results, figs: Path) -> list[str]:
     if not sweep and not rows:
         return []
     parts = ["### Against each model's own twin: the memory sweep and the break-even (issue 26)",
-             "The counts of the committed reports priced again (`energy.report.reprice`, nothing written): each "
+             "The counts of the committed reports priced again (`strl.energy.report.reprice`, nothing written): each "
              "model against its own architecture's trained twin, the twin priced as an ANN at its best (zero-skip: "
              "an exact-zero input costs no MAC and no weight row), both sides under the same dataflow and memory "
              "organisation; mean over seeds, each seed against the twin's mean. Break-even figures are "

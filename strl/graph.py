@@ -3,7 +3,7 @@
 Every consumer that needs to know a model's structure reads this description instead of
 restating it: where each layer runs on a neuromorphic target (`strl.partition`, priced by the
 energy model and written by the NIR exporter), which layers a host boundary covers, and which
-chains of spiking layers a Lava/netx export runs (`export.loihi.netx`). A family's own module
+chains of spiking layers a Lava/netx export runs (`strl.export.loihi.netx`). A family's own module
 (the module that defines its `forward`) states its graph beside it;
 `strl.families.FAMILIES` lists the families.
 
@@ -77,15 +77,15 @@ class Family:
     declare a `Family` there (its `--model`/`--variant` pair and the ModelConfig overrides that
     make a preset's STRL into it; `refuse` for configs it claims but cannot build), list it in
     `strl.families.FAMILIES`, and map each of its own module types to the generic op counter that
-    counts it in `counted` (`energy.hooks.GENERIC`; a module none fits registers a counter in
-    `energy.hooks.COUNTERS`; an unregistered module is listed as uncounted), and, for a spiking
-    family, its fixed-point pass and Lava run in `export.loihi`'s family registry (the NIR
+    counts it in `counted` (`strl.energy.hooks.GENERIC`; a module none fits registers a counter in
+    `strl.energy.hooks.COUNTERS`; an unregistered module is listed as uncounted), and, for a spiking
+    family, its fixed-point pass and Lava run in `strl.export.loihi`'s family registry (the NIR
     writer, netx segments and partition follow from the graph; a target it lacks is refused in
     one line). `tests/test_families.py` checks every entry: exactly one family per config,
     causality, padding, binary spikes where it spikes, every counted module in the graph.
     """
 
-    name: str  # the registry key, and the `kind` of a grid row (`reports.grid`) and of `run_config`
+    name: str  # the registry key, and the `kind` of a grid row (`strl.reports.grid`) and of `run_config`
     label: str  # how a report names it
     matches: Callable[[Any], bool]  # does a ModelConfig belong to this family?
     build: Callable[[Any], Any]  # ModelConfig -> nn.Module

@@ -67,7 +67,7 @@ class TokenEmbedding(nn.Module):
         nn.init.normal_(self.position, std=0.02)
 
     def describe(self, cfg: ModelConfig) -> tuple[str, str]:
-        """(op kind, what it computes): the host op an exporter writes for it (`export.nir.writer`)."""
+        """(op kind, what it computes): the host op an exporter writes for it (`strl.export.nir.writer`)."""
         return "token_embedding", ("e = W_s s~ + W_a[a_prev] + W_r G + E_t[t] + p[pos] (real-valued projections and "
                                    f"table lookups), the same e on each of the T_s={cfg.t_steps} micro-steps")
 
@@ -102,7 +102,7 @@ class AttentionCore(nn.Module):
         self.gain = nn.Parameter(torch.ones(n_heads)) if learnable_scale else None
 
     def describe(self, cfg: ModelConfig) -> tuple[str, str]:
-        """(op kind, what it computes): the host op an exporter writes for it (`export.nir.writer`)."""
+        """(op kind, what it computes): the host op an exporter writes for it (`strl.export.nir.writer`)."""
         mask = "causal" if cfg.attention == "causal" else "bidirectional"
         return "spiking_attention_core", ("A = softmax(Q K^T / sqrt(d_h) + mask) V per micro-step and head "
                                           f"(heads={cfg.n_heads}, d_h={cfg.d_model // cfg.n_heads}); mask: {mask} over "

@@ -62,7 +62,7 @@ class SpikeAttentionCore(nn.Module):
         self.n_heads = n_heads
 
     def describe(self, cfg: ModelConfig) -> tuple[str, str]:
-        """(op kind, what it computes): the host op an exporter writes for it (`export.nir.writer`)."""
+        """(op kind, what it computes): the host op an exporter writes for it (`strl.export.nir.writer`)."""
         mask = "causal" if cfg.attention == "causal" else "bidirectional"
         d_h = cfg.d_model // cfg.n_heads
         return "spike_attention_core", (f"A = (Q K^T * M) V per micro-step and head (heads={cfg.n_heads}, d_h={d_h}) "

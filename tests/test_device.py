@@ -192,9 +192,9 @@ def test_train_refuses_a_bad_device_or_precision_before_any_work(tmp_path: Path,
 def test_cuda_bf16_run_loads_on_cpu_with_the_same_accuracy(tmp_path: Path, short_dataset: MazeDataset,
                                                            model_cfg: ModelConfig,
                                                            capsys: pytest.CaptureFixture[str]) -> None:
-    from energy.costs import load_profiles, resolve
-    from energy.report import build_report
     from strl.cli import eval_main
+    from strl.energy.costs import load_profiles, resolve
+    from strl.energy.report import build_report
 
     cfg = TrainConfig(epochs=1, batch_size=8, max_steps=6, rollouts=2, rollout_t_max=10)
     for kind in ("strl", "dt"):

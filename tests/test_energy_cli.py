@@ -13,11 +13,11 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from energy.cli import main
-from energy.render import render
-from energy.report import EnergyReport
 from strl.config import TrainConfig, get_preset
 from strl.data import MazeDataset
+from strl.energy.cli import main
+from strl.energy.render import render
+from strl.energy.report import EnergyReport
 
 OPS = ("ac", "ac_attention", "mac", "add", "nonlinear", "neuron_update_active", "neuron_update_inactive",
        "spike", "weight_read")
@@ -281,7 +281,7 @@ def test_table_never_cuts_a_layer_name(report_json: dict, ckpts: dict[str, Path]
     for layer in report_json["layers"]:
         assert layer["name"] in text, layer["name"]
     # a table far wider than the console (the paper-size model on every profile): still whole
-    from energy.render import _rich
+    from strl.energy.render import _rich
 
     names = [f"blocks.{i}.attn.{p}_proj" for i in range(6) for p in "qkvo"]
     rows = [{"name": n, "kind": "linear", **{f"J_profile_{j}": 123456789.123 * (k + 1) for j in range(24)}} for k,

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from energy.costs import (
+from strl.energy.costs import (
     OP_KINDS,
     PJ_TO_J,
     CostProfile,
@@ -21,7 +21,7 @@ from energy.costs import (
     price,
     resolve,
 )
-from energy.hooks import OpCounts
+from strl.energy.hooks import OpCounts
 
 USER_TOML = """
 schema_version = 1
@@ -111,7 +111,7 @@ def test_a_new_profile_is_one_toml_table(tmp_path: Path, trained_run: Path) -> N
     """A profile added without touching code: it loads through --profile-file, keeps the contract,
     and `strl-energy report` prices a tiny checkpoint on it, everything on the profile itself,
     costing less than fp32 and more than int8 as Horowitz's figures say."""
-    from energy.cli import main
+    from strl.energy.cli import main
 
     f = tmp_path / "fp16.toml"
     f.write_text(FP16_TOML)
@@ -146,7 +146,7 @@ def test_graded_spikes_moves_the_graded_layers_onto_the_chip(tmp_path: Path, tra
     """A declared capability, not a kind: on a chip with graded spikes the paper STRL's graded layers
     (real-valued input: W_O, W_1, the block sums, the head) are chip work, so the host keeps only the
     host layers' ACs; without, it keeps theirs too. Every other count and price is the same."""
-    from energy.cli import main
+    from strl.energy.cli import main
 
     f = tmp_path / "graded.toml"
     f.write_text(_graded_chip(True) + _graded_chip(False).replace("schema_version = 1\n", ""))
@@ -257,7 +257,7 @@ def test_unknown_profile_and_missing_file_are_refused(tmp_path: Path) -> None:
 def test_memory_level_by_weight_bytes() -> None:
     """energy.dataflow: the smallest of Horowitz's 8 KB / 32 KB / 1 MB SRAM or DRAM that holds the
     weights, per 64-bit read scaled to the weight width."""
-    from energy.dataflow import memory_for, weight_reads
+    from strl.energy.dataflow import memory_for, weight_reads
 
     m = memory_for(2048, 32)  # 8 KB exactly
     assert (m.level, m.weight_bytes, m.pj_per_read) == ("8 KB SRAM", 8192, 5.0)

@@ -9,9 +9,9 @@ import pytest
 import torch
 from torch import nn
 
-from energy.hooks import ROOT_NAME, CountingError, LayerCounts, OpCounts, count_ops
 from strl.checkpoint import build_model
 from strl.config import get_preset
+from strl.energy.hooks import ROOT_NAME, CountingError, LayerCounts, OpCounts, count_ops
 from strl.lif import LIF
 from strl.model import AttentionCore, ResidualAdd, attention_mask
 

@@ -15,7 +15,7 @@ from neurobench.models import TorchModel
 from torch import nn
 from torch.utils.data import DataLoader, TensorDataset
 
-from energy.hooks import count_ops
+from strl.energy.hooks import count_ops
 from strl.lif import LIF
 
 

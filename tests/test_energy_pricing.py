@@ -13,13 +13,13 @@ import pytest
 import torch
 from torch import nn
 
-from energy.breakeven import scale_spikes
-from energy.cli import main as energy_main
-from energy.costs import builtin_profiles
-from energy.dataflow import MEMORIES, memory_for
-from energy.pricing import Pricing, price_model
-from energy.report import EnergyReport, _legacy_ann, reprice, side_from_report
 from strl.checkpoint import load_checkpoint
+from strl.energy.breakeven import scale_spikes
+from strl.energy.cli import main as energy_main
+from strl.energy.costs import builtin_profiles
+from strl.energy.dataflow import MEMORIES, memory_for
+from strl.energy.pricing import Pricing, price_model
+from strl.energy.report import EnergyReport, _legacy_ann, reprice, side_from_report
 from strl.model import AttentionCore
 from strl.sources import dataset_for
 from strl.trajectories import iter_batches, model_inputs
@@ -207,7 +207,7 @@ def test_memory_organisations(memory: str) -> None:
 def test_qnn_profile_scales_horowitz_int8_by_bits() -> None:
     """A QNN's ops: multiply ~ K W (quadratic in bits), add ~ max(K, W) (linear); at 8 x 8 exactly
     the shipped int8 profile; reads at W bits."""
-    from energy.pricing import qnn_bits, qnn_profile
+    from strl.energy.pricing import qnn_bits, qnn_profile
 
     int8 = builtin_profiles()["cmos45-int8"]
     same = qnn_profile(int8, 8, 8)
@@ -218,7 +218,7 @@ def test_qnn_profile_scales_horowitz_int8_by_bits() -> None:
     assert q.ops["mac"].pj == pytest.approx(0.2 * 24 / 64 + 0.03) and q.ops["add"].pj == pytest.approx(0.03)
     assert qnn_profile(int8, 32, 32).ops["mac"].pj == pytest.approx(0.2 * 16 + 0.12)  # Horowitz int32: 3.1 + 0.1
     assert qnn_bits(type("C", (), {"act_bits": 3, "weight_bits": None})()) == (3, 32)
-    from energy.pricing import integer_datapath
+    from strl.energy.pricing import integer_datapath
 
     assert integer_datapath(int8) and not integer_datapath(builtin_profiles()["cmos45-fp32"])
     assert qnn_bits(type("C", (), {"act_bits": None, "weight_bits": None})()) is None
@@ -230,8 +230,8 @@ def test_chip_counts_are_completed_from_the_graph() -> None:
     the membrane sums (mlp_lif 0, in_lif 1, mlp_lif 1, out_lif): 3 more sets of its ACs; the
     embedding's stream reaches 5 groups, one message per neuron update each; a CMOS profile keeps
     the counts as counted."""
-    from energy.pricing import chip_layers
     from strl.config import ModelConfig
+    from strl.energy.pricing import chip_layers
     from strl.families import family_of
 
     cfg = ModelConfig(d_model=16, n_layers=2, n_heads=2, d_hidden=32, t_steps=2, variant="spike-driven")

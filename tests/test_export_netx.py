@@ -14,10 +14,10 @@ import torch
 
 h5py = pytest.importorskip("h5py")
 
-from export.cli import main  # noqa: E402
-from export.loihi import NETX_BIAS_EXP, netx  # noqa: E402
-from export.loihi.fixed_point import LayerParams  # noqa: E402
 from strl.checkpoint import load_checkpoint  # noqa: E402
+from strl.export.cli import main  # noqa: E402
+from strl.export.loihi import NETX_BIAS_EXP, netx  # noqa: E402
+from strl.export.loihi.fixed_point import LayerParams  # noqa: E402
 from strl.lif import LIF  # noqa: E402
 from strl.trajectories import to_batch  # noqa: E402
 
@@ -102,7 +102,7 @@ def test_cli_writes_folder_and_refuses(trained_run: Path, tmp_path: Path, capsys
 def _segment_inputs(model, batch, segs) -> dict[str, np.ndarray]:
     """Real activity on test inputs: encode's spikes for q/k/v, the host's fc1 current (as the
     graded integers netx receives) for each MLP; valid tokens' micro-steps in a row, <= 240 steps."""
-    from export.loihi.quantize import GRADED_VTH
+    from strl.export.loihi.quantize import GRADED_VTH
 
     captured: dict[str, torch.Tensor] = {}
     model.encode.register_forward_hook(lambda m, i, o: captured.__setitem__("encode", o))
@@ -147,8 +147,8 @@ def test_lava_netx_matches_fixed_point_simulator(ckpt, dataset, tmp_path: Path) 
             np.savez(src, x=inputs[s.name])
             jobs += [str(net), str(src), str(dst)]
             expected[key] = (netx.run_fixed(s, inputs[s.name]), dst)
-    proc = subprocess.run([str(LAVA_PY), "-m", "export.loihi.lava.netx_run", *jobs], capture_output=True, text=True,
-                          cwd=ROOT, timeout=600)
+    proc = subprocess.run([str(LAVA_PY), "-m", "strl.export.loihi.lava.netx_run", *jobs], capture_output=True,
+                          text=True, cwd=ROOT, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     spiked = 0
     for key, (ours, dst) in expected.items():
@@ -170,7 +170,7 @@ def test_lava_per_token_reset_recipe_is_bit_exact(ckpt, dataset, tmp_path: Path)
     reason = _lava_dl_reason()
     if reason:
         pytest.skip(reason)
-    from export.loihi.fixed_point import run_chain
+    from strl.export.loihi.fixed_point import run_chain
 
     test = dataset.split("test")
     b = to_batch(test.subset(np.arange(min(4, len(test)))), ckpt.normalization, ckpt.model_config.n_actions)
@@ -191,7 +191,7 @@ def test_lava_per_token_reset_recipe_is_bit_exact(ckpt, dataset, tmp_path: Path)
             jobs[s.name, offset] = (net, src, tmp_path / f"{s.name}.{offset}.out.npz", x)
     for offset in (netx.NETX_RESET_OFFSET, 0):
         args = [str(p) for (name, off), (net, src, dst, _) in jobs.items() if off == offset for p in (net, src, dst)]
-        proc = subprocess.run([str(LAVA_PY), "-m", "export.loihi.lava.netx_run", "--reset-interval", str(t_s),
+        proc = subprocess.run([str(LAVA_PY), "-m", "strl.export.loihi.lava.netx_run", "--reset-interval", str(t_s),
                                "--reset-offset", str(offset), *args], capture_output=True, text=True,
                               cwd=ROOT, timeout=600)
         assert proc.returncode == 0, proc.stderr[-3000:]
@@ -247,8 +247,8 @@ def test_spike_driven_runs_in_lava_as_in_our_simulator(trained_sd_run: Path, dat
     reason = _lava_dl_reason()
     if reason:
         pytest.skip(reason)
-    from export.loihi.fixed_strl import fixed_point_family
-    from export.loihi.lava_model import compare_runs, lava_runner, simulator_runner
+    from strl.export.loihi.fixed_strl import fixed_point_family
+    from strl.export.loihi.lava_model import compare_runs, lava_runner, simulator_runner
 
     ck = str(trained_sd_run / "best.pt")
     assert main(["--to", "lava", ck, "-o", str(tmp_path / "lava"), "--limit", "1", "--format", "json"]) == 0
@@ -272,7 +272,7 @@ def test_spike_driven_runs_in_lava_as_in_our_simulator(trained_sd_run: Path, dat
 @pytest.mark.lava
 def test_graded_input_files_need_24_bit_messages(ckpt, tmp_path: Path) -> None:
     """The README's recipe, checked: a graded-input netx file loaded with input_message_bits = 24
-    (what `export.loihi.lava.netx_run` reads from the file's `strl` attribute) spikes as our simulator
+    (what `strl.export.loihi.lava.netx_run` reads from the file's `strl` attribute) spikes as our simulator
     does; loaded with netx's default binary messages its neurons receive nothing and stay silent."""
     reason = _lava_dl_reason()
     if reason:
@@ -287,7 +287,7 @@ def test_graded_input_files_need_24_bit_messages(ckpt, tmp_path: Path) -> None:
         with h5py.File(net, "a") as f:  # "spikes" makes netx_run load the file with binary input messages
             f.attrs["strl"] = json.dumps({**json.loads(f.attrs["strl"]), "input": kind})
         np.savez(src, x=x)
-        proc = subprocess.run([str(LAVA_PY), "-m", "export.loihi.lava.netx_run", str(net), str(src), str(dst)],
+        proc = subprocess.run([str(LAVA_PY), "-m", "strl.export.loihi.lava.netx_run", str(net), str(src), str(dst)],
                               capture_output=True,
                               text=True, cwd=ROOT, timeout=600)
         assert proc.returncode == 0, proc.stderr[-3000:]

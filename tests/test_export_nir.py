@@ -16,10 +16,10 @@ import torch
 
 nir = pytest.importorskip("nir")
 
-from export.cli import main  # noqa: E402
-from export.nir import run as nir_run  # noqa: E402
-from export.nir import writer as enir  # noqa: E402
 from strl.checkpoint import load_checkpoint  # noqa: E402
+from strl.export.cli import main  # noqa: E402
+from strl.export.nir import run as nir_run  # noqa: E402
+from strl.export.nir import writer as enir  # noqa: E402
 from strl.lif import LIF  # noqa: E402
 from strl.trajectories import to_batch  # noqa: E402
 
@@ -303,7 +303,7 @@ def test_installed_command_lists_targets() -> None:
 
 
 def test_quantized_graph_holds_the_fixed_point_integers(ckpt, tmp_path: Path) -> None:
-    from export.loihi.quantize import quantize_model
+    from strl.export.loihi.quantize import quantize_model
 
     model = ckpt.build_model()
     exported = enir.quantized_graph(model)
@@ -343,7 +343,7 @@ def test_quantized_spike_driven_graph_holds_its_fixed_point_integers(model_cfg, 
     (read back with nir) carries `quantize_spike_driven`'s integers, in the paper STRL's convention
     (r = 1, threshold vth_mant (1 - alpha), weights mantissa x 2^weight_exp); a stream population
     holds its bias as v_leak and reads the host's embedding through its Scale node only."""
-    from export.loihi.fixed_sd import quantize_spike_driven
+    from strl.export.loihi.fixed_sd import quantize_spike_driven
 
     model = _spike_driven_model(model_cfg, ckpt)
     q = quantize_spike_driven(model)
@@ -401,7 +401,7 @@ def test_quantized_spike_driven_graph_holds_its_fixed_point_integers(model_cfg, 
 def test_cli_writes_the_quantized_spike_driven_graph(trained_sd_run: Path, tmp_path: Path,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
     """`strl-export --to nir --quantized` on a spike-driven checkpoint writes the graph (it used to refuse)."""
-    from export.loihi.fixed_sd import quantize_spike_driven
+    from strl.export.loihi.fixed_sd import quantize_spike_driven
 
     out = tmp_path / "q.nir"
     ck = trained_sd_run / "best.pt"
@@ -457,7 +457,7 @@ def test_snntorch_mapping_holds_for_other_alpha_and_theta(model_cfg, alpha: floa
 
 
 def test_atomic_output_contract(tmp_path: Path) -> None:
-    from export.output import OutputError, atomic_output
+    from strl.export.output import OutputError, atomic_output
 
     target = tmp_path / "sub" / "f.bin"
     with pytest.raises(KeyboardInterrupt):  # interrupted mid-write: no target, no temp file
@@ -482,9 +482,9 @@ def test_exporter_and_energy_model_share_one_partition(trained_run: Path, tmp_pa
     """Issue 14: the NIR graph's host boundaries and the energy model's host work are one partition
     (strl.partition): the graph records it, its host ops are the partition's host units, and the
     energy report prices the same modules on the host (the embedding's lookups included)."""
-    from energy.costs import load_profiles, resolve
-    from energy.report import build_report
-    from export.nir.writer import build_graph
+    from strl.energy.costs import load_profiles, resolve
+    from strl.energy.report import build_report
+    from strl.export.nir.writer import build_graph
     from strl.partition import HOST, host_units, partition
 
     ckpt_path = trained_run / "best.pt"
@@ -570,7 +570,7 @@ def test_sinabs_lif_is_the_neuron_the_matrix_says() -> None:
     threshold (tau read in time steps, r ignored), where ours is v <- alpha v + (1 - alpha) x with
     at most one spike and a reset to 0."""
     pytest.importorskip("sinabs")
-    from export.nir.readers import READERS
+    from strl.export.nir.readers import READERS
 
     n, steps = 16, 6
     lif = LIF(alpha=0.73, theta=0.61)
@@ -594,7 +594,7 @@ def test_sinabs_lif_is_the_neuron_the_matrix_says() -> None:
 def test_reader_time_limit_interrupts_a_hanging_importer() -> None:
     import time
 
-    from export.nir.readers import ReaderTimeout, _time_limit
+    from strl.export.nir.readers import ReaderTimeout, _time_limit
 
     t0 = time.perf_counter()
     with pytest.raises(ReaderTimeout, match="did not return"):

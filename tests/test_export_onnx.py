@@ -13,9 +13,9 @@ import torch
 onnx = pytest.importorskip("onnx")
 pytest.importorskip("onnxruntime")
 
-from export import onnx as eonnx  # noqa: E402
-from export.cli import main  # noqa: E402
 from strl.checkpoint import load_checkpoint  # noqa: E402
+from strl.export import onnx as eonnx  # noqa: E402
+from strl.export.cli import main  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -12,12 +12,12 @@ from pathlib import Path
 import pytest
 import torch
 
-from energy.hooks import count_ops
-from energy.report import HIDDEN_KINDS
-from export.cli import TARGETS
-from export.cli import main as export_main
 from strl.checkpoint import build_model, save_checkpoint
 from strl.config import DataConfig, ModelConfig, TrainConfig
+from strl.energy.hooks import count_ops
+from strl.energy.report import HIDDEN_KINDS
+from strl.export.cli import TARGETS
+from strl.export.cli import main as export_main
 from strl.families import FAMILIES, family, family_of
 from strl.graph import CHIP, GRADED, HOST, GraphError, Layer
 from strl.lif import LIF
@@ -188,7 +188,7 @@ def test_unknown_pairs_and_variants_are_refused_in_one_line() -> None:
 def test_family_counters_are_generic_and_count_its_modules(name: str) -> None:
     """A family's declared module types each get a generic counter (energy.hooks.GENERIC), and
     counting its model leaves no module uncounted."""
-    from energy.hooks import COUNTERS, FAMILY_COUNTERS, GENERIC
+    from strl.energy.hooks import COUNTERS, FAMILY_COUNTERS, GENERIC
 
     for cls, op in FAMILIES[name].counted.items():
         assert op in GENERIC and cls not in COUNTERS and FAMILY_COUNTERS[cls] == GENERIC[op]

@@ -12,8 +12,8 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from export.loihi import A_IN_LIMIT
-from export.loihi.fixed_point import (
+from strl.export.loihi import A_IN_LIMIT
+from strl.export.loihi.fixed_point import (
     FixedPointOverflowError,
     LayerParams,
     SignMode,
@@ -23,7 +23,7 @@ from export.loihi.fixed_point import (
     run_chain,
     truncate_weights,
 )
-from export.loihi.lava.cases import Case, edge_cases, load_cases, random_cases, save_cases
+from strl.export.loihi.lava.cases import Case, edge_cases, load_cases, random_cases, save_cases
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden" / "lava_fixed_pt.npz"
@@ -104,7 +104,7 @@ def test_simulator_equals_live_lava(tmp_path: Path) -> None:
         save_cases(part, tmp_path / f"in{h}.npz")
         timing = ["--timing"] if h else []  # the benchmark's split run (1 step, then T - 1) must agree too
         procs.append(subprocess.Popen(
-            [str(LAVA_PY), "-m", "export.loihi.lava.reference", *timing, str(tmp_path / f"in{h}.npz"),
+            [str(LAVA_PY), "-m", "strl.export.loihi.lava.reference", *timing, str(tmp_path / f"in{h}.npz"),
              str(tmp_path / f"out{h}.npz")],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
     for proc in procs:
@@ -118,7 +118,7 @@ def test_simulator_equals_live_lava(tmp_path: Path) -> None:
 
 
 def test_reference_command_refuses_missing_input(tmp_path: Path) -> None:
-    proc = subprocess.run([sys.executable, "-m", "export.loihi.lava.reference", str(tmp_path / "nope.npz"),
+    proc = subprocess.run([sys.executable, "-m", "strl.export.loihi.lava.reference", str(tmp_path / "nope.npz"),
                            str(tmp_path / "o.npz")],
                           cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "does not exist" in proc.stderr
@@ -279,7 +279,7 @@ def test_backend_is_validated() -> None:
 
 
 def test_numba_backend_is_refused_without_numba(monkeypatch: pytest.MonkeyPatch) -> None:
-    import export.loihi.fixed_point as fp
+    import strl.export.loihi.fixed_point as fp
 
     monkeypatch.setattr(fp, "njit", None)  # as on a machine without the `fast` extra
     assert resolve_backend("auto") == "ufunc"
@@ -314,7 +314,7 @@ def test_lava_side_modules_import_without_torch() -> None:
 def test_skewed_schedule_equals_scalar_reference(chain, chunk: int, batch: int) -> None:
     """Chains whose layers share du and dv take the skewed schedule (several layers per ufunc);
     small chunks make every case cross chunk boundaries and the causal padding."""
-    import export.loihi.fixed_point as fp
+    import strl.export.loihi.fixed_point as fp
 
     layers, x, delay = chain
     assume(len(layers) > 1)

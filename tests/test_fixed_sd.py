@@ -11,17 +11,17 @@ import numpy as np
 import pytest
 import torch
 
-from export.loihi.fixed_sd import (
+from strl.checkpoint import build_model
+from strl.config import ModelConfig
+from strl.export.loihi.fixed_sd import (
     FixedPointSpikeDriven,
     QuantizedSpikeDriven,
     quantize_dense_at,
     quantize_spike_driven,
     stream_vth,
 )
-from export.loihi.fixed_strl import compare, fixed_point_model
-from export.loihi.quantize import QuantizationError
-from strl.checkpoint import build_model
-from strl.config import ModelConfig
+from strl.export.loihi.fixed_strl import compare, fixed_point_model
+from strl.export.loihi.quantize import QuantizationError
 from strl.lif import LIF
 from strl.spike_driven import LinearBN, MaskedBatchNorm
 
@@ -129,7 +129,7 @@ def test_save_writes_every_population_and_stream_dense(tmp_path) -> None:
 
 
 def _nir_integer_runner(record: dict[str, torch.Tensor]):
-    """A segment runner of `export.nir.run` for a quantized graph, from its NIR parameters alone:
+    """A segment runner of `strl.export.nir.run` for a quantized graph, from its NIR parameters alone:
     Affine, LIF (forward Euler, r and v_leak honoured, hard reset) and Scale, after which the host
     rounds what it sends to the graded integer a (clipped to 2^17), as the Scale's metadata says."""
     import nir
@@ -164,12 +164,12 @@ def _nir_integer_runner(record: dict[str, torch.Tensor]):
 @torch.no_grad()
 def test_quantized_nir_graph_runs_as_the_fixed_point_model() -> None:
     """`strl-export --to nir --quantized` describes the integer model: its graph, run from its NIR
-    parameters (`export.nir.run.run_partitioned`, the host ops in torch), gives every population's
+    parameters (`strl.export.nir.run.run_partitioned`, the host ops in torch), gives every population's
     fixed-point spikes bit for bit, stream biases (v_leak) included. On this grid model every
     bias is a multiple of 64 v units and T_s = 3, so Lava's truncated decay never drops a bit."""
     pytest.importorskip("nir")
-    from export.nir.run import HostRunner, run_partitioned
-    from export.nir.writer import quantized_graph
+    from strl.export.nir.run import HostRunner, run_partitioned
+    from strl.export.nir.writer import quantized_graph
 
     cfg = _cfg()
     model = _grid_model(cfg)

@@ -16,9 +16,9 @@ import torch
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from energy.costs import OP_KINDS, load_profiles
 from strl.checkpoint import load_checkpoint
 from strl.data import load_dataset, save_dataset
+from strl.energy.costs import OP_KINDS, load_profiles
 from strl.errors import StrlError
 from strl.maze2d.reader import SCHEMA, read_d4rl
 

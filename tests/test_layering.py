@@ -9,7 +9,19 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+# the four folders (rooms) and the rooms each may import; energy/, export/ and reports/ install as
+# strl.energy, strl.export and strl.reports (pyproject.toml [tool.setuptools.package-dir])
 ALLOWED = {"strl": set(), "energy": {"strl"}, "export": {"strl"}, "reports": {"strl", "energy", "export"}}
+SUBROOMS = ("energy", "export", "reports")
+
+
+def _room(name: str) -> str:
+    """The folder a dotted import name lives in: strl.energy.hooks -> energy, strl.cli -> strl,
+    numpy -> numpy (not a room); a bare energy/export/reports is the generic name no module may use."""
+    parts = name.split(".")
+    if parts[0] == "strl" and len(parts) > 1 and parts[1] in SUBROOMS:
+        return parts[1]
+    return "bare-" + parts[0] if parts[0] in SUBROOMS else parts[0]
 
 
 def _imports(path: Path) -> set[str]:
@@ -17,15 +29,17 @@ def _imports(path: Path) -> set[str]:
     names: set[str] = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            names |= {a.name.split(".")[0] for a in node.names}
+            names |= {_room(a.name) for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.add(node.module.split(".")[0])
+            names.add(_room(node.module))
+            if node.module == "strl":  # from strl import energy
+                names |= {_room(f"strl.{a.name}") for a in node.names}
     return names
 
 
 @pytest.mark.parametrize("package", sorted(ALLOWED))
 def test_imports_flow_one_way(package: str) -> None:
-    forbidden = set(ALLOWED) - ALLOWED[package] - {package}
+    forbidden = (set(ALLOWED) - ALLOWED[package] - {package}) | {f"bare-{r}" for r in SUBROOMS}
     for path in (ROOT / package).rglob("*.py"):
         bad = _imports(path) & forbidden
         assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
@@ -47,14 +61,18 @@ TORCH_IMPORTERS = {"torch", "torchvision", "nirtorch", "snntorch"}
 
 def _module_name(path: Path) -> str:
     rel = path.relative_to(ROOT).with_suffix("")
-    return ".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)
+    parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+    return ".".join(("strl", *parts) if parts[0] in SUBROOMS else parts)
 
 
 def _module_file(name: str) -> Path | None:
     """The source file of a project module (a package's __init__.py), else None."""
-    if name.split(".")[0] not in ALLOWED:
+    parts = name.split(".")
+    if parts[0] != "strl":
         return None
-    base = ROOT.joinpath(*name.split("."))
+    if len(parts) > 1 and parts[1] in SUBROOMS:
+        parts = parts[1:]
+    base = ROOT.joinpath(*parts)
     for candidate in (base / "__init__.py", base.with_suffix(".py")):
         if candidate.is_file():
             return candidate
@@ -100,5 +118,25 @@ def test_lava_side_never_reaches_torch(path: Path) -> None:
 def test_torch_chain_sees_project_imports() -> None:
     """The check itself: it follows project imports (export.loihi.quantize imports torch)."""
     assert torch_chain(ROOT / "export" / "loihi" / "quantize.py") == ["export/loihi/quantize.py", "torch"]
-    # through its lazy export.loihi.quantize import
+    # through its lazy strl.export.loihi.quantize import
     assert torch_chain(ROOT / "export" / "loihi" / "netx.py") is not None
+
+
+def test_packages_cover_every_folder() -> None:
+    """pyproject's explicit package list names every folder with an __init__.py, under strl, and
+    maps the three subrooms' folders (a missed folder would be absent from the wheel)."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+    setup = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    folders = {_module_name(p) for room in ALLOWED for p in (ROOT / room).rglob("__init__.py")}
+    assert sorted(setup["packages"]) == sorted(folders)
+    assert setup["package-dir"] == {"strl": "strl", **{f"strl.{r}": r for r in SUBROOMS}}
+
+
+def test_no_module_uses_a_generic_top_level_name() -> None:
+    """`import energy` would only work from a source checkout: every import names strl.energy etc."""
+    for path in (p for pkg in [*ALLOWED, "benchmarks", "tests"] for p in (ROOT / pkg).rglob("*.py")):
+        bare = {n for n in _imports(path) if n.startswith("bare-")}
+        assert not bare, f"{path.relative_to(ROOT)} imports {sorted(n[5:] for n in bare)} (use strl.<name>)"

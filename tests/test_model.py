@@ -179,7 +179,7 @@ def test_attention_scaling_is_the_papers_bit_for_bit(d: int, heads: int) -> None
 
 
 def test_variant_without_previous_action_ignores_it(model_cfg: ModelConfig) -> None:
-    from energy.hooks import count_ops
+    from strl.energy.hooks import count_ops
 
     cfg = replace(model_cfg, prev_action_input=False, attention="bidirectional")
     torch.manual_seed(0)

@@ -13,11 +13,11 @@ import pytest
 import torch
 from torch.nn import functional as F
 
-from energy.hooks import count_ops
-from energy.report import HIDDEN_KINDS
 from strl.checkpoint import build_model, load_checkpoint, save_checkpoint
 from strl.cli import train_main
 from strl.config import DataConfig, ModelConfig, TrainConfig, config_from_dict, get_preset, to_dict
+from strl.energy.hooks import count_ops
+from strl.energy.report import HIDDEN_KINDS
 from strl.errors import ConfigError
 from strl.families import FAMILIES, family_of
 from strl.quant import QuantLinear, QuantLinearBN, equal_bits, quantize_linears, quantize_weight

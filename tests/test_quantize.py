@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 import torch
 
-from export.cli import main
-from export.loihi.fixed_point import LayerParams, SignMode, run_chain
-from export.loihi.fixed_strl import AgreementReport, FixedPointSTRL, compare
-from export.loihi.quantize import (
+from strl.checkpoint import load_checkpoint
+from strl.export.cli import main
+from strl.export.loihi.fixed_point import LayerParams, SignMode, run_chain
+from strl.export.loihi.fixed_strl import AgreementReport, FixedPointSTRL, compare
+from strl.export.loihi.quantize import (
     GRADED_VTH,
     leak_to_dv,
     quantize_bias,
@@ -25,7 +26,6 @@ from export.loihi.quantize import (
     quantize_model,
     spiking_layers,
 )
-from strl.checkpoint import load_checkpoint
 from strl.lif import LIF
 from strl.model import STRL
 from strl.trajectories import to_batch
@@ -204,7 +204,7 @@ def test_fixed_strl_is_causal(trained_run: Path, dataset) -> None:
 
 def test_fixed_strl_backends_agree(trained_run: Path, dataset) -> None:
     """The numba and ufunc LIF loops give the same spikes and logits for the whole model."""
-    from export.loihi.fixed_point import resolve_backend
+    from strl.export.loihi.fixed_point import resolve_backend
 
     try:
         resolve_backend("numba")

@@ -12,8 +12,8 @@ import torch
 
 ray = pytest.importorskip("ray")
 
-from reports.executors import RayRunError, run_on_ray  # noqa: E402
-from reports.grid import GridSpec, run_grid  # noqa: E402
+from strl.reports.executors import RayRunError, run_on_ray  # noqa: E402
+from strl.reports.grid import GridSpec, run_grid  # noqa: E402
 
 SPEC = GridSpec(preset="tiny", seeds=2, models=("strl-causal", "dt"), epochs=1, max_steps=2, mazes=40,
                 t_max=30, rollouts=2,

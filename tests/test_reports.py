@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from reports import tables
-from reports.grid import GridSpec, run_grid
-from reports.render import render
-from reports.results import load_results
+from strl.reports import tables
+from strl.reports.grid import GridSpec, run_grid
+from strl.reports.render import render
+from strl.reports.results import load_results
 
 PROFILES = ("cmos45-fp32", "loihi")
 
@@ -115,9 +115,9 @@ def test_render_renders_a_declared_section(grid_dir: Path, tmp_path: Path, monke
     the interpretation, its part among the grid's tables, its own section and its <study>.json."""
     import shutil
 
-    from reports import render as render_module
-    from reports.grid import report_sections
-    from reports.sections import Section
+    from strl.reports import render as render_module
+    from strl.reports.grid import report_sections
+    from strl.reports.sections import Section
 
     root = tmp_path / "with-study"
     shutil.copytree(grid_dir, root, ignore=shutil.ignore_patterns("*.pt", "cache"))
@@ -160,7 +160,7 @@ def test_reproduce_cli_render(grid_dir: Path, tmp_path: Path) -> None:
 def test_render_with_a_real_energy_report(grid_dir: Path, tmp_path: Path) -> None:
     import shutil
 
-    from reports.grid import energy_report_json
+    from strl.reports.grid import energy_report_json
 
     root = tmp_path / "real-energy"
     shutil.copytree(grid_dir, root)
@@ -318,9 +318,9 @@ def test_rendered_report_of_hostile_strings_has_no_live_markup(grid_dir: Path, t
 def test_energy_report_of_a_hostile_path_has_no_live_markup(trained_run: Path, tmp_path: Path) -> None:
     import shutil
 
-    from energy.costs import load_profiles, resolve
-    from energy.render import render as render_energy
-    from energy.report import build_report
+    from strl.energy.costs import load_profiles, resolve
+    from strl.energy.render import render as render_energy
+    from strl.energy.report import build_report
 
     ckpt = tmp_path / "<img src=x onerror=alert(1)>.pt"
     shutil.copy(trained_run / "best.pt", ckpt)
@@ -354,7 +354,7 @@ def test_ann_energy_is_the_zero_skipped_network_where_the_report_was_priced_so()
 
 
 def _synthetic_results(models: dict[str, dict], with_runs: tuple[str, ...]):
-    from reports.results import Results, RunResult
+    from strl.reports.results import Results, RunResult
 
     grid = {"models": models}
     runs = {m: [RunResult(m, 0, [], {"accuracy": 0.9}, {"success_rate": 0.5}, None)] for m in with_runs}
@@ -362,7 +362,7 @@ def _synthetic_results(models: dict[str, dict], with_runs: tuple[str, ...]):
 
 
 def test_twin_of_a_spike_driven_row_is_its_own_architecture_s_twin_when_it_has_runs() -> None:
-    from reports.grid import GRID_MODELS
+    from strl.reports.grid import GRID_MODELS
 
     names = ("strl-causal-walls", "sd-causal-walls", "sd-causal", "ann-walls", "ann", "ann-sd-walls", "dt-walls")
     models = {m: GRID_MODELS.get(m) or {"kind": "ann-sd", "attention": "causal", "obs": "xy+walls"} for m in names}
@@ -461,12 +461,12 @@ def test_memory_sweep_and_break_even_price_each_model_against_its_own_twin(study
     joules over its own twin's zero-skip joules under each memory, the break-even consistent with the
     ratio (cheaper exactly when it fires below the break-even rate), the line of the figure through the
     measured ratio and crossing 1 at the break-even rate; nothing written."""
-    from energy.breakeven import spike_budget
-    from energy.costs import load_profiles
-    from energy.dataflow import MEMORIES
-    from energy.pricing import Pricing
-    from energy.report import reprice, side_from_report
-    from reports import breakeven_study as bs
+    from strl.energy.breakeven import spike_budget
+    from strl.energy.costs import load_profiles
+    from strl.energy.dataflow import MEMORIES
+    from strl.energy.pricing import Pricing
+    from strl.energy.report import reprice, side_from_report
+    from strl.reports import breakeven_study as bs
 
     stamps = {p: p.stat().st_mtime_ns for p in study_dir.rglob("energy.json")}
     results = load_results(study_dir)
@@ -520,7 +520,7 @@ def test_render_of_the_study_names_each_twin_and_draws_the_break_even(study_dir:
     assert "### Against each model's own twin" in text and "monolithic memory" in text
     png = root / "figures" / "breakeven-sd-causal-walls.png"
     assert "(figures/breakeven-sd-causal-walls.png)" in text and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    from reports.tradeoff import tradeoff_table
+    from strl.reports.tradeoff import tradeoff_table
 
     study = tradeoff_table(results).set_index("model")
     assert study.loc["sd-causal-walls", "twin"] == "ann-sd-walls"

@@ -9,11 +9,11 @@ from types import SimpleNamespace
 
 import pytest
 
-from reports import grid, sparsity
-from reports.grid import GRID_MODELS, GridSpec, run_grid, run_one
-from reports.render import render
-from reports.results import load_results
 from strl.errors import ConfigError
+from strl.reports import grid, sparsity
+from strl.reports.grid import GRID_MODELS, GridSpec, run_grid, run_one
+from strl.reports.render import render
+from strl.reports.results import load_results
 
 STUDY = ("sd-walls-t1-l0", "sd-walls-t1-l8", "ann-sd-walls", "qnn-sd-walls-a1")
 
@@ -68,10 +68,10 @@ def test_the_section_prices_each_point_against_its_strongest_fair_twin(study_dir
     the twin's, `met` exactly the target's arithmetic, and the break-even at 0.5x on the same line."""
     import shutil
 
-    from energy.dataflow import MEMORIES
-    from energy.pricing import Pricing
-    from reports.breakeven_study import twin_priced
-    from reports.repricing import repriced
+    from strl.energy.dataflow import MEMORIES
+    from strl.energy.pricing import Pricing
+    from strl.reports.breakeven_study import twin_priced
+    from strl.reports.repricing import repriced
 
     root = tmp_path / "study"
     shutil.copytree(study_dir, root, ignore=shutil.ignore_patterns("*.pt", "cache"))

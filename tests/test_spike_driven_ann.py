@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from energy.hooks import count_ops
 from strl.checkpoint import build_model
 from strl.config import ModelConfig
+from strl.energy.hooks import count_ops
 from strl.families import family_of, run_config
 from strl.lif import LIF
 from strl.model import ReLUNeuron

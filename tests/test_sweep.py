@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from reports.sweep import SweepPoint, run_sweep
+from strl.reports.sweep import SweepPoint, run_sweep
 
 TINY = {"d_model": 16, "n_heads": 2, "d_hidden": 32, "n_layers": 1, "t_steps": 2}
 

@@ -1,7 +1,7 @@
 """The paper's STRL (`variant="paper"`) in fixed point: its forward pass and its Lava run.
 
 `FixedPointSTRL(model, quantized)` runs the forward pass of `strl.model.STRL` step for step,
-replacing each spiking layer by its Loihi integers from `export.loihi.quantize`:
+replacing each spiking layer by its Loihi integers from `strl.export.loihi.quantize`:
     dense layers    spikes (0/1) -> Dense (8-bit mantissas, 2^weight_exp) -> LIF, all integers
     graded layers   float current from the host -> a = round(I vth / theta) -> LIF, integers
 and keeping in float what Loihi cannot run: the token embeddings, Linears fed by real values
@@ -9,7 +9,7 @@ and keeping in float what Loihi cannot run: the token embeddings, Linears fed by
 over micro-steps and the head. LIFs run with `delay=False` (the T_s micro-steps stay aligned;
 on Lava each Dense adds one step of latency, which shifts spike trains but does not change them).
 `NetxSTRL` is the same pass with every LIF on its netx segment (`--to lava`). Both are the
-family's entry in `export.loihi.families.FIXED_POINT`; `export.loihi.fixed_strl.compare` runs
+family's entry in `strl.export.loihi.families.FIXED_POINT`; `strl.export.loihi.fixed_strl.compare` runs
 any family's pass against the float model.
 """
 
@@ -22,10 +22,10 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from export.loihi import A_IN_LIMIT
-from export.loihi.fixed_point import Backend, FixedPointOverflowError, dense_current, lif_steps, resolve_backend
-from export.loihi.quantize import QuantizedSTRL, QuantLayer
-from export.loihi.router import SegmentRouter, SegmentRunner
+from strl.export.loihi import A_IN_LIMIT
+from strl.export.loihi.fixed_point import Backend, FixedPointOverflowError, dense_current, lif_steps, resolve_backend
+from strl.export.loihi.quantize import QuantizedSTRL, QuantLayer
+from strl.export.loihi.router import SegmentRouter, SegmentRunner
 
 __all__ = ["FixedPointSTRL", "NetxSTRL"]
 
@@ -38,7 +38,7 @@ class FixedPointSTRL:
     synaptic input is the Lava Dense of the spikes its Linear read (stashed by a hook on the
     Linear), a graded layer's is the host's float current, the LIF's own input, rounded to the
     graded integer a. Everything downstream then computes on the fixed-point spikes.
-    `backend` picks the fixed-point simulator's LIF loop (`export.loihi.fixed_point.resolve_backend`)."""
+    `backend` picks the fixed-point simulator's LIF loop (`strl.export.loihi.fixed_point.resolve_backend`)."""
 
     def __init__(self, model: nn.Module, quantized: QuantizedSTRL, *, backend: Backend = "auto") -> None:
         self.model = model.eval()
@@ -88,8 +88,8 @@ class FixedPointSTRL:
 
 
 class NetxSTRL(FixedPointSTRL):
-    """FixedPointSTRL with every LIF on its netx segment's integers (`export.loihi.netx.netx_segments`),
-    run by `runner` (`export.loihi.lava_model.lava_model` builds it)."""
+    """FixedPointSTRL with every LIF on its netx segment's integers (`strl.export.loihi.netx.netx_segments`),
+    run by `runner` (`strl.export.loihi.lava_model.lava_model` builds it)."""
 
     def __init__(self, model: nn.Module, quantized: QuantizedSTRL, runner: SegmentRunner, segments: Iterable[Any],
                  **kwargs: Any) -> None:

@@ -19,7 +19,7 @@ LIF (PyLifModelBitAcc; ds_offset = 1, dm_offset = 0):
 Input to the first Dense is binary spikes (num_message_bits = 0; Lava turns any non-zero into
 1, we refuse non-binary input instead) or graded spikes (num_message_bits > 0, integers).
 
-Range contract (every limit here is a named constant of `export.loihi`, with its source). A
+Range contract (every limit here is a named constant of `strl.export.loihi`, with its source). A
 value Loihi cannot hold is refused with `ValueError` when a `LayerParams` is built (du, dv:
 12-bit unsigned; vth: 17-bit unsigned; bias_mant: 13-bit signed; bias_exp: 0..7; weight_exp:
 -8..7; weights: 8-bit in their sign mode and on the `num_weight_bits` grid;
@@ -47,7 +47,8 @@ from typing import Literal, Sequence, get_args
 
 import numpy as np
 
-from export.loihi import (
+from strl.errors import ConfigError, StrlError
+from strl.export.loihi import (
     A_IN_LIMIT,
     ACT_SHIFT,
     BIAS_EXP_MAX,
@@ -74,7 +75,6 @@ from export.loihi import (
     WEIGHT_RANGE_INHIBITORY,
     WEIGHT_RANGE_MIXED,
 )
-from strl.errors import ConfigError, StrlError
 
 __all__ = [
     "SignMode",

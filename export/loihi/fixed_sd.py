@@ -1,11 +1,11 @@
 """The spike-driven STRL (strl/spike_driven.py) in Loihi integers, and its fixed-point forward pass.
 
-Every LIF of the variant is one Lava-style LIF population (`export.loihi.fixed_point.LayerParams`,
-du = 4095, dv from alpha as `export.loihi.quantize`), and every Linear after the embedding reads
+Every LIF of the variant is one Lava-style LIF population (`strl.export.loihi.fixed_point.LayerParams`,
+du = 4095, dv from alpha as `strl.export.loihi.quantize`), and every Linear after the embedding reads
 spikes, so it runs as a Lava Dense (8-bit mixed-sign mantissas x 2^weight_exp, BatchNorm folded
 into it). Three kinds of population:
   * "dense"   q/k/v_lif and lif1: one Dense feeds them (q/k/v_proj, fc1); vth, weight_exp and the
-              folded bias as `export.loihi.quantize` maps a spike-fed layer.
+              folded bias as `strl.export.loihi.quantize` maps a spike-fed layer.
   * "stream"  in_lif, mlp_lif and out_lif read the membrane stream U = e + sum of the o_proj and
               fc2 currents so far. Loihi sums the synaptic input of every Dense into a
               population, so all of them share one threshold, vth = 4096 (`STREAM_VTH`, lower when
@@ -19,11 +19,11 @@ into it). Three kinds of population:
               vth = round(2^k theta / s), so a = c 2^k is exact, with the largest k whose
               bound max_len x d_h x 2^k stays within |a| <= 2^17 (`attention_vth`).
 The host keeps the embedding, the attention core and the head (float, on out_lif's spikes, then
-the mean over micro-steps). LIFs run without the Dense delay, as `export.loihi.fixed_paper` does. The
-primitives are the bit-exact Dense and LIF of `export.loihi.fixed_point`. `NetxSpikeDriven` runs every
+the mean over micro-steps). LIFs run without the Dense delay, as `strl.export.loihi.fixed_paper` does. The
+primitives are the bit-exact Dense and LIF of `strl.export.loihi.fixed_point`. `NetxSpikeDriven` runs every
 population on its netx segment (`--to lava`; the stream's Dense sums stay in our bit-exact Dense:
 a netx file is a chain), and `nir_lif` / `nir_linear` give the integers of the quantised NIR graph
-(`strl-export --to nir --quantized`). The family's entry in `export.loihi.families.FIXED_POINT`
+(`strl-export --to nir --quantized`). The family's entry in `strl.export.loihi.families.FIXED_POINT`
 names all of them.
 """
 
@@ -39,7 +39,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from export.loihi import (
+from strl.config import ModelConfig, to_dict
+from strl.export.loihi import (
     A_IN_LIMIT,
     ACT_SHIFT,
     BIAS_EXP_MAX,
@@ -51,7 +52,7 @@ from export.loihi import (
     WEIGHT_EXP_MIN,
     WEIGHT_RANGE_MIXED,
 )
-from export.loihi.fixed_point import (
+from strl.export.loihi.fixed_point import (
     Backend,
     FixedPointOverflowError,
     LayerParams,
@@ -60,7 +61,7 @@ from export.loihi.fixed_point import (
     lif_steps,
     resolve_backend,
 )
-from export.loihi.quantize import (
+from strl.export.loihi.quantize import (
     FORMAT_VERSION,
     TARGET_VTH,
     NirLif,
@@ -75,8 +76,7 @@ from export.loihi.quantize import (
     quantize_spike_fed,
     write_fixed_point,
 )
-from export.loihi.router import SegmentRouter, SegmentRunner
-from strl.config import ModelConfig, to_dict
+from strl.export.loihi.router import SegmentRouter, SegmentRunner
 from strl.lif import LIF
 
 __all__ = ["STREAM_VTH", "stream_vth", "StreamDense", "QuantizedSpikeDriven", "FixedPointSpikeDriven",
@@ -178,7 +178,7 @@ class QuantizedSpikeDriven:
         raise KeyError(f"no stream Dense {linear!r}")
 
     def nir_lif(self, name: str) -> NirLif:
-        """`NirIntegers` (`export.loihi.quantize`): a population's integers. A stream population
+        """`NirIntegers` (`strl.export.loihi.quantize`): a population's integers. A stream population
         holds the summed biases of the stream Dense layers before it (the node's v_leak) and reads
         the embedding as a = round(e vth / theta); attn_lif reads the counts c as a = c 2^k."""
         q = self.layer(name)
@@ -368,7 +368,7 @@ class FixedPointSpikeDriven:
 
 class NetxSpikeDriven(FixedPointSpikeDriven):
     """FixedPointSpikeDriven with every LIF on its netx segment's integers, run by `runner` (`--to lava`;
-    `export.loihi.lava_model.lava_model` builds it).
+    `strl.export.loihi.lava_model.lava_model` builds it).
     The membrane stream's Dense currents (o_proj, fc2) are summed in integers by our bit-exact
     Dense before they reach a stream population: a netx file is a chain, and a stream
     population reads the embedding and every o_proj / fc2 current before it."""

@@ -1,8 +1,8 @@
 """Any spiking family in fixed point against its float model: `compare`, `--to fixed-point`.
 
 Each family's quantiser and fixed-point forward pass are its entry in
-`export.loihi.families.FIXED_POINT` (the paper's STRL: `export.loihi.quantize`,
-`export.loihi.fixed_paper.FixedPointSTRL`, re-exported here). `fixed_point_model(model, quantized)`
+`strl.export.loihi.families.FIXED_POINT` (the paper's STRL: `strl.export.loihi.quantize`,
+`strl.export.loihi.fixed_paper.FixedPointSTRL`, re-exported here). `fixed_point_model(model, quantized)`
 builds the pass of the model's family; `compare(...)` runs the float model and the fixed-point one
 on the same batches and returns the per-layer spike agreement, the action agreement and both
 accuracies over valid tokens; `export_fixed_point` writes a family's integers (and with verify the
@@ -19,10 +19,10 @@ from typing import Any, Iterable, Iterator
 import torch
 from torch import Tensor, nn
 
-from export.loihi.families import FixedPointFamily, fixed_point_family
-from export.loihi.fixed_paper import FixedPointSTRL
-from export.loihi.fixed_point import Backend, resolve_backend
 from strl.errors import ConfigError
+from strl.export.loihi.families import FixedPointFamily, fixed_point_family
+from strl.export.loihi.fixed_paper import FixedPointSTRL
+from strl.export.loihi.fixed_point import Backend, resolve_backend
 from strl.lif import LIF
 from strl.sources import dataset_for
 from strl.trajectories import iter_batches
@@ -61,7 +61,7 @@ class AgreementReport:
 
 
 def fixed_point_model(model: nn.Module, quantized: Any, *, backend: Backend = "auto") -> Any:
-    """The fixed-point forward pass of a quantised model, by its family (`export.loihi.families.FIXED_POINT`)."""
+    """The fixed-point forward pass of a quantised model, by its family (`strl.export.loihi.families.FIXED_POINT`)."""
     return fixed_point_family(model.cfg).model(model, quantized, backend=backend)
 
 
@@ -123,7 +123,7 @@ def export_fixed_point(ckpt: Any, out_dir: Path, *, force: bool = False, verify:
                        backend: Backend = "auto") -> dict[str, Any]:
     """Quantise a spiking checkpoint, write out_dir/fixed_point.{npz,json}; with verify also run
     fixed point against float on `split` and write out_dir/verify.json. Returns the summary."""
-    from export.output import OutputError, atomic_output, check_targets
+    from strl.export.output import OutputError, atomic_output, check_targets
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise OutputError(f"{out_dir}: exists and is not a folder (--to fixed-point writes a folder)")

@@ -1,12 +1,12 @@
 """The whole model with every LIF run in Lava: `strl-export --to lava CKPT -o DIR`.
 
-Each family's Lava run (the `lava` entry of `export.loihi.families.FIXED_POINT`: for the paper's STRL
-`export.loihi.fixed_paper.NetxSTRL`) is its fixed-point forward pass (host ops in float) with every
-LIF in a netx segment (`export.loihi.netx.netx_segments`, read from the family's layer graph;
-graded-input ones included), routed by `export.loihi.router.SegmentRouter` to a segment runner on
+Each family's Lava run (the `lava` entry of `strl.export.loihi.families.FIXED_POINT`: for the paper's STRL
+`strl.export.loihi.fixed_paper.NetxSTRL`) is its fixed-point forward pass (host ops in float) with every
+LIF in a netx segment (`strl.export.loihi.netx.netx_segments`, read from the family's layer graph;
+graded-input ones included), routed by `strl.export.loihi.router.SegmentRouter` to a segment runner on
 their netx integers:
   * `lava_runner()`: lava-nc 0.10.0 via lava-dl's netx in the Python 3.10 environment
-    (`make lava-env`), one subprocess per segment call (`python -m export.loihi.lava.netx_run`).
+    (`make lava-env`), one subprocess per segment call (`python -m strl.export.loihi.lava.netx_run`).
     Tokens stream back to back, T_s steps each, with the per-token reset recipe
     (`reset_interval=T_s, reset_offset=NETX_RESET_OFFSET`); layer i of token k, micro-step j, is
     read at stream step k T_s + i + 1 + j (tests/test_export_netx.py proves the recipe).
@@ -34,18 +34,18 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from export.loihi.families import FixedPointFamily, fixed_point_family
-from export.loihi.fixed_paper import NetxSTRL
-from export.loihi.fixed_point import run_chain
-from export.loihi.netx import NETX_RESET_OFFSET, NetxSegment, netx_segments, write_netx
-from export.loihi.router import SegmentRouter, SegmentRunner
 from strl.errors import StrlError
+from strl.export.loihi.families import FixedPointFamily, fixed_point_family
+from strl.export.loihi.fixed_paper import NetxSTRL
+from strl.export.loihi.fixed_point import run_chain
+from strl.export.loihi.netx import NETX_RESET_OFFSET, NetxSegment, netx_segments, write_netx
+from strl.export.loihi.router import SegmentRouter, SegmentRunner
 from strl.families import family_of
 
 __all__ = ["SegmentRouter", "NetxSTRL", "lava_model", "SegmentRunner", "lava_runner", "simulator_runner",
            "lava_python", "compare_runs", "export_lava"]
 
-ROOT = Path(__file__).resolve().parents[2]  # the project root (python -m export.loihi.lava.netx_run runs there)
+ROOT = Path(__file__).resolve().parents[2]  # the project root in a source checkout (where .venv-lava is)
 
 
 def simulator_runner() -> SegmentRunner:
@@ -62,7 +62,8 @@ def lava_python() -> Path:
     """The Python 3.10 Lava environment's interpreter ($STRL_LAVA_PYTHON or .venv-lava)."""
     path = Path(os.environ.get("STRL_LAVA_PYTHON", ROOT / ".venv-lava" / "bin" / "python"))
     if not path.is_file():
-        raise StrlError(f"no Lava environment at {path} (run `make lava-env`, or set STRL_LAVA_PYTHON)")
+        raise StrlError(f"no Lava environment at {path} (run `make lava-env`, or set STRL_LAVA_PYTHON to a "
+                        "Python 3.10 with lava-nc, lava-dl and this package installed with --no-deps)")
     return path
 
 
@@ -83,7 +84,7 @@ def lava_runner(workdir: Path, python: Path | None = None, timeout: float = 3600
         src, dst = workdir / f"{stem}.in.npz", workdir / f"{stem}.out.npz"
         write_netx(seg, net)
         np.savez(src, x=stream.astype(np.int64))
-        proc = subprocess.run([str(py), "-m", "export.loihi.lava.netx_run", "--reset-interval",
+        proc = subprocess.run([str(py), "-m", "strl.export.loihi.lava.netx_run", "--reset-interval",
                                str(t_s), "--reset-offset",
                                str(NETX_RESET_OFFSET), str(net), str(src), str(dst)],
                               capture_output=True, text=True, cwd=ROOT,
@@ -161,8 +162,8 @@ def export_lava(ckpt: Any, out_dir: Path, *, force: bool = False, limit: int | N
     """`strl-export --to lava`: run the whole model with its netx segments in Lava on `split`
     (default the held-out one, at most `limit` trajectories), beside our simulator on the same
     integers; write out_dir/lava_run.json (and the netx files Lava ran, under out_dir/lava)."""
-    from export.loihi.fixed_strl import verify_batches
-    from export.output import atomic_output, check_targets
+    from strl.export.loihi.fixed_strl import verify_batches
+    from strl.export.output import atomic_output, check_targets
 
     out_dir = Path(out_dir)
     report_path = out_dir / "lava_run.json"

@@ -26,17 +26,17 @@ files, 13 LIFs):
 and for a membrane-stream family every population (in_lif, attn_lif, mlp_lif -> fc1 -> lif1, out_lif
 graded; q/k/v behind their dense from in_lif's spikes). (netx's own "input" layer with a neuron
 takes its input only through the bias, so a graded-input LIF sits behind an identity dense, exactly
-as `export.loihi.quantize` models it.) A graded-input file runs only when loaded with
+as `strl.export.loihi.quantize` models it.) A graded-input file runs only when loaded with
 `netx.hdf5.Network(path, input_message_bits=24)`: with netx's default of binary input messages
 its neurons receive nothing and stay silent (the file's `strl` attribute says "graded";
-`export.loihi.lava.netx_run` reads it).
-Parameters. netx has no weight exponent of its own and fixes bias_exp = 6, so `export.loihi.quantize`'s
+`strl.export.loihi.lava.netx_run` reads it).
+Parameters. netx has no weight exponent of its own and fixes bias_exp = 6, so `strl.export.loihi.quantize`'s
 per-layer weight_exp does not carry over bit for bit. We quantise each dense layer on the grid
 netx holds, with the same rules otherwise (8-bit even mixed-sign mantissas, max|W| -> 254,
-dv = round(4096 (1 - alpha)) by `export.loihi.quantize.leak_to_dv`, du = 4095):
+dv = round(4096 (1 - alpha)) by `strl.export.loihi.quantize.leak_to_dv`, du = 4095):
     vth = floor(254 theta / max|W|)   (weight_exp = 0; one mantissa unit is theta / vth)
     bias_mant = round(b vth / theta)  (added to v as bias_mant << 6, i.e. b in units of 64 v)
-and graded input layers keep the fixed-point model's own vth (`export.loihi.quantize.GRADED_VTH` for the
+and graded input layers keep the fixed-point model's own vth (`strl.export.loihi.quantize.GRADED_VTH` for the
 paper's STRL; the stream's and the attention LIF's in a membrane-stream family) and bias (bias_exp 6:
 exact when the fixed-point bias has bias_exp >= 6, else re-rounded, the error in the report). The resulting
 `LayerParams` are what our fixed-point simulator runs; tests/test_export_netx.py checks Lava's netx on the
@@ -53,7 +53,7 @@ token run alone from a fresh state (tests/test_export_netx.py). With netx's defa
 resets land one step early and only 42-67% of the spikes agree. The recipe is in the file's
 `strl` attribute (`per_token_reset`).
 
-Lava side: `export.loihi.lava.netx_run` (`python -m export.loihi.lava.netx_run NET.h5 IN.npz OUT.npz`, in
+Lava side: `strl.export.loihi.lava.netx_run` (`python -m strl.export.loihi.lava.netx_run NET.h5 IN.npz OUT.npz`, in
 the Python 3.10 Lava environment) loads a written file with lava-dl's `netx.hdf5.Network`, runs
 it in lava-nc's fixed_pt models and records each layer's u, v and spikes after every step.
 """
@@ -68,7 +68,7 @@ from typing import Any
 
 import numpy as np
 
-from export.loihi import (
+from strl.export.loihi import (
     BIAS_MANT_MAX,
     BIAS_MANT_MIN,
     DU_NO_MEMORY,
@@ -78,9 +78,9 @@ from export.loihi import (
     VTH_MAX,
     WEIGHT_RANGE_MIXED,
 )
-from export.loihi.families import fixed_point_family
-from export.loihi.fixed_point import Backend, LayerParams, SignMode, run_chain
-from export.loihi.quantize import QuantizationError, QuantLayer, checked_dense, leak_to_dv
+from strl.export.loihi.families import fixed_point_family
+from strl.export.loihi.fixed_point import Backend, LayerParams, SignMode, run_chain
+from strl.export.loihi.quantize import QuantizationError, QuantLayer, checked_dense, leak_to_dv
 from strl.families import family_of
 from strl.graph import CHIP
 
@@ -190,7 +190,7 @@ def netx_segments(model: Any, quantized: Any = None) -> list[NetxSegment]:
     a LIF with several readers (encode -> q/k/v_proj) starts a segment with spike input; any
     other LIF (fed by the host: the embedding, the attention core, a graded Linear, a
     membrane-stream sum) starts a segment with graded input, on the fixed-point model's own
-    integers (`quantized`, default: `export.loihi.families.fixed_point_family(cfg).quantize(model)`)."""
+    integers (`quantized`, default: `strl.export.loihi.families.fixed_point_family(cfg).quantize(model)`)."""
     cfg = model.cfg
     graph = {la.name: la for la in family_of(cfg).layers(cfg)}
     readers: dict[str, int] = {}
@@ -300,7 +300,7 @@ def run_fixed(segment: NetxSegment, x: np.ndarray, *, backend: Backend = "auto")
 
 def export_netx(ckpt: Any, out: Path, force: bool = False) -> dict[str, Any]:
     """`strl-export --to netx CKPT -o DIR`: one `<segment>.net` file per segment plus netx.json."""
-    from export.output import OutputError, atomic_output, check_targets
+    from strl.export.output import OutputError, atomic_output, check_targets
 
     out = Path(out)
     if out.exists() and not out.is_dir():

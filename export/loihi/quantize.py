@@ -35,7 +35,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from export.loihi import (
+from strl.config import ModelConfig, to_dict
+from strl.errors import StrlError
+from strl.export.loihi import (
     A_IN_LIMIT,
     ACT_SHIFT,
     BIAS_EXP_MAX,
@@ -51,9 +53,7 @@ from export.loihi import (
     WEIGHT_EXP_MIN,
     WEIGHT_RANGE_MIXED,
 )
-from export.loihi.fixed_point import LayerParams, SignMode
-from strl.config import ModelConfig, to_dict
-from strl.errors import StrlError
+from strl.export.loihi.fixed_point import LayerParams, SignMode
 from strl.families import family_of
 from strl.lif import LIF
 
@@ -210,7 +210,7 @@ class QuantLayer:
 
 @dataclass(frozen=True, eq=False)
 class NirLif:
-    """What a quantised NIR graph (`export.nir.writer.quantized_graph`) writes for one LIF: its
+    """What a quantised NIR graph (`strl.export.nir.writer.quantized_graph`) writes for one LIF: its
     integers, the units a of what the host sends it, and whether the population holds its bias."""
 
     kind: str  # "dense" (its Linear runs on chip, spikes in) | "graded" (graded spikes in)
@@ -358,7 +358,7 @@ def params_arrays(name: str, p: LayerParams) -> dict[str, np.ndarray]:
 def write_fixed_point(out_dir: Path, arrays: dict[str, np.ndarray], manifest: dict[str, Any],
                       force: bool = False) -> list[Path]:
     """Write out_dir/fixed_point.npz and fixed_point.json atomically; refuses existing files unless force."""
-    from export.output import atomic_output, check_targets
+    from strl.export.output import atomic_output, check_targets
 
     out_dir = Path(out_dir)
     npz, js = out_dir / "fixed_point.npz", out_dir / "fixed_point.json"

@@ -1,8 +1,8 @@
-"""Route a fixed-point model's LIFs through netx segments (`export.loihi.netx.NetxSegment`).
+"""Route a fixed-point model's LIFs through netx segments (`strl.export.loihi.netx.NetxSegment`).
 
-`SegmentRouter` is what each family's Lava run (the `lava` entry of `export.loihi.families.FIXED_POINT`)
+`SegmentRouter` is what each family's Lava run (the `lava` entry of `strl.export.loihi.families.FIXED_POINT`)
 calls in place of the fixed-point simulator's LIF: the first LIF of a segment sends the segment's
-input to a `SegmentRunner` (lava-nc, or our simulator: `export.loihi.lava_model`), and the spikes of
+input to a `SegmentRunner` (lava-nc, or our simulator: `strl.export.loihi.lava_model`), and the spikes of
 the segment's later layers wait until the model asks for them. numpy only: the segments are
 passed in, so this module (and the family modules that use it) never imports the netx writer.
 """

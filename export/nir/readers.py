@@ -1,6 +1,6 @@
 """Foreign NIR readers, run on our exported segments: `strl-export --to nir --verify-with R1,R2`.
 
-Each segment file of `export.nir.writer` is imported with each named reader (snnTorch's
+Each segment file of `strl.export.nir.writer` is imported with each named reader (snnTorch's
 `import_from_nir`, Norse's `from_nir`, nirtorch's generic interpreter, Sinabs', Rockpool's and
 Spyx's `from_nir`), fed the host-boundary
 input that our own float model gives it (the reference runner's values, which equal the model's:
@@ -26,9 +26,9 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from export.nir.run import HostRunner, reference_segment_runner, run_partitioned
-from export.nir.writer import DT_S, ExportedGraph, Segment, graph_segments
 from strl.errors import StrlError
+from strl.export.nir.run import HostRunner, reference_segment_runner, run_partitioned
+from strl.export.nir.writer import DT_S, ExportedGraph, Segment, graph_segments
 
 __all__ = ["READERS", "Reader", "ReaderTimeout", "parse_readers", "verify_with", "held_out_batch", "export_verified",
            "IMPORT_TIMEOUT_S"]
@@ -361,8 +361,8 @@ def export_verified(ckpt: Any, out: Path, readers: list[str], *, force: bool = F
     """`strl-export --to nir --verify-with ...`: write the graph and its segments, then verify
     every segment with every reader; raises VerificationError (after writing) unless all are exact,
     or, with `max_flip_rate`, unless every segment ran and each reader's flip rate is at most it."""
-    from export.nir.writer import build_graph, export_nir
-    from export.output import VerificationError
+    from strl.export.nir.writer import build_graph, export_nir
+    from strl.export.output import VerificationError
 
     if timeout <= 0 or limit < 1:
         raise StrlError(f"--reader-timeout must be > 0 and --limit >= 1, got {timeout} and {limit}")

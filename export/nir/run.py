@@ -1,6 +1,6 @@
 """Run an exported STRL as its partition: host ops in torch, NIR segments by a runner.
 
-`run_partitioned(exported, batch, host, run_segment)` schedules the graph of `export.nir.writer`:
+`run_partitioned(exported, batch, host, run_segment)` schedules the graph of `strl.export.nir.writer`:
 every host op (`HostRunner`: the model's own embedding, attention cores, LayerNorms and the
 mean over micro-steps) and every NIR segment (by default `reference_segment_runner`, forward
 Euler from the NIR parameters alone; the tests pass snnTorch's importer, or any reader's) in
@@ -16,7 +16,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from export.nir.writer import ExportedGraph, Segment, graph_segments, host_ops_from_metadata
+from strl.export.nir.writer import ExportedGraph, Segment, graph_segments, host_ops_from_metadata
 from strl.model import attention_mask
 
 __all__ = ["HostRunner", "SegmentRunner", "reference_segment_runner", "run_partitioned"]

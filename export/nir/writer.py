@@ -32,7 +32,7 @@ any NIR reader runs (snnTorch's importer takes one Input and one Output). A bloc
 MLP (fc1, lif1, fc2, lif2) is one; the residual stream's fan-out and sums are where chains end.
 
 `--quantized` writes the Loihi integers of the model's family instead (`quantized_graph`; its
-quantiser in `export.loihi.families`): each LIF in units of its synaptic input a, in the same
+quantiser in `strl.export.loihi.families`): each LIF in units of its synaptic input a, in the same
 portable convention (r = 1, threshold vth_mant (1 - alpha), leak from dv; du, dv, vth_mant in its
 metadata; a population that holds its own bias, as a membrane stream does, has
 v_leak = (bias_mant << bias_exp) / 64); a spike-fed Linear as mantissa * 2^weight_exp (the
@@ -41,7 +41,7 @@ scaled by vth / theta, its output rounded by the host to the graded integer a; a
 feeds directly (encode) behind a `nir.Scale` node `<lif>.input_scale` holding the units a per
 unit of the host's value (vth / theta), which scales only the host's in-edges (on-chip currents
 into the same LIF are in units of a already). NIR's float LIF has no integer truncation, so the
-file describes the integer model; `export.loihi.fixed_point` runs it bit-exactly.
+file describes the integer model; `strl.export.loihi.fixed_point` runs it bit-exactly.
 """
 
 from __future__ import annotations
@@ -56,9 +56,9 @@ from typing import Any
 import numpy as np
 from torch import nn
 
-from export.loihi import ACT_SHIFT, DECAY_UNITY
-from export.output import atomic_output, check_targets
 from strl.errors import ConfigError
+from strl.export.loihi import ACT_SHIFT, DECAY_UNITY
+from strl.export.output import atomic_output, check_targets
 from strl.families import family_of
 from strl.graph import ROOT, Layer
 from strl.lif import LIF
@@ -200,7 +200,7 @@ def build_graph(model: nn.Module, weights: Callable[[str, nn.Linear], Any] | Non
     a sum that is not host work, one host op per host unit.
 
     `weights(name, linear)` and `lif_node(name, lif, n)` build the nodes; the defaults write the
-    float parameters. `export.nir.quantized_graph` passes integer ones, and `input_scale(lif)`,
+    float parameters. `strl.export.nir.quantized_graph` passes integer ones, and `input_scale(lif)`,
     the Scale node between a host output and a LIF it feeds directly (encode), so the units the
     host must send are in the graph.
     """
@@ -510,16 +510,16 @@ def export_nir(ckpt: Any, out: Path, force: bool = False, segments: bool = False
 
 def quantized_graph(model: nn.Module) -> ExportedGraph:
     """The graph with the Loihi integers of the model's family (see the module docstring): its
-    quantiser (`export.loihi.families.FIXED_POINT`) gives each LIF and Linear by graph name
-    (`export.loihi.quantize.NirIntegers`); a family without them is refused in one line.
+    quantiser (`strl.export.loihi.families.FIXED_POINT`) gives each LIF and Linear by graph name
+    (`strl.export.loihi.quantize.NirIntegers`); a family without them is refused in one line.
 
     Units: every LIF's v is Lava's v / 64, i.e. in units of its synaptic input a. A spike-fed
     ("dense") Linear holds mantissa * 2^weight_exp (exact) and the bias (bias_mant << bias_exp) / 64,
     or no bias where the populations it feeds hold it (their v_leak, (bias_mant << bias_exp) / 64);
     a host-fed ("graded") Linear holds W * vth / theta, whose output the host rounds to the graded
     integer a; a layer the quantiser leaves in float (the head) stays float (host)."""
-    from export.loihi.families import fixed_point_family
-    from export.loihi.quantize import NirIntegers
+    from strl.export.loihi.families import fixed_point_family
+    from strl.export.loihi.quantize import NirIntegers
 
     q = fixed_point_family(model.cfg).quantize(model)
     if not isinstance(q, NirIntegers):

@@ -1,7 +1,7 @@
 """Random Dense + LIF chain cases for the bit-exactness contract with lava-nc, and their npz form.
 
-numpy (and the torch-free `export.loihi.fixed_point`, `export.loihi`) only: both the main environment
-and the Python 3.10 Lava environment import this file (`export.loihi.lava.reference` reads the cases
+numpy (and the torch-free `strl.export.loihi.fixed_point`, `strl.export.loihi`) only: both the main environment
+and the Python 3.10 Lava environment import this file (`strl.export.loihi.lava.reference` reads the cases
 with `load_cases`). One npz holds any number of cases
 under keys `c<k>/x` (T, n_in), `c<k>/l<i>/<field>` for each layer field, and, once Lava has run
 them, `c<k>/l<i>/{u,v,s}` (T, n_i). Raw weights are stored as given to Lava's Dense: they may lie
@@ -10,8 +10,8 @@ outside the 8-bit range or off the truncation grid, and both sides clip and trun
 Regenerate the committed golden vectors (tests/golden/lava_fixed_pt.npz) with:
 
     make lava-env
-    .venv-lava/bin/python -m export.loihi.lava.cases --seed 0 --cases 24 -o /tmp/strl_cases.npz
-    .venv-lava/bin/python -m export.loihi.lava.reference /tmp/strl_cases.npz tests/golden/lava_fixed_pt.npz
+    .venv-lava/bin/python -m strl.export.loihi.lava.cases --seed 0 --cases 24 -o /tmp/strl_cases.npz
+    .venv-lava/bin/python -m strl.export.loihi.lava.reference /tmp/strl_cases.npz tests/golden/lava_fixed_pt.npz
 
 The file holds 24 `random_cases` followed by the 5 `edge_cases`. Random case flavours cycle so
 every set of 4 consecutive cases holds one of each: plain random chains, current wrap (du near 0,
@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from export.loihi import (
+from strl.export.loihi import (
     A_IN_LIMIT,
     BIAS_EXP_MAX,
     BIAS_EXP_MIN,
@@ -42,14 +42,14 @@ from export.loihi import (
     WEIGHT_EXP_MAX,
     WEIGHT_EXP_MIN,
 )
-from export.loihi.fixed_point import clip_weights, truncate_weights
+from strl.export.loihi.fixed_point import clip_weights, truncate_weights
 from strl.files import atomic_write
 
 __all__ = ["LayerSpec", "Case", "random_cases", "edge_cases", "save_cases", "load_cases", "main"]
 
 LAYER_FIELDS = ("weights", "weight_exp", "num_weight_bits", "sign_mode", "du", "dv", "vth", "bias_mant", "bias_exp")
 RESULT_FIELDS = ("u", "v", "s")
-TIMING_FIELDS = ("lava_run_s", "lava_steady_s")  # set by `export.loihi.lava.reference --timing`
+TIMING_FIELDS = ("lava_run_s", "lava_steady_s")  # set by `strl.export.loihi.lava.reference --timing`
 _FLAVOURS = ("plain", "wrap", "saturate", "spiky")
 
 
@@ -233,7 +233,7 @@ def load_cases(path: Path | str) -> list[Case]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m export.loihi.lava.cases", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m strl.export.loihi.lava.cases", description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cases", type=int, default=24)
     parser.add_argument("--steps", type=int, default=200, help="minimum steps per case")

@@ -3,7 +3,7 @@
 Runs in the Python 3.10 Lava environment (`make lava-env`: lava-nc 0.10.0 and lava-dl 0.6.0
 installed with --no-deps, so without torch):
 
-    .venv-lava/bin/python -m export.loihi.lava.netx_run [--reset-interval T_s [--reset-offset O]]
+    .venv-lava/bin/python -m strl.export.loihi.lava.netx_run [--reset-interval T_s [--reset-offset O]]
         NET IN.npz OUT.npz [...]
 
 With --reset-interval the network is loaded with lava-dl's LIFReset (`Network(..., reset_interval,
@@ -13,7 +13,7 @@ step. It imports `lava.lib.dl.netx.hdf5` with lava-dl's torch-only modules (slay
 helper, netx's sequential modules) replaced by stubs that refuse to be used, loads the file with
 `netx.hdf5.Network`, drives `Network.inp` from a `RingBuffer` under
 `Loihi2SimCfg(select_tag="fixed_pt")` and records each layer's u, v and spikes after every step
-through `export.loihi.lava.reference`'s recording LIF model. The writer side is `export.loihi.netx`; its
+through `strl.export.loihi.lava.reference`'s recording LIF model. The writer side is `strl.export.loihi.netx`; its
 `run_fixed` is our simulator on the same file's parameters (tests/test_export_netx.py compares
 the two bit for bit).
 """
@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from export.loihi import GRADED_MESSAGE_BITS
+from strl.export.loihi import GRADED_MESSAGE_BITS
 from strl.files import atomic_write
 
 __all__ = ["run_lava", "main"]
@@ -79,7 +79,7 @@ def run_lava(net_path: Path, x: np.ndarray, reset_interval: int | None = None,
     from lava.proc.io.source import RingBuffer
     from lava.proc.lif.process import LIF, LIFReset
 
-    from export.loihi.lava.reference import recording_lif_model, recording_lif_reset_model
+    from strl.export.loihi.lava.reference import recording_lif_model, recording_lif_reset_model
 
     hdf5 = _import_netx()
     steps = x.shape[0]
@@ -108,7 +108,7 @@ def run_lava(net_path: Path, x: np.ndarray, reset_interval: int | None = None,
 
 
 def main(argv: list[str] | None = None) -> int:
-    """python -m export.loihi.lava.netx_run NET IN.npz OUT.npz [NET IN.npz OUT.npz ...]; 0 ok, 2 bad input."""
+    """python -m strl.export.loihi.lava.netx_run NET IN.npz OUT.npz [NET IN.npz OUT.npz ...]; 0 ok, 2 bad input."""
     args = list(sys.argv[1:] if argv is None else argv)
     if args[:1] in (["-h"], ["--help"]):
         print(__doc__)
@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         print("error: --reset-offset needs --reset-interval", file=sys.stderr)
         return 2
     if not args or len(args) % 3:
-        print("error: usage: python -m export.loihi.lava.netx_run NET IN.npz OUT.npz [NET IN.npz OUT.npz ...]",
+        print("error: usage: python -m strl.export.loihi.lava.netx_run NET IN.npz OUT.npz [NET IN.npz OUT.npz ...]",
               file=sys.stderr)
         return 2
     jobs = [tuple(Path(a) for a in args[i:i + 3]) for i in range(0, len(args), 3)]

@@ -1,11 +1,11 @@
 """Run Dense + LIF chains in lava-nc's bit-accurate models and record u, v and spikes per step.
 
-The reference side of the contract in `export.loihi.fixed_point`. Runs in the Python 3.10 Lava
-environment (`make lava-env`) and imports only numpy, lava, `export.loihi.lava.cases` and `export.loihi`:
+The reference side of the contract in `strl.export.loihi.fixed_point`. Runs in the Python 3.10 Lava
+environment (`make lava-env`) and imports only numpy, lava, `strl.export.loihi.lava.cases` and `strl.export.loihi`:
 
-    .venv-lava/bin/python -m export.loihi.lava.reference IN.npz OUT.npz [--monitor] [--timing]
+    .venv-lava/bin/python -m strl.export.loihi.lava.reference IN.npz OUT.npz [--monitor] [--timing]
 
-IN.npz holds cases written by `export.loihi.lava.cases.save_cases`; OUT.npz is the same cases with
+IN.npz holds cases written by `strl.export.loihi.lava.cases.save_cases`; OUT.npz is the same cases with
 Lava's results (`c<k>/l<i>/{u,v,s}`, shape (T, n_i)). Per case the network is
 RingBuffer(x) -> Dense_0 -> LIF_0 -> Dense_1 -> LIF_1 -> ..., each Dense given the raw weights,
 `weight_exp`, `num_weight_bits`, `sign_mode` and `num_message_bits` (24 when the input is
@@ -16,7 +16,7 @@ read through Lava `Monitor` processes instead (slow; both give identical files).
 stores each case's wall seconds of `run()` as `c<k>/lava_run_s` and the wall seconds of steps
 2..T alone, after a first one-step `run()` has compiled and started everything, as
 `c<k>/lava_steady_s` (benchmarks/).
-The golden-vector regeneration command is in `export.loihi.lava.cases`.
+The golden-vector regeneration command is in `strl.export.loihi.lava.cases`.
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from export.loihi import GRADED_MESSAGE_BITS
-from export.loihi.lava.cases import Case, load_cases, save_cases
+from strl.export.loihi import GRADED_MESSAGE_BITS
+from strl.export.loihi.lava.cases import Case, load_cases, save_cases
 
 __all__ = ["run_case", "recording_lif_model", "main"]
 
@@ -181,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         print(__doc__)
         return 0
     if len(args) != 2:
-        print("error: usage: python -m export.loihi.lava.reference IN.npz OUT.npz [--monitor] [--timing]",
+        print("error: usage: python -m strl.export.loihi.lava.reference IN.npz OUT.npz [--monitor] [--timing]",
               file=sys.stderr)
         return 2
     src, out = Path(args[0]), Path(args[1])
