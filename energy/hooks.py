@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import inspect
 import weakref
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
@@ -376,6 +376,25 @@ def _lif(c: OpCounts, rec: LayerCounts, module: LIF, args: tuple, kwargs: dict, 
     rec.ann["nonlinear"] += neurons  # the ANN has one activation per neuron
 
 
+def _neuron_step(c: OpCounts, rec: LayerCounts, module: nn.Module, args: tuple, kwargs: dict, out: Any) -> None:
+    """A foreign spiking neuron called once per time step (snnTorch's `snn.Leaky`, a Norse cell, ...):
+    its first argument is the input current (..., d), its output the spikes, or a tuple that starts with
+    them (`spk, mem = lif(cur, mem)`). Each call updates every neuron once (a leading micro-step
+    dimension under `time_first` gives one update per step); `neurons` is the layer's width."""
+    current = args[0]
+    spikes = out[0] if isinstance(out, (tuple, list)) else out
+    m, time, n_tok = c.valid(current.shape[:-1])
+    steps = current.shape[0] if time else 1
+    updates = n_tok * current.shape[-1]
+    rec.neurons = max(rec.neurons, int(current.shape[-1]))
+    rec.step("neuron_updates", [updates] * steps)
+    rec.neuron_updates_active += sum(c.per_step(current.sign().abs_().sum(-1), m, time))  # non-zero input current
+    n_spikes = c.stats(spikes).nnz  # cached for the layers that read these spikes
+    rec.step("spikes", n_spikes)
+    rec.resets += sum(n_spikes)  # a reset (to zero or by subtraction) after every spike
+    rec.ann["nonlinear"] += updates  # the ANN has one activation per neuron and call
+
+
 def _elementwise(op: str, per_element: int = 1) -> Counter:
     def count(c: OpCounts, rec: LayerCounts, module: nn.Module, args: tuple, kwargs: dict, out: Any) -> None:
         x = args[0]
@@ -573,6 +592,7 @@ GENERIC: dict[str, tuple[str, Counter]] = {
     "attention-spikes": ("attention", _spike_attention),  # (Q K^T * M) V on spikes, no softmax
     "mean-of-logits": ("mean-over-steps", _logit_mean),  # the root: logits averaged over the micro-steps
     "container": ("container", _no_ops),  # its forward only calls its children
+    "neuron-step": ("lif", _neuron_step),  # a foreign spiking neuron called once per time step (count_ops' counters)
 }
 
 
@@ -613,17 +633,31 @@ def _mask_argument(model: nn.Module) -> Callable[[tuple, dict], Tensor | None] |
     return get
 
 
+def _extra_counters(counters: Mapping[type[nn.Module], str] | None) -> dict[type[nn.Module], tuple[str, Counter]]:
+    """A user's module types -> the GENERIC counter named for each (checked)."""
+    out: dict[type[nn.Module], tuple[str, Counter]] = {}
+    for cls, name in (counters or {}).items():
+        if not (isinstance(cls, type) and issubclass(cls, nn.Module)) or name not in GENERIC:
+            raise ValueError(f"counters maps an nn.Module type to one of {', '.join(GENERIC)}; got {cls!r} -> {name!r}")
+        out[cls] = GENERIC[name]
+    return out
+
+
 @contextmanager
-def count_ops(model: nn.Module, time_first: bool = False) -> Iterator[OpCounts]:
+def count_ops(model: nn.Module, time_first: bool = False,
+              counters: Mapping[type[nn.Module], str] | None = None) -> Iterator[OpCounts]:
     """Count every op of every forward call of `model` while the block runs.
 
     The root module's `mask` argument, when its forward has one, sets the valid tokens of each
     call; otherwise `counts.set_mask(mask)` does (no mask: every token is valid, and with
-    `time_first` dim 0 is the micro-step). Hooks are removed on exit, also after an error.
+    `time_first` dim 0 is the micro-step). `counters` names a GENERIC counter for module types of
+    another library, by exact type (`{snntorch.Leaky: "neuron-step"}`: a model of your own, counted
+    as ours are); they take precedence over COUNTERS. Hooks are removed on exit, also after an error.
     """
     counts = OpCounts(time_first=time_first)
     handles = []
     get_mask = _mask_argument(model)
+    extra = _extra_counters(counters)
 
     def root_pre(module: nn.Module, args: tuple, kwargs: dict) -> None:
         if get_mask is not None:
@@ -636,7 +670,7 @@ def count_ops(model: nn.Module, time_first: bool = False) -> Iterator[OpCounts]:
             counts.trajectories += int(counts.mask.any(1).sum())
 
     def make_hook(path: str, module: nn.Module):
-        entry = _counter_for(module)
+        entry = extra.get(type(module)) or _counter_for(module)
         if entry is None:
             def uncounted(mod: nn.Module, args: tuple, kwargs: dict, out: Any) -> None:
                 rec = counts.uncounted.setdefault(path, {"name": path, "type": type(mod).__name__, "calls": 0})

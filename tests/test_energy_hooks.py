@@ -418,3 +418,60 @@ def test_an_unregistered_subclass_is_uncounted_never_its_parent() -> None:
                            "2": {"name": "2", "type": "_MyLIF", "calls": 1}}
     assert set(c.layers) == {ROOT_NAME, "0", "3"}  # the Sequential, the nn.Linear and the LIF
     assert c.layers["0"].ac == 2 * 2 * 3 and c.layers["3"].neuron_updates == 2 * 3
+
+
+class _StepNet(nn.Module):
+    """A user's SNN in snnTorch's style: Linear -> snn.Leaky twice, stepped in a Python loop."""
+
+    def __init__(self) -> None:
+        import snntorch as snn
+
+        super().__init__()
+        torch.manual_seed(0)
+        self.fc1, self.lif1 = nn.Linear(4, 3), snn.Leaky(beta=0.5)
+        self.fc2, self.lif2 = nn.Linear(3, 2, bias=False), snn.Leaky(beta=0.5)
+        with torch.no_grad():
+            self.fc1.weight.abs_()  # positive currents: both layers fire
+            self.fc2.weight.abs_().mul_(4)
+        self.spk1: list[torch.Tensor] = []
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # x (T, B, 4)
+        m1, m2, out = self.lif1.init_leaky(), self.lif2.init_leaky(), []
+        for t in range(x.shape[0]):
+            s1, m1 = self.lif1(self.fc1(x[t]), m1)
+            s2, m2 = self.lif2(self.fc2(s1), m2)
+            self.spk1.append(s1.detach().clone())
+            out.append(s2)
+        return torch.stack(out)
+
+
+def test_a_foreign_per_step_neuron_is_counted_through_counters() -> None:
+    """count_ops(counters={snn.Leaky: "neuron-step"}): one update per neuron and call, the spikes the
+    neuron returned, and the next Linear's ACs from them; without it the neuron is uncounted."""
+    import snntorch as snn
+
+    net = _StepNet().eval()
+    x = 3 * torch.rand(6, 2, 4)  # T 6, batch 2
+    with torch.no_grad(), count_ops(net, counters={snn.Leaky: "neuron-step"}) as c:
+        out = net(x)
+    spk1 = torch.stack(net.spk1)
+    current1 = net.fc1(x).detach()
+    lif1, lif2 = c.layers["lif1"], c.layers["lif2"]
+    assert lif1.kind == "lif" and lif1.neurons == 3 and lif1.calls == 6
+    assert lif1.neuron_updates == 6 * 2 * 3 and lif1.per_step["neuron_updates"] == [36]
+    assert lif1.neuron_updates_active == int((current1 != 0).sum())
+    assert lif1.spikes == lif1.resets == int(spk1.sum()) > 0
+    assert lif2.spikes == int(out.sum()) > 0
+    assert c.layers["fc2"].ac == int(spk1.sum()) * 2 and c.layers["fc2"].mac == 0
+    assert c.layers["fc1"].mac == 6 * 2 * 4 * 3 and c.layers["fc1"].ac == 0
+    assert set(c.uncounted) == {ROOT_NAME}  # the user's own container stays uncounted, and says so
+    assert c.totals()["firing_rate"] == (lif1.spikes + lif2.spikes) / (36 + 6 * 2 * 2)
+    net.spk1.clear()
+    with torch.no_grad(), count_ops(net) as plain:
+        net(x)
+    assert {"lif1", "lif2"} <= set(plain.uncounted) and plain.totals()["spikes"] == 0
+
+
+def test_counters_refuse_an_unknown_generic_name() -> None:
+    with pytest.raises(ValueError, match="neuron-step"), count_ops(nn.Linear(2, 2), counters={nn.ReLU: "relu"}):
+        pass
