@@ -185,9 +185,9 @@ def build_dataset(cfg: DataConfig, workers: int | None = None, progress: bool = 
 def _progress(it, total: int, enabled: bool):
     if not enabled:
         return it
-    from tqdm import tqdm
+    from strl.progress import bar
 
-    return tqdm(it, total=total, desc="mazes", unit="maze", disable=None)
+    return bar(it, total=total, desc="mazes", unit="maze")  # a log gets lines (strl.progress)
 
 
 def default_cache_dir() -> Path:

@@ -20,6 +20,7 @@ own `evaluate` method (each other data source's dataset class has one; the regis
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from typing import Any
 
@@ -46,6 +47,8 @@ __all__ = [
     "grid_summary",
     "evaluate",
 ]
+
+_log = logging.getLogger(__name__)  # a line per phase while a command shows progress (strl.progress)
 
 
 def masked_loss_and_correct(logits: torch.Tensor, actions: torch.Tensor,
@@ -145,9 +148,11 @@ def evaluate_grid(ds: MazeDataset, model: nn.Module, ckpt: Any, target_return: f
     """A split (default test) and closed-loop rollouts on its first `rollouts` mazes."""
     tc, mc = ckpt.train_config, ckpt.model_config
     traj = ds.split(split or ds.held_out)
+    _log.info(f"{split or ds.held_out} split: {len(traj)} trajectories")
     test = evaluate_split(model, traj, ckpt.normalization, mc.n_actions, tc.eval_batch_size)
     mazes = [ds.maze(i) for i in traj.maze_index[: tc.rollouts]]
     target = default_target_return(ds.split("train")) if target_return is None else target_return
+    _log.info(f"closed loop: {len(mazes)} episodes of up to {tc.rollout_t_max} steps ({mode} decoding)")
     closed = rollout(model, mazes, ckpt.normalization, ds.config, target, tc.rollout_t_max, mc.max_len, mode)
     return {"test": test, "closed_loop": closed.to_dict()}
 

@@ -20,6 +20,7 @@ that wrote its `last.pt` (the optimiser state follows its parameters' device).
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -43,10 +44,13 @@ from strl.errors import ConfigError
 from strl.evaluate import evaluate, evaluate_split, masked_loss_and_correct
 from strl.files import remove_stale_temps, write_json, write_text
 from strl.lif import set_lif_kernel
+from strl.progress import bar, phase_lines
 from strl.sources import Dataset
 from strl.trajectories import iter_batches, model_inputs, to_batch, trim_batch
 
 __all__ = ["TrainResult", "ResumeState", "train", "final_evaluation"]
+
+_log = logging.getLogger(__name__)  # one line per epoch and phase while a command shows progress (strl.progress)
 
 
 @dataclass(frozen=True)
@@ -313,8 +317,9 @@ def train(
     net = wrap(model, ranks, dev)  # the model itself on one process; DDP over the ranks otherwise
     run = _Run(model_cfg, data_cfg, train_cfg, out_dir, train_set, val_set, norm, info, model, net, opt, sched, dev,
                precision, ranks, steps_per_epoch, total)
-    _train_epochs(run, state, progress)
-    test = final_evaluation(run.best, dataset, dev) if evaluate_at_end and ranks.main else {}
+    with phase_lines(progress and ranks.main):  # stderr not a terminal: a line per epoch and per phase
+        _train_epochs(run, state, progress)
+        test = _final_evaluation(run, dataset) if evaluate_at_end and ranks.main else {}
     barrier(ranks)
     if test:
         write_json(out_dir / "test_metrics.json", test)
@@ -375,21 +380,50 @@ def _start_state(out_dir: Path, model: nn.Module, opt: torch.optim.Optimizer, sc
 def _train_epochs(run: _Run, state: ResumeState, progress: bool) -> None:
     """Train from state.step to run.total; after each epoch, validate and save (rank 0), and save
     last.pt."""
-    bar = tqdm(total=run.total, initial=state.step, desc=f"train {run.model_cfg.kind}", unit="batch",
-               disable=None if progress and run.ranks.main else True)
+    from strl.families import family_of
+
+    steps = bar(total=run.total, initial=state.step, desc=f"train {family_of(run.model_cfg).name}", unit="batch",
+                enabled=progress and run.ranks.main)
     while state.step < run.total:
         epoch, k0 = divmod(state.step, run.steps_per_epoch)
         t0 = time.perf_counter()
-        _train_steps(run, state, bar, epoch, k0)
+        _train_steps(run, state, steps, epoch, k0)
         if run.ranks.main:  # validation, the best checkpoint and the history: rank 0 alone
+            steps.set_postfix(epoch=epoch + 1, phase="validation")  # drawn now (in a log: a line)
             _close_epoch(run, state, epoch, t0)
+            _log.info(_epoch_line(state.history[-1], math.ceil(run.total / run.steps_per_epoch)))
         state.end_epoch()
         _save_last(run, state)
         barrier(run.ranks)
-    bar.close()
+    steps.close()
 
 
-def _train_steps(run: _Run, state: ResumeState, bar: tqdm, epoch: int, k0: int) -> None:
+def _epoch_line(row: dict[str, Any], epochs: int) -> str:
+    """An epoch's row of the history as one line of the log."""
+    rate = f", firing rate {row['train_spike_rate']:.4f}" if "train_spike_rate" in row else ""
+    return (f"epoch {row['epoch']}/{epochs} (step {row['step']}): train loss {row['train_loss']:.4f}, accuracy "
+            f"{row['train_accuracy']:.4f}{rate}; validation loss {row['val_loss']:.4f}, accuracy "
+            f"{row['val_accuracy']:.4f}; {row['seconds']:.1f} s")
+
+
+def _final_evaluation(run: _Run, dataset: Dataset) -> dict:
+    """final_evaluation of the run's best.pt, between a line that says it starts and one with its result."""
+    t0 = time.perf_counter()
+    _log.info(f"final evaluation of {run.best} ({dataset.name}: the held-out split, then the closed loop)")
+    result = final_evaluation(run.best, dataset, run.dev)
+    found = ", ".join(f"{k} {v:.4f}" for k, v in _headline(result).items())
+    _log.info(f"final evaluation done in {time.perf_counter() - t0:.1f} s" + (f": {found}" if found else ""))
+    return result
+
+
+def _headline(result: dict) -> dict[str, float]:
+    """The evaluation's accuracy and closed-loop success, where it has them (the log line's numbers)."""
+    found = {"test accuracy": (result.get("test") or {}).get("accuracy"),
+             "closed-loop success": (result.get("closed_loop") or {}).get("success_rate")}
+    return {k: float(v) for k, v in found.items() if isinstance(v, (int, float))}
+
+
+def _train_steps(run: _Run, state: ResumeState, steps: tqdm, epoch: int, k0: int) -> None:
     """The epoch's optimiser steps from its batch k0 on (a resumed epoch skips the batches done),
     until the epoch ends or the run reaches run.total; a resume point every save_every steps."""
     tc = run.train_cfg
@@ -412,8 +446,8 @@ def _train_steps(run: _Run, state: ResumeState, bar: tqdm, epoch: int, k0: int) 
             state.epoch_spikes += activity.spikes
             state.epoch_updates += activity.updates
             state.epoch_penalties.append(activity.penalty)
-        bar.update(1)
-        bar.set_postfix(epoch=epoch + 1, loss=f"{loss:.3f}")
+        steps.update(1)
+        steps.set_postfix(epoch=epoch + 1, loss=f"{loss:.3f}", refresh=False)  # drawn at the bar's own pace
         if state.step >= run.total:
             break
         if state.step % tc.save_every == 0 and k + 1 < run.steps_per_epoch:

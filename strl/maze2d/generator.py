@@ -301,9 +301,9 @@ def generate(steps: int, seed: int = 0, spec: str = U_MAZE, progress: bool = Fal
 def _bar(total: int, enabled: bool):
     if not enabled:
         return None
-    from tqdm import tqdm
+    from strl.progress import bar
 
-    return tqdm(total=total, desc="maze2d", unit="step", unit_scale=True, disable=None)
+    return bar(total=total, desc="maze2d", unit="step", unit_scale=True)  # a log gets lines (strl.progress)
 
 
 def write_d4rl(path: Path, data: dict[str, np.ndarray], attrs: dict[str, Any] | None = None) -> None:

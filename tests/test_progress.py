@@ -1,0 +1,101 @@
+"""strl.progress: where stderr is not a terminal a bar writes whole lines (no carriage returns) at
+its own pace, phase records become lines only inside `phase_lines`, and `strl-train ... 2> log`
+writes a line per epoch and per phase after training."""
+
+from __future__ import annotations
+
+import io
+import logging
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from strl.progress import bar, is_terminal, phase_lines
+
+BIN = Path(sys.executable).parent
+
+
+class _Tty(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_a_bar_in_a_log_writes_lines_at_its_pace(monkeypatch: pytest.MonkeyPatch) -> None:
+    err = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", err)
+    assert not is_terminal()
+    with bar(total=500, desc="count things", unit="thing", every_s=3600.0) as b:
+        for _ in range(500):
+            b.update(1)
+    text = err.getvalue()
+    lines = text.splitlines()
+    assert "\r" not in text
+    # the start and the end, and nothing between: the pace (an hour) was never reached
+    assert len(lines) == 2 and all(line.startswith("count things:") for line in lines), lines
+    assert "0/500" in lines[0] and "500/500" in lines[1]
+
+
+def test_a_bar_in_a_log_writes_each_interval(monkeypatch: pytest.MonkeyPatch) -> None:
+    err = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", err)
+    with bar(total=5, desc="steps", every_s=0.0) as b:
+        for _ in range(5):
+            b.update(1)
+    counts = [re.search(r"(\d)/5", line).group(1) for line in err.getvalue().splitlines()]
+    assert counts == ["0", "1", "2", "3", "4", "5"]  # every state once (the close repeats none)
+
+
+def test_a_bar_on_a_terminal_redraws_and_a_disabled_one_is_silent(monkeypatch: pytest.MonkeyPatch) -> None:
+    tty = _Tty()
+    monkeypatch.setattr(sys, "stderr", tty)
+    assert is_terminal()
+    with bar(total=3, desc="steps") as b:
+        b.update(3)
+    assert "\r" in tty.getvalue()
+    quiet = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", quiet)
+    with bar(total=3, desc="steps", enabled=False) as b:
+        b.update(3)
+    assert quiet.getvalue() == ""
+
+
+def test_phase_records_are_lines_only_inside_phase_lines(monkeypatch: pytest.MonkeyPatch) -> None:
+    err = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", err)
+    log = logging.getLogger("strl.some.module")
+    log.info("before")
+    with phase_lines():
+        with phase_lines():  # nested: still one line per record
+            log.info("closed loop: 3 episodes")
+        log.debug("a detail")
+    log.info("after")
+    with phase_lines(enabled=False):
+        log.info("off")
+    assert err.getvalue() == "closed loop: 3 episodes\n"
+    assert not any(type(h).__name__ == "_PhaseHandler" for h in logging.getLogger("strl").handlers)
+
+
+def test_train_writes_a_line_per_epoch_and_phase_to_a_log(tmp_path: Path) -> None:
+    """Issue 28: `strl-train ... 2> log` (stderr a file, not a terminal) is never silent: a line
+    per epoch, then the phases after training (the test split, the closed loop)."""
+    log = tmp_path / "log"
+    cmd = [str(BIN / "strl-train"), "--preset", "tiny", "--mazes", "40", "--cache-dir", str(tmp_path / "cache"),
+           "--epochs", "3", "--rollouts", "2", "--rollout-t-max", "10", "--out", str(tmp_path / "run"),
+           "--format", "json", "-o", str(tmp_path / "out.json")]
+    with log.open("w") as fh:
+        proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=fh, text=True, timeout=600)
+    text = log.read_text()
+    assert proc.returncode == 0, text
+    assert "\r" not in text
+    lines = text.splitlines()
+    epochs = [line for line in lines if line.startswith("epoch ")]
+    assert [e.split(" ")[1] for e in epochs] == ["1/3", "2/3", "3/3"], text
+    assert all("validation loss" in e for e in epochs)
+    after = lines[lines.index(epochs[-1]) + 1:]
+    assert any(line.startswith("test split: ") for line in after), text
+    assert any(line.startswith("closed loop: 2 episodes") for line in after), text
+    assert any(line.startswith("train strl:") for line in lines), text  # the bar names the family
+    assert any(line.startswith("mazes:") for line in lines), text  # the dataset was built here, with its bar
