@@ -1,9 +1,11 @@
 """What every benchmark writes beside its numbers: the machine it ran on, and one atomic JSON write.
 
 `machine()` records the facts a reader needs to judge a timing (cores, threads, load, versions,
-date, commit); `write_json(path, obj)` writes through `strl.files` (the project's one atomic
-write), so a reader never sees half a file. Results go to `benchmarks/results/<name>.json`
-by default (`default_path`), the files the README's benchmark tables cite.
+date, commit, and under "cpu" the CPU model, its vector and bf16 flags and the BLAS torch calls:
+the same ratio moves with the CPU, so a figure holds only with the machine it was measured on);
+`write_json(path, obj)` writes through `strl.files` (the project's one atomic write), so a reader
+never sees half a file. Results go to `benchmarks/results/<name>.json` by default (`default_path`),
+the files the README's benchmark tables cite.
 """
 
 from __future__ import annotations
@@ -18,11 +20,18 @@ from pathlib import Path
 from typing import Any
 
 from strl import files
+from strl.device import cpu_flags, native_bf16
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 
-__all__ = ["machine", "write_json", "default_path", "RESULTS"]
+__all__ = ["machine", "cpu_facts", "write_json", "default_path", "RESULTS", "CPU_FLAGS"]
+
+# the x86 flags that decide a kernel's speed here: vector width (AVX2 256-bit, AVX-512), integer dot products
+# (VNNI) and native bf16 (AVX512-BF16, AMX); Intel SDM vol. 1 ch. 15-18, as Linux names them in /proc/cpuinfo
+CPU_FLAGS: tuple[str, ...] = ("avx2", "fma", "avx512f", "avx512bw", "avx512vl", "avx512_vnni", "avx512_bf16",
+                              "avx512_fp16", "amx_tile", "amx_bf16", "amx_int8")
+_BLAS_KEYS = ("BLAS_INFO", "LAPACK_INFO", "USE_MKL", "USE_MKLDNN", "USE_OPENMP")
 
 
 def _version(dist: str) -> str | None:
@@ -43,6 +52,49 @@ def _git(*args: str) -> str | None:
     return out.stdout.rstrip("\n") if out.returncode == 0 else None
 
 
+def _cpuinfo_field(key: str) -> str | None:
+    """The first `key : value` of /proc/cpuinfo (None off Linux): a KVM guest's model name may be only
+    "AMD EPYC", so its family and model numbers (AMD: family 25 is Zen 3 and Zen 4) are recorded too."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return None
+    for line in text.splitlines():
+        name, _, value = line.partition(":")
+        if name.strip() == key:
+            return value.strip()
+    return None
+
+
+def cpu_facts() -> dict[str, Any]:
+    """The CPU model, which of CPU_FLAGS it has, torch's CPU capability (the widest vector ISA its
+    kernels dispatch to), whether bf16 is native (`strl.device.native_bf16`), and the BLAS and
+    oneDNN builds torch calls (from `torch.__config__.show()`)."""
+    import numpy as np
+    import torch
+
+    flags = cpu_flags()
+    shown = torch.__config__.show()
+    settings = dict(item.strip().split("=", 1) for item in shown.split("Build settings:", 1)[-1].split(",")
+                    if "=" in item)
+    libs = [line.strip(" -") for line in shown.splitlines() if "Math Kernel Library" in line or "MKL-DNN" in line
+            or "OpenBLAS" in line or "oneDNN" in line]
+    numpy_blas = None
+    try:
+        numpy_blas = {k: v.get("name") for k, v in np.show_config(mode="dicts")["Build Dependencies"].items()
+                      if k in ("blas", "lapack")}
+    except (TypeError, KeyError, AttributeError):  # numpy < 1.26 prints only
+        pass
+    return {"model": _cpuinfo_field("model name") or platform.processor() or None,
+            "vendor": _cpuinfo_field("vendor_id"), "family": _cpuinfo_field("cpu family"),
+            "model_number": _cpuinfo_field("model"),
+            "flags": None if flags is None else {f: f in flags for f in CPU_FLAGS},
+            "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "native_bf16": native_bf16("cpu"),
+            "torch_blas": {k: settings.get(k) for k in _BLAS_KEYS}, "torch_libraries": libs,
+            "numpy_blas": numpy_blas}
+
+
 def machine(packages: tuple[str, ...] = ("torch", "numpy", "numba"), **extra: Any) -> dict[str, Any]:
     """CPU count, usable cores, threads, load average, Python and package versions, UTC date, commit."""
     try:
@@ -60,6 +112,7 @@ def machine(packages: tuple[str, ...] = ("torch", "numpy", "numba"), **extra: An
         "omp_num_threads_env": os.environ.get("OMP_NUM_THREADS"),
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
+        "cpu": cpu_facts(),
         "python": platform.python_version(),
         "packages": {p: _version(p) for p in packages},
         "git_commit": _git("rev-parse", "HEAD"),

@@ -43,7 +43,10 @@ def _source(name: str, blob: dict[str, Any]) -> dict[str, Any]:
             "modified_files": len(m.get("git_modified_files") or []), "date_utc": m.get("date_utc"),
             "cores": m.get("usable_cores"), "torch": (m.get("packages") or {}).get("torch"),
             "threads": m.get("torch_threads"),
-            "load_1m": (m.get("load_average_1m_5m_15m") or [None])[0]}
+            "load_1m": (m.get("load_average_1m_5m_15m") or [None])[0],
+            # the CPU each figure was measured on (files older than the "cpu" facts name only the processor)
+            "cpu": (m.get("cpu") or {}).get("model") or m.get("processor"),
+            "native_bf16": (m.get("cpu") or {}).get("native_bf16")}
 
 
 def train_figures(blob: dict[str, Any]) -> dict[str, Any]:

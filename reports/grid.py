@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING, Callable
 from strl.baselines import blind_baselines
 from strl.config import DataConfig, ModelConfig, TrainConfig, config_from_dict, get_preset, to_dict
 from strl.data import default_cache_dir, load_or_build
-from strl.device import check_precision, resolve_device
+from strl.device import resolve_device, resolve_precision
 from strl.energy.costs import load_profiles, resolve
 from strl.energy.report import build_report
 from strl.errors import ConfigError
@@ -197,7 +197,8 @@ def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progr
     with functools.partial)."""
     if executor not in EXECUTORS:
         raise ConfigError(f"executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
-    dev, precision = resolve_device(device), check_precision(precision)
+    dev = resolve_device(device)
+    precision = resolve_precision(precision, dev)  # grid.json records what the runs computed in
     if energy is energy_report_json:
         energy = partial(energy_report_json, device=str(dev))
     out_dir = Path(out_dir)

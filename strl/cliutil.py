@@ -141,8 +141,9 @@ def add_device(p: argparse.ArgumentParser, precision: bool = False) -> None:
                    help="where the model computes: cpu, cuda (or cuda:N), or auto (cuda when a GPU is present, else "
                         "cpu); checkpoints load on any device")
     if precision:
-        p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32",
-                       help="fp32, or bf16 mixed precision (torch.autocast; fast on GPUs and on CPUs with native bf16)")
+        p.add_argument("--precision", choices=["auto", "fp32", "bf16"], default="auto",
+                       help="auto (the default: bf16 where the device computes it natively, a CUDA GPU with bf16 or a "
+                            "CPU with AVX512-BF16 or AMX, else fp32), fp32, or bf16 mixed precision (torch.autocast)")
 
 
 def render_table(title: str, rows: list[dict[str, Any]]) -> str:

@@ -38,7 +38,7 @@ from strl.activity import SpikeCollector, check_spike_penalty, lif_modules, pena
 from strl.checkpoint import CheckpointError, build_model, load_checkpoint, save_checkpoint
 from strl.config import DataConfig, ModelConfig, TrainConfig, to_dict
 from strl.data import load_or_build
-from strl.device import autocast, check_precision, model_device, move_batch, resolve_device
+from strl.device import autocast, model_device, move_batch, resolve_device, resolve_precision
 from strl.distributed import Ranks, all_sum, barrier, from_env, shard, wrap
 from strl.errors import ConfigError
 from strl.evaluate import evaluate, evaluate_split, masked_loss_and_correct
@@ -297,8 +297,10 @@ def train(
     precision: str = "fp32",
 ) -> TrainResult:
     """Train one model in out_dir (resuming from out_dir/last.pt when it exists), on `device`
-    ("cpu", "cuda", "auto") in `precision` ("fp32" or "bf16" autocast; `strl.device`)."""
-    dev, precision = resolve_device(device), check_precision(precision)
+    ("cpu", "cuda", "auto") in `precision` ("fp32", "bf16" autocast, or "auto": bf16 where the
+    device computes it natively, else fp32; `strl.device.resolve_precision`)."""
+    dev = resolve_device(device)
+    precision = resolve_precision(precision, dev)  # "auto": bf16 where the device computes it natively
     dev, ranks = _process_device(dev)
     _check_activity(model_cfg, train_cfg)
     out_dir = Path(out_dir)

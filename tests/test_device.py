@@ -17,7 +17,16 @@ import torch
 from strl.checkpoint import load_checkpoint
 from strl.config import ModelConfig, TrainConfig
 from strl.data import MazeDataset
-from strl.device import autocast, check_precision, model_device, move_batch, resolve_device
+from strl.device import (
+    autocast,
+    check_precision,
+    cpu_flags,
+    model_device,
+    move_batch,
+    native_bf16,
+    resolve_device,
+    resolve_precision,
+)
 from strl.errors import ConfigError
 from strl.evaluate import evaluate_split, rollout
 from strl.train import train
@@ -78,11 +87,85 @@ def test_autocast_fp32_is_a_no_op_and_bf16_autocasts() -> None:
         assert torch.equal(a @ b, a.matmul(b)) and (a @ b).dtype == torch.float32
     with autocast(torch.device("cpu"), "bf16"):  # allowed on the CPU: see strl.device's docstring
         assert (a @ b).dtype == torch.bfloat16
-    for bad in ("fp16", "float32", "BF16"):
+    for bad in ("fp16", "float32", "BF16", "AUTO"):
         with pytest.raises(ConfigError, match="unknown precision"):
             check_precision(bad)
         with pytest.raises(ConfigError, match="unknown precision"):
             autocast("cpu", bad)
+
+
+# --- precision "auto" ----------------------------------------------------------------------------
+ZEN2 = "processor\t: 0\nmodel name\t: AMD EPYC 7B12\nflags\t\t: fpu sse2 avx avx2 fma f16c\n\nprocessor\t: 1\n"
+SAPPHIRE = "model name\t: Intel(R) Xeon(R) Platinum 8481C\nflags\t\t: avx2 avx512f avx512_bf16 amx_bf16 amx_tile\n"
+
+
+def test_cpu_flags_read_the_first_flags_line(tmp_path: Path) -> None:
+    info = tmp_path / "cpuinfo"
+    info.write_text(ZEN2)
+    assert cpu_flags(info) == {"fpu", "sse2", "avx", "avx2", "fma", "f16c"}
+    info.write_text("processor\t: 0\nFeatures\t: fp asimd\n")  # an Arm CPU lists "Features", not x86 flags
+    assert cpu_flags(info) is None
+    assert cpu_flags(tmp_path / "missing") is None
+
+
+@pytest.mark.parametrize(("cpuinfo", "expected"), [(ZEN2, "fp32"), (SAPPHIRE, "bf16"),
+                                                   ("flags\t: avx2 avx512f avx512_bf16\n", "bf16"),
+                                                   ("flags\t: avx2 avx512f avx512_vnni\n", "fp32")])
+def test_auto_precision_is_bf16_only_with_native_bf16(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                                      cpuinfo: str, expected: str) -> None:
+    import strl.device as device
+
+    info = tmp_path / "cpuinfo"
+    info.write_text(cpuinfo)
+    monkeypatch.setattr(device, "CPUINFO", info)
+    monkeypatch.setattr(device.cpu_flags, "__defaults__", (info,))
+    assert resolve_precision("auto", "cpu") == expected and native_bf16("cpu") == (expected == "bf16")
+    assert resolve_precision("fp32", "cpu") == "fp32" and resolve_precision("bf16", "cpu") == "bf16"  # as asked
+    with autocast("cpu", "auto"):
+        assert torch.is_autocast_enabled("cpu") == (expected == "bf16")
+
+
+def test_auto_precision_without_cpuinfo_asks_torch(monkeypatch: pytest.MonkeyPatch) -> None:
+    import strl.device as device
+
+    monkeypatch.setattr(device, "cpu_flags", lambda: None)
+    for amx, avx512_bf16, expected in ((False, False, "fp32"), (True, False, "bf16"), (False, True, "bf16")):
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda v=amx: v)
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda v=avx512_bf16: v)
+        assert resolve_precision("auto", "cpu") == expected
+
+
+def test_auto_precision_on_cuda_follows_torch(monkeypatch: pytest.MonkeyPatch) -> None:
+    for supported, expected in ((True, "bf16"), (False, "fp32")):
+        monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda v=supported: v)
+        assert resolve_precision("auto", torch.device("cuda")) == expected
+
+
+@pytest.mark.parametrize(("cpuinfo", "expected"), [(ZEN2, "fp32"), (SAPPHIRE, "bf16")])
+def test_strl_train_precision_auto_follows_the_cpu(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                                   cpuinfo: str, expected: str,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """`strl-train` with no --precision (auto) computes its steps in fp32 on a CPU without native bf16
+    and in bf16 with it: the flags are mocked, the precision each optimiser step ran in recorded."""
+    import strl.device as device
+    import strl.train as train_module
+    from strl.cli import train_main
+
+    info = tmp_path / "cpuinfo"
+    info.write_text(cpuinfo)
+    monkeypatch.setattr(device.cpu_flags, "__defaults__", (info,))
+    real, seen = train_module._step, []
+
+    def spy(*args: object, **kwargs: object) -> object:
+        seen.append(args[5])  # _step(net, batch, opt, sched, grad_clip, precision, ...)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(train_module, "_step", spy)
+    argv = ["--preset", "tiny", "--mazes", "40", "--max-steps", "2", "--rollouts", "1", "--rollout-t-max", "5",
+            "--cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path / "run"), "--format", "json"]
+    assert train_main(argv) == 0
+    capsys.readouterr()
+    assert seen and set(seen) == {expected}
 
 
 def test_model_device_and_move_batch(dataset: MazeDataset) -> None:
@@ -125,8 +208,8 @@ def test_eval_device_auto_and_bf16_in_process(trained_run: Path, tmp_path: Path,
     common = [str(trained_run / "best.pt"), "--cache-dir", str(tmp_path), "--rollouts", "2", "--format", "json"]
     assert eval_main([*common]) == 0
     default = json.loads(capsys.readouterr().out)
-    assert eval_main([*common, "--device", "cpu", "--precision", "fp32"]) == 0
-    assert json.loads(capsys.readouterr().out) == default  # the defaults are cpu and fp32
+    assert eval_main([*common, "--device", "cpu", "--precision", resolve_precision("auto", "cpu")]) == 0
+    assert json.loads(capsys.readouterr().out) == default  # the defaults are cpu and auto (this CPU's precision)
     if not CUDA:
         assert eval_main([*common, "--device", "auto"]) == 0
         assert json.loads(capsys.readouterr().out) == default  # auto is the CPU here
