@@ -1,7 +1,8 @@
 # Two commands do all set-up on a fresh machine:
 #   make run    create .venv, install, train tiny STRL, its ANN twin and the DT, evaluate, report energy, export (runs/demo/)
 #   make test   create .venv, install, run ruff (pyproject [tool.ruff]) and the test suite
-#   make readers-env, make nir-matrix  .venv-readers with every NIR reader (Spyx brings JAX) and the README's matrix
+#   make docs   the documentation site (docs/, mkdocs.yml) built with mkdocs --strict into site/
+#   make readers-env, make nir-matrix  .venv-readers with every NIR reader (Spyx brings JAX) and the NIR reader matrix (docs/deploying.md)
 #   make lava-env  build .venv-lava (Python 3.10, lava-nc 0.10.0, numpy<2, no torch) for the live
 #                  bit-exactness tests of export/loihi/fixed_point.py; skipped (exit 0) without Python 3.10
 PY ?= python3
@@ -12,7 +13,7 @@ STAMP := $(VENV)/.installed
 TORCH_SPEC ?= torch==2.13.0
 RUN_DIR ?= runs/demo
 
-# lava-nc 0.10.0 needs Python 3.10 (README: Deploying). PY310 may be set; otherwise pyenv's 3.10,
+# lava-nc 0.10.0 needs Python 3.10 (docs/deploying.md). PY310 may be set; otherwise pyenv's 3.10,
 # python3.10 on PATH, or pyenv's default location, whichever runs.
 LAVA_VENV := .venv-lava
 LAVA_STAMP := $(LAVA_VENV)/.installed
@@ -26,7 +27,7 @@ SINABS_SPEC := "sinabs==3.1.3" "pbr>=6"
 READERS_VENV := .venv-readers
 READERS_STAMP := $(READERS_VENV)/.installed
 
-.PHONY: run test test-slow venv clean lava-env readers-env nir-matrix bench
+.PHONY: run test test-slow venv clean lava-env readers-env nir-matrix bench docs
 
 venv: $(STAMP)
 
@@ -55,6 +56,16 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q -m "not slow"
+
+# make docs: the documentation site (mkdocs.yml, docs/) built strictly (a warning, a broken link or
+# anchor fails) into site/; the docs extra pins MkDocs and mkdocs-material
+DOCS_STAMP := $(VENV)/.docs-installed
+$(DOCS_STAMP): $(STAMP) pyproject.toml
+	$(BIN)/python -m pip install -q -e ".[docs]"
+	touch $(DOCS_STAMP)
+
+docs: $(DOCS_STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir site
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow
@@ -104,8 +115,8 @@ bench: $(STAMP) lava-env
 	$(BIN)/python benchmarks/bench_data.py
 	$(BIN)/python benchmarks/bench_fixed_point.py
 	$(BIN)/python benchmarks/bench_energy.py
-	# one file with every figure, and its Markdown table (the README links it)
+	# one file with every figure, and its Markdown table (docs/speed.md links it)
 	$(BIN)/python benchmarks/collect.py
 
 clean:
-	rm -rf $(VENV) $(LAVA_VENV) $(READERS_VENV) runs .pytest_cache
+	rm -rf $(VENV) $(LAVA_VENV) $(READERS_VENV) runs .pytest_cache site
