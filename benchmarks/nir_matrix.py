@@ -64,7 +64,7 @@ CAUSES: dict[str, str] = {
             "differently from torch's",
 }
 NOT_ON_PYPI = ("the NIR project's Lava converter (`paper/nir_to_lava.py` in neuromorphs/NIR) is a script, not a "
-               "package, so it is not measured; our Lava path is `--to netx` / `--to lava` (README, Export)")
+               "package, so it is not measured; our Lava path is `--to netx` / `--to lava` (docs/deploying.md)")
 
 
 def _not_exact(segments: dict[str, dict]) -> str:

@@ -15,7 +15,7 @@ __all__ = ["main"]
 def main(argv: Sequence[str] | None = None) -> int:
     from strl.energy.render import FORMATS
 
-    p = make_parser("strl-energy", "Energy accounting for strl checkpoints (README: Energy).", formats=FORMATS)
+    p = make_parser("strl-energy", "Energy accounting for strl checkpoints (docs/energy.md).", formats=FORMATS)
     from strl.energy.dataflow import DATAFLOWS, MEMORIES
     from strl.energy.pricing import ANN_PRICINGS
 

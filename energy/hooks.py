@@ -1,6 +1,6 @@
 """Exact operation counting with forward hooks: `with count_ops(model) as counts: model(...)`.
 
-Every count comes from the tensors of the call (README: Energy), never from a rate times a
+Every count comes from the tensors of the call (docs/energy.md), never from a rate times a
 dense size. Per call and per micro-step:
     Linear        per token: a binary input token (every entry 0 or 1, x*x == x): AC = nnz(x_t) * d_out;
                   any other token: MAC = d_in * d_out, and MAC_nnz = nnz(x_t) * d_out
@@ -551,8 +551,8 @@ def _quant_linear(c: OpCounts, rec: LayerCounts, module: QuantLinear | QuantLine
 
 # The op-counter registry: module type -> (record kind, counter), looked up by exact type.
 # To add one:
-#   1. write `_name(c, rec, module, args, kwargs, out)`: count from the call's tensors (README:
-#      Energy), valid tokens only (`c.mask`), with the ANN equivalent in `rec.ann`; keep no tensors;
+#   1. write `_name(c, rec, module, args, kwargs, out)`: count from the call's tensors
+#      (docs/energy.md), valid tokens only (`c.mask`), with the ANN equivalent in `rec.ann`; keep no tensors;
 #   2. register the class here (or, for a model family's own module doing a generic op, name the op in
 #      its Family.counted: GENERIC below); a subclass of a counted class registers too (its forward may
 #      differ: unregistered, it is listed in `counts.uncounted`, never counted as its parent);

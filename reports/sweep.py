@@ -3,7 +3,7 @@
     .venv/bin/python -m strl.reports.sweep [--out reports/results/sweep] [--steps 2000] [--mazes 3000]
 
 The paper's 99.64% per-step accuracy needs the bidirectional model to read a_t from token t+1
-(README: What is implemented); the tiny preset does not learn to (76.6% after 1,500 steps). Each sweep point
+(docs/model.md); the tiny preset does not learn to (76.6% after 1,500 steps). Each sweep point
 trains a bidirectional STRL for a fixed number of optimiser steps on one maze dataset (split by
 layout) and records its per-epoch validation accuracy, so the points compare at equal steps:
 width, heads (d_h bounds a binary-Q-K logit by sqrt(d_h)), micro-steps, the learnable attention

@@ -1,4 +1,4 @@
-"""Blind baselines for per-step action accuracy (README: What is implemented): what a policy gets without
+"""Blind baselines for per-step action accuracy (docs/model.md): what a policy gets without
 looking at the maze. Fitted on the training split, scored on valid tokens of another split.
 
 - majority: always the most frequent training action.

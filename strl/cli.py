@@ -103,7 +103,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--rollout-t-max", type=COUNT, default=None, help="closed-loop horizon")
     p.add_argument("--variant", default="paper",
                    help="the architecture: paper (STRL as the paper builds it), or another model family's "
-                        "(strl.families: the README's \"What is implemented\"); an unknown one is refused, naming them")
+                        "(strl.families: docs/model.md); an unknown one is refused, naming them")
     p.add_argument("--act-bits", type=_act_bits, default=None, metavar="K|equal",
                    help="the QNN twin (--model ann only): quantisation-aware training with every Linear's input on "
                         "K-bit levels (K >= 1), or equal: ceil(log2(T_s + 1)) bits of the preset's spiking model "

@@ -30,7 +30,7 @@ __all__ = [
     "to_dict",
 ]
 
-N_ACTIONS = 4  # left, right, up, down (README: What is implemented)
+N_ACTIONS = 4  # left, right, up, down (docs/model.md)
 
 
 def check_bits(act_bits: int | None, weight_bits: int | None) -> None:
@@ -175,7 +175,7 @@ class TrainConfig:
     max_steps: int | None = None  # stop after this many optimiser steps in total (tests, smoke runs)
     eval_batch_size: int = 256
     rollouts: int = 100  # closed-loop episodes on held-out test mazes
-    rollout_t_max: int = 200  # closed-loop horizon (>= 200, README: What is implemented)
+    rollout_t_max: int = 200  # closed-loop horizon (>= 200, docs/model.md)
     save_every: int = 100  # optimiser steps between rolling last.pt saves (resume points)
     # How the LIFs compute while training (strl.lif): "eager" or "compiled" (TorchInductor; the
     # same spikes and, at our layer widths, the same gradients bit for bit; faster once compiled).

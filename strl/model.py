@@ -9,7 +9,7 @@ Shapes are time-first, (T_s, B, S, d): T_s LIF micro-steps, batch, sequence, wid
     head    logits = W_out mean_T(X^(L)) + b_out                                  (eq. 8)
 The mask is causal by default (the policy is pi(a_t | s_1:t, a_1:t-1, G_1:t, t_1:t), eq. 17);
 `attention="bidirectional"` lets every token see the whole trajectory, which is what the
-paper's 99.64% needs (README: What is implemented). Padded keys are always masked.
+paper's 99.64% needs (docs/model.md). Padded keys are always masked.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Loihi value ranges and fixed-point layout, defined once (README: Deploying).
+"""Loihi value ranges and fixed-point layout, defined once (docs/deploying.md).
 
 Plain ints with no imports, so both interpreters load it: the main one and the Python 3.10,
 torch-free Lava one (`export/loihi/lava/`). Every module of `export` that needs a Loihi limit imports it

@@ -1,4 +1,4 @@
-"""Bit-accurate fixed-point simulation of Lava `Dense` + `LIF` chains (README: Deploying).
+"""Bit-accurate fixed-point simulation of Lava `Dense` + `LIF` chains (docs/deploying.md).
 
 Integer-only (numpy int64), vectorised over time-independent work, batch and neurons, and equal
 bit for bit to lava-nc 0.10.0's `PyDenseModelBitAcc` (`lava/proc/dense/models.py`) and

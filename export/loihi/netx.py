@@ -1,7 +1,7 @@
 """The spiking feed-forward segments of STRL as lava-dl netx HDF5 files (h5py only).
 
 A netx file describes a chain of layers that lava-dl's `netx.hdf5.Network` turns into Lava
-processes (README: Deploying):
+processes (docs/deploying.md):
     /layer/0/{type="input", shape}  the input: spikes, or graded integers (load the file with
                                     `netx.hdf5.Network(path, input_message_bits=24)` then)
     /layer/<i>/type                 "dense"

@@ -1,4 +1,4 @@
-"""Quantise the spiking layers of a trained STRL into Loihi integers (README: Deploying).
+"""Quantise the spiking layers of a trained STRL into Loihi integers (docs/deploying.md).
 
 Every `strl.lif.LIF` of the model becomes one Lava-style LIF population (`LayerParams`):
     du = 4095                 no current memory: u is this step's synaptic input (our LIF has none)

@@ -1,7 +1,7 @@
 """STRL as a NIR graph (PyPI `nir`): the spiking part as NIR nodes, the rest as host boundaries.
 
 NIR has no primitive for an activation x activation matmul, softmax, LayerNorm, a mean over
-time or a table lookup (README: Deploying). So the graph holds what NIR can express and marks
+time or a table lookup (docs/deploying.md). So the graph holds what NIR can express and marks
 the rest as explicit host boundaries: every host op reads named `Output` nodes (`to_host.<op>...`)
 and writes named `Input` nodes (`from_host.<op>`); the graph metadata and a JSON sidecar describe
 each host op, its inputs and outputs.
@@ -444,7 +444,7 @@ def partition_summary(exported: ExportedGraph) -> dict[str, Any]:
                                    for k, n in g.nodes.items()),
         "note": "synapses_graded_fed are Linear layers whose input is real-valued (host outputs, residual sums): "
                 "on chip only as graded spikes (Loihi 2); the energy model prices them as host MACs "
-                "(README: Energy)",
+                "(docs/energy.md)",
     }
 
 

@@ -1,4 +1,4 @@
-"""D4RL maze2d-umaze-v1 (paper section 5, README: What is implemented), one module an idea:
+"""D4RL maze2d-umaze-v1 (paper section 5, docs/maze2d.md), one module an idea:
 
 - `task`: the reader's config, the discrete action labels and the D4RL score.
 - `reader`: read and check a maze2d HDF5 file, turn its stream into STRL trajectories (and evaluate them).

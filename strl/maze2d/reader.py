@@ -1,4 +1,4 @@
-"""D4RL maze2d (paper section 5, README: What is implemented): read the HDF5 file, make STRL trajectories.
+"""D4RL maze2d (paper section 5, docs/maze2d.md): read the HDF5 file, make STRL trajectories.
 
 The file (real D4RL `maze2d-umaze-v1`, or one written by `strl.maze2d.generator`) is one continuous
 stream: `observations` (N, 4) = x, y, vx, vy; `actions` (N, 2) in [-1, 1]; `rewards` (N,);
