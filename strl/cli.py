@@ -6,6 +6,7 @@ import argparse
 import os
 import sys
 import time
+from contextlib import nullcontext
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Sequence
@@ -17,7 +18,9 @@ from strl.cliutil import (
     add_cache_dir,
     add_device,
     add_split,
+    check_nproc,
     check_output,
+    check_writable,
     emit,
     finite_float,
     int_at_least,
@@ -134,35 +137,45 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         from strl.activity import check_spike_penalty
         from strl.device import resolve_device
         from strl.families import resolve, run_config
+        from strl.locks import folder_lock
         from strl.sources import load_training_data, parse_data_spec, source_options, train_defaults
         from strl.train import train
 
         check_output(args.output, args.force)
+        check_writable(args.out, folder=True)  # the run folder too, before any work
+        check_nproc(args.nproc, args.device)  # bounded by the machine, before anything forks
         fam = resolve(args.model, args.variant)  # before the data, as the device: a bad pair is reported at once
+        if args.nproc > 1:
+            distributed.check_family(fam)  # the README's refusal (the spike-driven STRL), before any rank starts
         check_spike_penalty(fam.spiking, fam.label, args.spike_penalty or 0.0)  # before the data too
         bits = _quant_bits(args)
         if bits:  # the config refuses bits on a spiking model: before the data, as a bad pair
             run_config(args.preset, kind=fam.name, model=bits)
         device = resolve_device(args.device)  # before the data: a missing GPU is reported at once
         data_cfg = _data_config(args)
-        dataset = load_training_data(args.data, data_cfg, args.cache_dir, progress=True, **source_options(args))
-        if args.nproc > 1 and distributed.IN_TORCHRUN not in os.environ:  # the data is cached: relaunch under torchrun
-            return distributed.launch(args.nproc, "strl.cli",
-                                      ["train", *_without_nproc(sys.argv[1:] if argv is None else argv)])
-        policy = train_defaults(parse_data_spec(args.data)[0], args.preset)
-        run = run_config(args.preset, kind=fam.name, attention=args.attention, data=data_cfg,
-                         state_dim=dataset.state_dim,
-                         train_defaults=policy, epochs=args.epochs, max_steps=args.max_steps,
-                         batch_size=args.batch_size, lr=args.lr, seed=args.seed, rollouts=args.rollouts,
-                         rollout_t_max=args.rollout_t_max, lif_kernel=args.lif_kernel,
-                         spike_penalty=args.spike_penalty, spike_target=args.spike_target)
-        over = {"prev_action_input": False, **bits} if args.no_prev_action else dict(bits)
-        if args.attention_scale is not None:
-            over["attention_scale"] = args.attention_scale
-        model_cfg, train_cfg = replace(run.model, **over), run.train
-        result = train(model_cfg, data_cfg, train_cfg, args.out, dataset=dataset, cache_dir=args.cache_dir,
-                       resume=not args.no_resume,
-                       device=device, precision=args.precision)
+        in_rank = distributed.IN_TORCHRUN in os.environ
+        owner = not in_rank or int(os.environ.get("RANK", "0")) == 0  # one process owns the run folder
+        with folder_lock(args.out, "run folder") if owner else nullcontext():  # a second run here: one line
+            dataset = load_training_data(args.data, data_cfg, args.cache_dir, progress=True, **source_options(args))
+            policy = train_defaults(parse_data_spec(args.data)[0], args.preset)
+            run = run_config(args.preset, kind=fam.name, attention=args.attention, data=data_cfg,
+                             state_dim=dataset.state_dim,
+                             train_defaults=policy, epochs=args.epochs, max_steps=args.max_steps,
+                             batch_size=args.batch_size, lr=args.lr, seed=args.seed, rollouts=args.rollouts,
+                             rollout_t_max=args.rollout_t_max, lif_kernel=args.lif_kernel,
+                             spike_penalty=args.spike_penalty, spike_target=args.spike_target)
+            if args.nproc > 1 and not in_rank:  # the data is cached: relaunch under torchrun, holding the folder
+                distributed.check_rank_work(len(dataset.split("train")), run.train.batch_size, args.nproc)
+                return distributed.launch(args.nproc, "strl.cli",
+                                          ["train", *_without_nproc(sys.argv[1:] if argv is None else argv)],
+                                          held=[args.out], prog="strl-train")
+            over = {"prev_action_input": False, **bits} if args.no_prev_action else dict(bits)
+            if args.attention_scale is not None:
+                over["attention_scale"] = args.attention_scale
+            model_cfg, train_cfg = replace(run.model, **over), run.train
+            result = train(model_cfg, data_cfg, train_cfg, args.out, dataset=dataset, cache_dir=args.cache_dir,
+                           resume=not args.no_resume,
+                           device=device, precision=args.precision)
         distributed.close(distributed.from_env(device))
         if int(os.environ.get("RANK", "0")) != 0:  # the other ranks of a data-parallel run print nothing
             return 0
@@ -277,8 +290,14 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # `python -m strl.cli train ...`: how `strl-train --nproc N` runs each torchrun rank
+    from strl.distributed import IN_TORCHRUN
+
     _MAINS = {"train": train_main, "eval": eval_main, "data": data_main}
     if len(sys.argv) < 2 or sys.argv[1] not in _MAINS:
         print(f"usage: python -m strl.cli {{{','.join(_MAINS)}}} ...", file=sys.stderr)
         raise SystemExit(2)
+    if IN_TORCHRUN in os.environ:  # a rank of `strl-train --nproc N`: it ends when its launcher does
+        from strl.distributed import die_with_launcher
+
+        die_with_launcher()
     raise SystemExit(_MAINS[sys.argv[1]](sys.argv[2:]))

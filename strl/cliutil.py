@@ -14,6 +14,7 @@ import argparse
 import io
 import json
 import math
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -34,6 +35,8 @@ __all__ = [
     "finite_float",
     "refuse_output_over_input",
     "check_output",
+    "check_writable",
+    "check_nproc",
     "Parser",
     "make_parser",
     "add_common",
@@ -79,8 +82,8 @@ def add_common(p: argparse.ArgumentParser, formats: Sequence[str] = ("table", "j
                    help="overwrite an existing output (every command refuses without it)")
 
 
-def int_at_least(lo: int) -> Callable[[str], int]:
-    """An argparse type: an integer >= lo (a count, a size, a seed), refused in one line otherwise."""
+def int_at_least(lo: int, below: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer >= lo (and < below, when given: a seed), refused in one line otherwise."""
 
     def parse(text: str) -> int:
         try:
@@ -89,6 +92,8 @@ def int_at_least(lo: int) -> Callable[[str], int]:
             raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
         if value < lo:
             raise argparse.ArgumentTypeError(f"must be >= {lo}, got {value}")
+        if below is not None and value >= below:
+            raise argparse.ArgumentTypeError(f"must be < {below} (2**{below.bit_length() - 1}), got {value}")
         return value
 
     return parse
@@ -114,7 +119,8 @@ def finite_float(above: float | None = None, at_least: float | None = None) -> C
 
 
 COUNT = int_at_least(1)  # trajectories, steps, epochs, mazes, threads: at least one
-SEED = int_at_least(0)  # numpy's generators take seeds >= 0
+# numpy's generators take any seed >= 0; torch.manual_seed and the int64 tensors a seed meets take < 2**63
+SEED = int_at_least(0, below=2**63)
 
 
 def add_cache_dir(p: argparse.ArgumentParser) -> None:
@@ -173,12 +179,56 @@ def refuse_output_over_input(output: Path | None, *inputs: Path | None) -> None:
             raise UserError(f"{output}: the output would overwrite the input {path}; choose another -o")
 
 
+def check_writable(path: Path | None, folder: bool = False) -> None:
+    """Refuse, before any work, a path the command could not write at the end (issue 29): a part
+    of it that is a regular file (`-o FILE/x.json`, `--out FILE/run`), a folder output that is a
+    file, or a nearest existing folder this user may not write in. Nothing is created."""
+    if path is None:
+        return
+    path = Path(path)
+    if folder and path.exists() and not path.is_dir():
+        raise UserError(f"{path}: a file is in the way (a part of this path is a file, not a folder)")
+    if path.exists() and (path.is_dir() if folder else not path.is_dir()):
+        parent = path if folder else path.parent
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise UserError(f"{parent}: not writable by this user")
+        return
+    probe = path.parent if path.exists() or not folder else path
+    while not probe.exists():
+        if probe.is_symlink():  # a dangling link: its target's folder is not ours to create
+            raise UserError(f"{probe}: a dangling symbolic link is in the way")
+        probe = probe.parent
+    if not probe.is_dir():
+        raise UserError(f"{probe}: a file is in the way (a part of this path is a file, not a folder)")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise UserError(f"{probe}: not writable by this user")
+
+
 def check_output(output: Path | None, force: bool, *inputs: Path | None) -> None:
     """The one overwrite rule (issue 18), checked before any work: an output is never one of the
-    inputs, and an existing output is replaced only with --force."""
+    inputs, an existing output is replaced only with --force, and the path can be written
+    (`check_writable`)."""
     refuse_output_over_input(output, *inputs)
     if output is not None and not force and (Path(output).exists() or Path(output).is_symlink()):
         raise UserError(f"{output} exists; pass --force to overwrite it")
+    check_writable(output)
+
+
+def check_nproc(nproc: int, device: str) -> None:
+    """`--nproc N` bounded by the machine before anything forks (issue 29): at most its usable
+    cores (the CPU affinity mask), or its GPUs with a CUDA device."""
+    if nproc <= 1:
+        return
+    if str(device).startswith("cuda"):
+        import torch
+
+        have, what = torch.cuda.device_count(), "GPUs"
+    else:
+        have = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        what = "CPU cores"
+    if nproc > have:
+        raise UserError(f"--nproc {nproc}: this machine has {have} {what} for data-parallel processes; "
+                        f"use --nproc {have} or fewer")
 
 
 def emit(text: str, output: Path | None) -> None:
@@ -199,19 +249,45 @@ def _one_line(exc: BaseException) -> str:
     return text.splitlines()[0] if text else type(exc).__name__
 
 
+def _say(line: str) -> None:
+    """A command's one-line error on stderr; on a torchrun rank other than 0, left for the launcher
+    instead (strl.distributed), so that a refusal every rank meets is printed once."""
+    if _TORCHRUN in os.environ and os.environ.get("RANK", "0") != "0":
+        from strl.distributed import report_rank_error
+
+        report_rank_error(line)
+    else:
+        print(line, file=sys.stderr)
+
+
+_TORCHRUN = "TORCHELASTIC_RUN_ID"  # strl.distributed.IN_TORCHRUN (not imported: it pulls in torch)
+
+
+def _os_error(exc: OSError) -> str:
+    """An OSError on a write (a full disk, a read-only file system, a quota) in one line naming the path."""
+    where = exc.filename if exc.filename else None
+    why = exc.strerror or _one_line(exc)
+    return f"{where}: {why}" if where else why
+
+
 def run_main(prog: str, body: Callable[[], int]) -> int:
-    """Run a command body, turning user errors into one line on stderr and exit 2."""
+    """Run a command body, turning user errors into one line on stderr and exit 2 (130 on Ctrl-C).
+    An OSError that is not a missing or forbidden path (ENOSPC, EROFS, EDQUOT, EIO) is the machine
+    refusing a write: one line naming the path; the atomic writes (strl.files) left the old file as it was."""
     try:
         return body()
     except (NotADirectoryError, FileExistsError) as exc:
         # a folder asked for under a regular file (-o, --out, --cache-dir, --plots)
         where = exc.filename if exc.filename else _one_line(exc)
-        print(f"{prog}: error: {where}: a file is in the way (a part of this path is a file, not a folder)",
-              file=sys.stderr)
+        _say(f"{prog}: error: {where}: a file is in the way (a part of this path is a file, not a folder)")
         return 2
     except (StrlError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
-        print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
+        _say(f"{prog}: error: {_one_line(exc)}")
+        return 2
+    except OSError as exc:
+        _say(f"{prog}: error: {_os_error(exc)}; any earlier version of the file is unchanged")
         return 2
     except KeyboardInterrupt:
-        print(f"{prog}: interrupted", file=sys.stderr)
+        if _TORCHRUN not in os.environ:  # under torchrun the launcher says it, once (strl.distributed.launch)
+            print(f"{prog}: interrupted", file=sys.stderr)
         return 130

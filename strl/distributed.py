@@ -17,10 +17,11 @@ draws its own dropout masks).
 from __future__ import annotations
 
 import os
-import subprocess
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -30,7 +31,8 @@ from torch import nn
 from strl.errors import ConfigError
 from strl.families import family_of
 
-__all__ = ["Ranks", "from_env", "shard", "all_sum", "barrier", "wrap", "close", "launch", "IN_TORCHRUN"]
+__all__ = ["Ranks", "from_env", "shard", "all_sum", "barrier", "wrap", "check_family", "check_rank_work", "close",
+           "launch", "quiet_rank", "report_rank_error", "die_with_launcher", "IN_TORCHRUN"]
 
 IN_TORCHRUN = "TORCHELASTIC_RUN_ID"  # set by torchrun in every rank's environment
 
@@ -89,13 +91,33 @@ def wrap(model: nn.Module, ranks: Ranks, device: torch.device) -> nn.Module:
     """The model under DistributedDataParallel (rank 0's parameters broadcast), or itself."""
     if not ranks.enabled:
         return model
-    fam = family_of(model.cfg)  # type: ignore[arg-type]
-    if fam.data_parallel is not None:
-        raise ConfigError(f"data-parallel training of the {fam.label} is not supported ({fam.data_parallel}); "
-                          "train it on one process")
+    check_family(family_of(model.cfg))  # type: ignore[arg-type]
     from torch.nn.parallel import DistributedDataParallel
 
     return DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+
+
+def check_family(fam: Any) -> None:
+    """Refuse (one line) data parallelism for a family whose `data_parallel` names why it does not hold."""
+    if fam.data_parallel is not None:
+        raise ConfigError(f"data-parallel training of the {fam.label} is not supported ({fam.data_parallel}); "
+                          "train it on one process")
+
+
+def check_rank_work(n_train: int, batch_size: int, world: int) -> None:
+    """Every rank gets at least one trajectory of every global batch (issue 29), or the run is
+    refused: a rank without one would step on an empty batch. The batches of an epoch are full
+    ones of `batch_size` and a last one of `n_train mod batch_size`."""
+    if world <= 1:
+        return
+    if batch_size < world:
+        raise ConfigError(f"--batch-size {batch_size} is smaller than --nproc {world}: some processes would get "
+                          "no trajectory; use a batch of at least one trajectory per process")
+    last = n_train % batch_size
+    if 0 < last < world:
+        raise ConfigError(f"the last batch of each epoch holds {last} of the {n_train} training trajectories, fewer "
+                          f"than --nproc {world}: some processes would get none; choose a --batch-size whose "
+                          f"remainder is 0 or at least {world}")
 
 
 def close(ranks: Ranks) -> None:
@@ -103,10 +125,103 @@ def close(ranks: Ranks) -> None:
         dist.destroy_process_group()
 
 
-def launch(nproc: int, module: str, argv: Sequence[str]) -> int:
-    """Run `python -m module argv` under torchrun with nproc processes on this machine; its exit code."""
+RANK_ERRORS = "STRL_RANK_ERRORS"  # where ranks other than 0 leave their one-line error (the launcher shows one)
+LAUNCHER_PID = "STRL_LAUNCHER_PID"  # the launcher each rank must die with
+
+
+def quiet_rank() -> bool:
+    """Is this process a torchrun rank other than 0? Its one-line errors then go to the launcher's
+    folder (`RANK_ERRORS`) instead of stderr, so a refusal every rank meets is printed once."""
+    return IN_TORCHRUN in os.environ and int(os.environ.get("RANK", "0")) != 0
+
+
+def report_rank_error(line: str) -> None:
+    """Leave this rank's one-line error where the launcher looks (stderr when launched otherwise)."""
+    folder = os.environ.get(RANK_ERRORS)
+    if folder and os.path.isdir(folder):
+        with open(os.path.join(folder, f"rank-{os.environ.get('RANK', '0')}.txt"), "w", encoding="utf-8") as fh:
+            fh.write(line + "\n")
+    else:
+        print(line, file=sys.stderr)
+
+
+def die_with_launcher() -> None:
+    """Make this rank end when its launcher does (issue 29: after `kill -9` of `strl-train --nproc 2`
+    both ranks trained on and wrote the run folder): Linux's prctl(PR_SET_PDEATHSIG, SIGKILL), then
+    a check that the launcher did not die before it was set. Elsewhere, nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    pr_set_pdeathsig = 1
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+    launcher = os.environ.get(LAUNCHER_PID)
+    if launcher and launcher.isdigit() and os.getppid() != int(launcher):  # it died before prctl took effect
+        os._exit(1)
+
+
+def launch(nproc: int, module: str, argv: Sequence[str], held: Sequence[os.PathLike[str] | str] = (),
+           prog: str = "strl") -> int:
+    """Run `python -m module argv` as nproc ranks on this machine, with torchrun's own launcher
+    (`torch.distributed.run`, standalone rendezvous) in this process; return the exit code one
+    process would give: 0, the failing rank's (2 for a refusal, printed once), or 130 on Ctrl-C
+    (one line, no torchrun banner or traceback). `held`: folders this process holds locked for the
+    ranks (`strl.locks`). Each rank dies with this process (`die_with_launcher`)."""
+    import logging
+    import tempfile
+
+    from torch.distributed.elastic.multiprocessing.api import SignalException
+    from torch.distributed.elastic.multiprocessing.errors import ChildFailedError
+    from torch.distributed.run import parse_args, run
+
+    from strl.locks import HELD_ENV
+
     if nproc < 1:
         raise ConfigError(f"--nproc must be >= 1, got {nproc}")
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone",
-           f"--nproc-per-node={nproc}", "-m", module, *argv]
-    return subprocess.run(cmd).returncode
+    quiet = [logging.getLogger(n) for n in list(logging.root.manager.loggerDict)  # each sets its own level
+             if n.startswith(("torch.distributed.elastic", "torch.distributed.run", "torch.distributed.launcher"))]
+    levels = [lg.level for lg in quiet]
+    saved = {k: os.environ.get(k) for k in (RANK_ERRORS, LAUNCHER_PID, HELD_ENV)}
+    with tempfile.TemporaryDirectory(prefix="strl-ranks-") as errors:
+        os.environ[RANK_ERRORS], os.environ[LAUNCHER_PID] = errors, str(os.getpid())
+        os.environ[HELD_ENV] = os.pathsep.join(
+            [*filter(None, [saved[HELD_ENV]]), *(str(Path(h).resolve()) for h in held)])
+        for lg in quiet:
+            lg.setLevel(logging.CRITICAL)  # its warnings and the failure banner: the one line below says it
+        try:
+            run(parse_args(["--standalone", f"--nproc-per-node={nproc}", "-m", module, *argv]))
+            return 0
+        except (SignalException, KeyboardInterrupt):
+            print(f"{prog}: interrupted", file=sys.stderr)
+            return 130
+        except ChildFailedError as exc:
+            return _rank_failure(exc, errors, prog)
+        finally:
+            for lg, level in zip(quiet, levels):
+                lg.setLevel(level)
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+
+
+def _rank_failure(exc: Any, errors: str, prog: str) -> int:
+    """The exit code of a failed launch, and its line where rank 0 printed none: rank 0's own code
+    when it failed (it printed its line), else the first other rank's line and code."""
+    failures = dict(exc.failures)  # global rank -> ProcessFailure
+    first = failures.get(0)
+    if first is not None and first.exitcode > 0:
+        return int(first.exitcode)  # rank 0 printed its one line (a refusal) or its traceback (a bug)
+    for name in sorted(os.listdir(errors)):
+        with open(os.path.join(errors, name), encoding="utf-8") as fh:
+            print(fh.read().strip(), file=sys.stderr)
+        break
+    else:
+        rank, f = min(failures.items())
+        how = f"exit code {f.exitcode}" if f.exitcode > 0 else f"signal {-f.exitcode}"
+        print(f"{prog}: error: data-parallel process {rank} stopped ({how})", file=sys.stderr)
+    codes = [f.exitcode for f in failures.values() if f.exitcode > 0]
+    return int(codes[0]) if codes else 1

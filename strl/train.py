@@ -39,7 +39,7 @@ from strl.checkpoint import CheckpointError, build_model, load_checkpoint, save_
 from strl.config import DataConfig, ModelConfig, TrainConfig, to_dict
 from strl.data import load_or_build
 from strl.device import autocast, model_device, move_batch, resolve_device, resolve_precision
-from strl.distributed import Ranks, all_sum, barrier, from_env, shard, wrap
+from strl.distributed import Ranks, all_sum, barrier, check_rank_work, from_env, shard, wrap
 from strl.errors import ConfigError
 from strl.evaluate import evaluate, evaluate_split, masked_loss_and_correct
 from strl.files import remove_stale_temps, write_json, write_text
@@ -308,6 +308,7 @@ def train(
     dataset = _checked_dataset(dataset, model_cfg, data_cfg, cache_dir, progress)
     norm = dataset.normalization()
     train_set, val_set = dataset.split("train"), dataset.split("val")
+    check_rank_work(len(train_set), train_cfg.batch_size, ranks.world)  # no rank steps on an empty batch
     info = dataset.info()
 
     torch.manual_seed(train_cfg.seed)
