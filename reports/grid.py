@@ -26,7 +26,6 @@ the union of their models, and a call whose preset, configs or precision differ 
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field, fields, replace
 from functools import partial
@@ -42,6 +41,7 @@ from strl.energy.report import build_report
 from strl.errors import ConfigError
 from strl.families import run_config
 from strl.files import write_json
+from strl.reports import schema
 from strl.sources import GRID, SOURCES, load_training_data, train_defaults
 from strl.train import train
 
@@ -165,10 +165,12 @@ def maze2d_file(spec: GridSpec, cache_dir: Path | None) -> Path:
 def _merge_grid(path: Path, grid: dict) -> None:
     """Write grid.json as the union of its models and the ones asked; refuse a different grid."""
     if path.is_file():
-        old = json.loads(path.read_text())
+        old = schema.load_json(path, schema.GRID)
         for key, cls in (("model_config", ModelConfig), ("data_config", DataConfig), ("train_config", TrainConfig)):
-            if key in old:  # through the dataclass: a field added since (with its default) is no difference
+            try:  # through the dataclass: a field added since (with its default) is no difference
                 old[key] = to_dict(config_from_dict(cls, old[key]))
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"{path}: {key}: {str(exc).splitlines()[0][:200]}") from None
         same = ("preset", "model_config", "data_config", "train_config", "precision")
         diff = [k for k in same if old.get(k) != grid[k]]
         if diff:
@@ -176,7 +178,7 @@ def _merge_grid(path: Path, grid: dict) -> None:
         models = {**old["models"], **grid["models"]}
         grid = {**grid, "seeds": max(old["seeds"], grid["seeds"]),
                 "models": {m: models[m] for m in GRID_MODELS if m in models}}
-    write_json(path, grid)
+    write_json(path, grid, root=path.parent)
 
 
 EXECUTORS = ("local", "ray")
@@ -222,7 +224,8 @@ def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progr
                                                GRID_MODELS[name].get("data") == "maze2d", cache_dir, progress)
             base_path = out_dir / f"baselines-{key}.json"
             if not base_path.exists():
-                write_json(base_path, blind_baselines(dataset.split("train"), dataset.split(dataset.held_out)))
+                write_json(base_path, blind_baselines(dataset.split("train"), dataset.split(dataset.held_out)),
+                           root=out_dir)
     # seed-major: an interrupted grid holds every row at fewer seeds
     jobs = [(name, seed) for seed in range(spec.seeds) for name in spec.models
             if not ((out_dir / name / f"seed{seed}" / "test_metrics.json").exists()
@@ -289,6 +292,3 @@ def _dataset(spec: GridSpec, data_cfg: DataConfig, maze2d: bool, cache_dir: Path
     return load_training_data(f"maze2d:{os.fspath(maze2d_file(spec, cache_dir))}", data_cfg,
                               cache_dir, obs=data_cfg.obs)
 
-
-def load_json(path: Path) -> object:
-    return json.loads(Path(path).read_text())

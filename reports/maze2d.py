@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from strl.reports import schema
 from strl.reports.results import Results
 from strl.reports.sections import Section, md, pct, stat
 from strl.reports.tables import fmt, maze2d_models, spread
@@ -38,7 +39,7 @@ def maze2d_grid_table(results: Results) -> pd.DataFrame:
             "val loss": fmt([r.test["loss"] for r in runs]), "val acc": fmt([r.test["accuracy"] for r in runs], True),
             "val acc range": spread([r.test["accuracy"] for r in runs], True),
             f"success ({c0['t_max']} steps)": fmt([r.closed_loop["success_rate"] for r in runs], True),
-            "D4RL score": fmt([r.closed_loop["normalized_score"] for r in runs]),
+            "D4RL score": fmt([r.closed_loop.get("normalized_score") for r in runs]),
             "paper val acc (epoch 10 / 20)": f"{100 * TABLE3_MAZE2D_EPOCHS[10][3]:.2f}% / {100 * MAZE2D_FINAL[1]:.2f}%",
         })
     return pd.DataFrame(rows)
@@ -66,7 +67,7 @@ def maze2d_table(results: Results) -> pd.DataFrame:
 def _lines(results: Results) -> list[str]:
     """The maze2d rows' validation accuracy and D4RL score, for "What the numbers mean"."""
     m2 = {m: stat(results, m, lambda r: r.test["accuracy"]) for m in maze2d_models(results)}
-    score = {m: stat(results, m, lambda r: r.closed_loop["normalized_score"]) for m in m2}
+    score = {m: stat(results, m, lambda r: r.closed_loop.get("normalized_score")) for m in m2}
     return ["- maze2d (regenerated D4RL maze2d-umaze-v1, validation split, 300-step MuJoCo episodes): "
             + ", ".join(f"{m} {pct(v[0])} per step, D4RL score {score[m][0]:.1f}" for m, v in m2.items())
             + "; the paper reports 99.59% validation accuracy after 20 epochs and no closed-loop score."]
@@ -100,4 +101,4 @@ GRID_ROWS = Section("maze2d rows", applies=lambda results: bool(maze2d_models(re
                     summary=_lines, among_tables=_grid_table)
 # the tiny-preset study, when the folder holds its maze2d.json
 STUDY = Section("maze2d study", applies=lambda results: bool(results.studies.get("maze2d")),
-                parts=_study_parts, study="maze2d")
+                parts=_study_parts, study="maze2d", study_schema=schema.MAZE2D_STUDY)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from strl.files import write_text
+from strl.files import check_inside, write_text
 from strl.reports import plots, tables
 from strl.reports.grid import GRID_MODELS, report_sections
 from strl.reports.results import Results, load_results
@@ -188,9 +188,10 @@ def _dense_ann_lines(results: Results) -> list[str]:
 def render(root: Path) -> Path:
     """Write root/reproduction.md, root/reproduction.html and root/figures/*.png; return the .md path."""
     declared = report_sections()
-    results = load_results(root, [sec.study for sec in declared if sec.study])
+    results = load_results(root, {sec.study: sec.study_schema for sec in declared if sec.study})
     sections = [sec for sec in declared if sec.applies(results)]
     figs = Path(root) / "figures"
+    check_inside(figs / "figure.png", root)  # figures/ a link out of the folder: refused before any write
     figs.mkdir(parents=True, exist_ok=True)
     parts = _intro_sections(results, sections)
     for sec in sections:

@@ -12,7 +12,6 @@ report priced, each file atomically (`strl.files.write_json`).
 
 from __future__ import annotations
 
-import json
 from collections import OrderedDict
 from dataclasses import replace
 from pathlib import Path
@@ -23,6 +22,7 @@ from strl.energy.pricing import Pricing
 from strl.energy.report import reprice
 from strl.errors import DataError
 from strl.files import write_json
+from strl.reports import schema
 
 __all__ = ["REPRICEABLE", "report_profiles", "own_dataflow", "repriced", "reprice_results"]
 
@@ -63,7 +63,12 @@ def repriced(d: dict[str, Any], pricing: Pricing) -> dict[str, Any]:
         _CACHE.move_to_end(key)
         return hit[1]
     profiles, chosen = report_profiles(d)
-    out = reprice(d, profiles, chosen, pricing).to_dict()
+    try:
+        out = reprice(d, profiles, chosen, pricing).to_dict()
+    except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:  # a field the schema leaves to the counts
+        what = f"{type(exc).__name__}: {str(exc)[:120]}" if not isinstance(exc, DataError) else str(exc)
+        raise DataError(f"the energy report of {str(d.get('checkpoint', '?'))[:200]}: cannot be priced again "
+                        f"({what})") from None
     _CACHE[key] = (d, out)
     while len(_CACHE) > _CACHE_SIZE:
         _CACHE.popitem(last=False)
@@ -71,13 +76,7 @@ def repriced(d: dict[str, Any], pricing: Pricing) -> dict[str, Any]:
 
 
 def _read(path: Path) -> dict[str, Any]:
-    try:
-        d = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataError(f"{path}: not a JSON energy report ({type(exc).__name__})") from None
-    if not isinstance(d, dict):
-        raise DataError(f"{path}: not a JSON energy report")
-    return d
+    return schema.load_json(path, schema.ENERGY)
 
 
 def reprice_results(root: Path, memory: str = "monolithic",

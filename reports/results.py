@@ -1,17 +1,20 @@
-"""Load a results folder written by `strl.reports.grid.run_grid` (the renderer computes nothing else)."""
+"""Load a results folder written by `strl.reports.grid.run_grid` (the renderer computes nothing else).
+
+Every file is checked on load against its schema (`strl.reports.schema`: sizes, depth, types, the
+fields the readers use), so a hand-edited or truncated folder is refused in one line before anything
+is rendered or written."""
 
 from __future__ import annotations
 
-import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 from strl.errors import DataError
+from strl.reports import schema
 
-__all__ = ["RunResult", "Results", "load_results", "GRID_KEYS"]
-
-GRID_KEYS = ("preset", "seeds", "models", "model_config", "data_config", "train_config")  # what the renderer reads
+__all__ = ["RunResult", "Results", "load_results"]
 
 
 @dataclass(frozen=True)
@@ -33,36 +36,32 @@ class Results:
     studies: dict[str, object] = field(default_factory=dict)  # study -> its <study>.json, for each asked and present
 
 
-def _read(path: Path) -> object:
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise DataError(f"{path}: not valid JSON ({exc.msg})") from None
+_SEED = re.compile(r"seed(0|[1-9][0-9]{0,5})")  # <row>/seed<k>/: k a plain number, as run_grid writes it
 
 
-def load_results(root: Path, studies: Sequence[str] = ()) -> Results:
+def load_results(root: Path, studies: Sequence[str] | Mapping[str, dict | None] = ()) -> Results:
     """Read grid.json, baselines-*.json, every finished <model>/seed<k>/ folder and the `<study>.json`
-    of each of `studies` that the folder holds (a study's own results, beside the grid's)."""
+    of each of `studies` that the folder holds (a study's own results, beside the grid's), each checked
+    against its schema (`studies` a mapping: study -> schema, None for any object)."""
     root = Path(root)
     if not (root / "grid.json").is_file():
         raise DataError(f"{root}: not a results folder (no grid.json)")
-    grid = _read(root / "grid.json")
-    missing = [k for k in GRID_KEYS if not isinstance(grid, dict) or k not in grid]
-    if missing or not isinstance(grid["models"], dict) or not all(isinstance(m, str) and "/" not in m
-                                                                  and m not in (".", "..")
-                                                                 for m in grid["models"]):
-        what = f"lacks {', '.join(missing)}" if missing else "has a models entry that is not a mapping of row names"
-        raise DataError(f"{root / 'grid.json'}: not a grid description ({what})")
+    grid = schema.load_json(root / "grid.json", schema.GRID)
     runs: dict[str, list[RunResult]] = {}
     for model in grid["models"]:
-        for seed_dir in sorted((root / model).glob("seed*"), key=lambda p: int(p.name[4:])):
+        seeds = [p for p in (root / model).glob("seed*") if _SEED.fullmatch(p.name) and p.is_dir()]
+        for seed_dir in sorted(seeds, key=lambda p: int(p.name[4:])):
             if not (seed_dir / "test_metrics.json").is_file():
                 continue
-            tm = _read(seed_dir / "test_metrics.json")
-            energy = _read(seed_dir / "energy.json") if (seed_dir / "energy.json").is_file() else None
-            runs.setdefault(model, []).append(RunResult(
-                model, int(seed_dir.name[4:]), _read(seed_dir / "metrics.json"), tm["test"], tm["closed_loop"],
-                energy))
-    baselines = {p.stem.removeprefix("baselines-"): _read(p) for p in sorted(root.glob("baselines-*.json"))}
-    found = {s: _read(root / f"{s}.json") for s in studies if (root / f"{s}.json").is_file()}
+            tm = schema.load_json(seed_dir / "test_metrics.json", schema.TEST_METRICS)
+            energy = (schema.load_json(seed_dir / "energy.json", schema.ENERGY)
+                      if (seed_dir / "energy.json").is_file() else None)
+            history = schema.load_json(seed_dir / "metrics.json", schema.METRICS)
+            runs.setdefault(model, []).append(RunResult(model, int(seed_dir.name[4:]), history, tm["test"],
+                                                        tm["closed_loop"], energy))
+    baselines = {p.stem.removeprefix("baselines-"): schema.load_json(p, schema.BASELINES)
+                 for p in sorted(root.glob("baselines-*.json"))}
+    wanted = studies if isinstance(studies, Mapping) else dict.fromkeys(studies)
+    found = {s: schema.load_json(root / f"{s}.json", sch or schema.STUDY) for s, sch in wanted.items()
+             if (root / f"{s}.json").is_file()}
     return Results(root, grid, runs, baselines, found)

@@ -34,7 +34,8 @@ class Section:
     what it reports; where it does, `summary` gives its lines of "What the numbers mean",
     `among_tables` its Markdown parts after the grid's closed-loop table, and `parts` its own
     sections after the grid's tables (figures written into `figs`). `study` names a
-    `<study>.json` at the folder's top that `load_results` reads into `Results.studies`."""
+    `<study>.json` at the folder's top that `load_results` reads into `Results.studies`, checked
+    against `study_schema` (a JSON Schema, `strl.reports.schema`; None: any object)."""
 
     name: str
     applies: Callable[[Results], bool]
@@ -42,6 +43,7 @@ class Section:
     summary: Callable[[Results], list[str]] = _no_lines
     among_tables: Callable[[Results], list[str]] = _no_lines
     study: str | None = None
+    study_schema: dict | None = None
 
 
 def md(df: pd.DataFrame) -> str:

@@ -16,7 +16,6 @@ the points already there, so an interrupted sweep resumes) and `<out>/sweep.png`
 
 from __future__ import annotations
 
-import json
 import math
 import tempfile
 import time
@@ -29,6 +28,7 @@ from strl.cliutil import COUNT, int_at_least
 from strl.config import get_preset, run_config, to_dict
 from strl.data import load_or_build
 from strl.files import write_json
+from strl.reports import schema
 from strl.train import train
 
 __all__ = ["SweepPoint", "SWEEP", "run_sweep", "plot_sweep"]
@@ -73,7 +73,7 @@ SWEEP: tuple[SweepPoint, ...] = (
 
 
 def _load(path: Path) -> dict[str, Any]:
-    return json.loads(path.read_text()) if path.is_file() else {"rows": []}
+    return schema.load_json(path, schema.SWEEP) if path.is_file() else {"rows": []}
 
 
 def run_sweep(out_dir: Path, points: tuple[SweepPoint, ...] = SWEEP, steps: int = 2000, mazes: int = 3000,

@@ -17,13 +17,12 @@ points of the paper STRL with walls observed, and on Loihi a host share of the b
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import pandas as pd
 
-from strl.reports import breakeven_study
+from strl.reports import breakeven_study, schema
 from strl.reports.results import Results
 from strl.reports.sections import Section, acc, figure, md, pct, success
 from strl.reports.tables import ann_energy, fmt, mean_std, pricing_label, twin_info, twin_of
@@ -192,7 +191,7 @@ def dataflow_table(results: Results, seed: int = 0) -> pd.DataFrame:
         for model in STUDY:
             path = df_dir / model / f"seed{seed}" / "energy.json"
             if path.is_file() and model in results.grid["models"]:
-                raw[df_dir.name, model] = json.loads(path.read_text())
+                raw[df_dir.name, model] = schema.load_json(path, schema.ENERGY)
                 reports[df_dir.name, model] = _energy(results, model, raw[df_dir.name, model])
     rows = []
     for (df, model), energy in reports.items():

@@ -4,6 +4,13 @@ A reader never sees a half-written file: the data go to a hidden temp file besid
 (same file system, so the rename is atomic), are flushed to disk, get the mode a plain `open()`
 would give (0666 minus the umask; `mkstemp` alone leaves 0600), and only then replace the target.
 On any error the temp file is removed and the target is untouched.
+
+With `root=`, a write stays inside that folder: the target's folder, every symbolic link in it
+resolved, must lie under the resolved root, or the write is refused (one line, `StrlError`) before
+any folder is made or byte written. A command that writes into a folder it was given (a results
+folder whose `figures/` a user made a link to somewhere else) passes that folder as the root. The
+check is made once, before the write: it guards against a link found in place, not against another
+process swapping a folder for a link while the write runs.
 """
 
 from __future__ import annotations
@@ -18,7 +25,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_path", "atomic_write", "remove_stale_temps", "write_text", "write_json"]
+from strl.errors import StrlError
+
+__all__ = ["atomic_path", "atomic_write", "check_inside", "remove_stale_temps", "write_text", "write_json"]
+
+PathLike = str | os.PathLike[str]
 
 
 def _umask() -> int:
@@ -35,11 +46,21 @@ def _fsync(path: str) -> None:
         os.close(fd)
 
 
-@contextmanager
-def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
-    """Yield a temp path beside `path` for a writer that wants a file name (h5py, savefig);
-    it replaces `path` only when the body returns."""
+def check_inside(path: PathLike, root: PathLike) -> Path:
+    """`path` as given, refused where its folder (symbolic links resolved) is not under `root`
+    (resolved too): the target itself may be a link, which the rename replaces, never follows."""
     path = Path(path)
+    real_root, real_dir = Path(os.path.realpath(root)), Path(os.path.realpath(path.parent))
+    if real_dir != real_root and not real_dir.is_relative_to(real_root):
+        raise StrlError(f"{path}: outside {root} (a symbolic link leads to {real_dir}); refusing to write there")
+    return path
+
+
+@contextmanager
+def atomic_path(path: PathLike, *, root: PathLike | None = None) -> Iterator[Path]:
+    """Yield a temp path beside `path` for a writer that wants a file name (h5py, savefig);
+    it replaces `path` only when the body returns. `root`: refuse a target outside that folder."""
+    path = check_inside(path, root) if root is not None else Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
@@ -77,17 +98,17 @@ def remove_stale_temps(path: str | os.PathLike[str], older_than_s: float = 0.0) 
     return gone
 
 
-def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], Any]) -> None:
-    """Call write(binary file object) on a temp file, then rename it into place."""
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+def atomic_write(path: PathLike, write: Callable[[IO[bytes]], Any], *, root: PathLike | None = None) -> None:
+    """Call write(binary file object) on a temp file, then rename it into place (inside `root`, if given)."""
+    with atomic_path(path, root=root) as tmp, open(tmp, "wb") as fh:
         write(fh)
 
 
-def write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write text (UTF-8) atomically."""
-    atomic_write(path, lambda fh: fh.write(text.encode()))
+def write_text(path: PathLike, text: str, *, root: PathLike | None = None) -> None:
+    """Write text (UTF-8) atomically (inside `root`, if given)."""
+    atomic_write(path, lambda fh: fh.write(text.encode()), root=root)
 
 
-def write_json(path: str | os.PathLike[str], obj: object) -> None:
-    """Write obj as indented JSON atomically."""
-    write_text(path, json.dumps(obj, indent=2) + "\n")
+def write_json(path: PathLike, obj: object, *, root: PathLike | None = None) -> None:
+    """Write obj as indented JSON atomically (inside `root`, if given)."""
+    write_text(path, json.dumps(obj, indent=2) + "\n", root=root)
