@@ -5,7 +5,7 @@ date, commit, and under "cpu" the CPU model, its vector and bf16 flags and the B
 the same ratio moves with the CPU, so a figure holds only with the machine it was measured on);
 `write_json(path, obj)` writes through `strl.files` (the project's one atomic write), so a reader
 never sees half a file. Results go to `benchmarks/results/<name>.json` by default (`default_path`),
-the files the README's benchmark tables cite.
+the files the docs' benchmark tables cite (docs/speed.md, energy.md, deploying.md).
 """
 
 from __future__ import annotations

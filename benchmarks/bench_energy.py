@@ -7,14 +7,14 @@ hooks doing its (smaller) share of the same work, on the same model and batches.
 
 The results (machine facts, every repeat's seconds, the best, the ratios) go to
 benchmarks/results/energy.json unless --json names another file or --no-json is given; the
-README's counting-overhead figures are that file's (the defaults: --batches 2 --repeats 7 --threads 1).
+counting-overhead figures of docs/energy.md are that file's (the defaults: --batches 2 --repeats 7 --threads 1).
 
 The model is the preset's STRL (or DT) with random weights scaled so that the LIF layers fire;
 the batches are `--batches` x `--batch` sequences of length max_len with random valid lengths
 (masked). Rows, each the best of `--repeats` interleaved runs over all batches under
 torch.no_grad():
   plain        model(...) alone
-  strl-energy  inside `with count_ops(model)`: every op the README's Energy section lists, attention included
+  strl-energy  inside `with count_ops(model)`: every op docs/energy.md lists, attention included
   neurobench   NeuroBench's TorchModel hooks (+ LIF as activation module) with SynapticOperations
                and ActivationSparsity computed and hooks reset after every batch, as its Benchmark.run
                does; it sees only the Linear layers and LIF outputs (no attention, softmax,

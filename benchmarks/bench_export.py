@@ -14,7 +14,7 @@ One run, one machine: each number is what this run measured, not a distribution.
 
 The results (machine facts, every repeat's seconds, the best, sizes, ratios, partition) go to
 benchmarks/results/export.json unless --json names another file or --no-json is given; the
-README's export table is that file's (the defaults: --presets tiny paper --repeats 3).
+export table of docs/deploying.md is that file's (the defaults: --presets tiny paper --repeats 3).
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ One run, one machine: each ratio is what this run measured, not a distribution.
 
 The results (machine facts, every repeat's seconds, Lava's timings, the ratios) go to
 benchmarks/results/fixed_point.json (with --ufunc: fixed_point_ufunc.json) unless --json names
-another file or --no-json is given; the README's fixed-point speed table is those files'. The
+another file or --no-json is given; the fixed-point speed table of docs/deploying.md is those files'. The
 figures recorded here before those files existed (2026-12-13, quiet machine: 281x/248x/295x
 steady state, 5.1x/6.6x/68x from cold) are in git history; the JSON files are the record now.
 """

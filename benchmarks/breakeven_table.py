@@ -1,11 +1,11 @@
-"""The README's break-even block: each spiking model of the study against its strongest fair twin
+"""The break-even block of docs/energy.md: each spiking model of the study against its strongest fair twin
 (its own architecture's trained twin priced zero-skip, or its equal-bit QNN twin when cheaper), the
 memory sweep and the spike budget, from the committed grid reports (reports/breakeven_study.py:
 their counts priced again in memory; nothing measured or written here).
 
     .venv/bin/python benchmarks/breakeven_table.py [--results reports/results]
 
-tests/test_readme_tables.py checks that the README holds exactly this output.
+tests/test_readme_tables.py checks that docs/energy.md holds exactly this output.
 """
 
 from __future__ import annotations

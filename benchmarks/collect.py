@@ -10,7 +10,7 @@ under self-explaining keys, every figure issue 12 asks for, each with the file, 
   closed_loop_speedup_vs_recompute, decisions_per_second, maze_50k_seconds,
   counting_overhead_vs_inference, fixed_point_speedup_vs_lava.
 A missing source file leaves its figures out and says so under `missing`; nothing is invented.
-`benchmarks/results.md` is the same content as tables (pandas), which the README links.
+`benchmarks/results.md` is the same content as tables (pandas), which docs/speed.md links.
 """
 
 from __future__ import annotations

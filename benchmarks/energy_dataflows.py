@@ -1,4 +1,4 @@
-"""The README's energy-by-dataflow tables: STRL, its trained ANN twin and the DT, counted once and
+"""The energy-by-dataflow tables of docs/energy.md: STRL, its trained ANN twin and the DT, counted once and
 priced under every dataflow of energy/dataflow.py.
 
     .venv/bin/python benchmarks/energy_dataflows.py [--results reports/results] [--seed 0]

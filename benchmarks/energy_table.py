@@ -1,4 +1,4 @@
-"""The README's energy table, computed from the committed energy reports of the reproduction grid.
+"""The energy table of docs/energy.md, computed from the committed energy reports of the reproduction grid.
 
     .venv/bin/python benchmarks/energy_table.py [--results reports/results] [--model strl-causal] [--baseline dt]
         [--twin ann]
@@ -12,10 +12,10 @@ at its best (`strl.reports.tables.ann_energy`: zero-skipped where its reports we
 on a neuromorphic profile, on its host), and the ratios, with the pricing (dataflow, memory, ANN)
 named, each model's test accuracy
 (`test_metrics.json`), and the SNN papers' formula (`literature`, energy/literature.py) beside
-the honest count; then the facts the README's
+the honest count; then the facts docs/energy.md's
 energy paragraph cites (trajectories, decisions, firing rate, MACs per decision, the share of
 the fp32 energy that NeuroBench does not see). Nothing is measured here: every number is a
-committed file's, so the README's figures can be checked against those files with one command.
+committed file's, so the figures of docs/energy.md can be checked against those files with one command.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 from strl.reports.tables import ann_energy, ann_pricing, pricing_label  # noqa: E402
 
 PROFILES = ("cmos45-fp32", "cmos45-int8", "loihi", "truenorth")
-# Work NeuroBench's hooks do not see (README "Against NeuroBench"): attention
+# Work NeuroBench's hooks do not see (docs/energy.md, "Against NeuroBench"): attention
 # products (Q K^T, softmax x V), adds (residuals, biases, embedding sums) and nonlinear ops
 # (softmax, scaling, LayerNorm, the mean over micro-steps).
 UNSEEN_BY_NEUROBENCH = ("ac_attention", "add", "nonlinear")

@@ -1,4 +1,4 @@
-"""The README's reproduction table, computed from the committed grid results.
+"""The reproduction table of README.md and docs/reproduction.md, computed from the committed grid results.
 
     .venv/bin/python benchmarks/grid_table.py [--results reports/results]
 
@@ -6,7 +6,7 @@ Prints, per grid row, the seeds run, the per-step test accuracy (mean ± std and
 closed-loop success and the paper's figure where it has one; the maze2d rows with their D4RL
 score (validation split); the blind baselines; and the training seconds summed over the runs.
 Nothing is measured here: every number is a committed file's (tests/test_readme_tables.py
-checks that the README holds exactly this output).
+checks that both hold exactly this output).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ STRL trained on it and driven in MuJoCo, beside D4RL's own controller and the pa
         [--steps 1000000] [--seed 0] [--epochs 2] [--long-epochs 6] [--rollouts 100]
         [--expert-episodes 100] [--speed-steps 100000] [--max-steps N] [--fresh]
 
-What it runs, in order (the commands are the README's; the JSON records each as it ran it):
+What it runs, in order (the commands are docs/maze2d.md's; the JSON records each as it ran it):
   1. `strl-data maze2d --steps 1000000 --seed 0 -o WORK/maze2d-umaze-gen.hdf5 --format json`:
      the file, its summary (episodes, lengths, action histogram, ties) and the generator's time.
   2. In-process generator speed on `--speed-steps` steps, and D4RL's waypoint controller in
@@ -86,7 +86,7 @@ def _run(argv: list[str], log: Path) -> float:
 
 
 def _display(argv: list[str]) -> str:
-    """A command as the README writes it: the installed name, not its full path."""
+    """A command as docs/maze2d.md writes it: the installed name, not its full path."""
     return " ".join([Path(argv[0]).name, *argv[1:]])
 
 

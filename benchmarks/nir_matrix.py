@@ -1,4 +1,4 @@
-"""The README's NIR compatibility matrix, measured: every installed reader of export/nir/readers.py
+"""The NIR compatibility matrix of docs/deploying.md, measured: every installed reader of export/nir/readers.py
 on the segments of a checkpoint's export (the paper STRL of `make run`, and a spike-driven one
 when given), through `strl-export --to nir --verify-with`.
 

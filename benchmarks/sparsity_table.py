@@ -1,9 +1,9 @@
-"""The README's activity-regularisation block: the study's summary from its committed results
+"""The activity-regularisation block of docs/energy.md: the study's summary from its committed results
 (reports/sparsity.py over reports/results/sparsity; nothing measured here).
 
     .venv/bin/python benchmarks/sparsity_table.py [--results reports/results/sparsity]
 
-tests/test_readme_tables.py checks that the README holds exactly this output.
+tests/test_readme_tables.py checks that docs/energy.md holds exactly this output.
 """
 
 from __future__ import annotations

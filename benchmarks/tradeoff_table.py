@@ -1,4 +1,4 @@
-"""The README's spike-driven trade-off table, from the committed grid results (reports/tradeoff.py).
+"""The spike-driven trade-off table of docs/energy.md, from the committed grid results (reports/tradeoff.py).
 
     .venv/bin/python benchmarks/tradeoff_table.py [--results reports/results]
 
@@ -8,7 +8,7 @@ T_s 1 and 2), the seeds, per-step test accuracy, closed-loop success, joules per
 cmos45-fp32, cmos45-int8 and Loihi with the ratio to the row's trained twin, and Loihi's host
 share of the blocks' energy; then each target with its measured value, and seed 0's ratio to the
 twin under every dataflow (reports/results/energy-dataflows). Nothing is measured
-here (tests/test_readme_tables.py checks that the README holds exactly this output).
+here (tests/test_readme_tables.py checks that docs/energy.md holds exactly this output).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""energy.costs: the shipped profiles carry their sources' numbers (README: Energy) with units;
+"""energy.costs: the shipped profiles carry their sources' numbers (docs/energy.md) with units;
 a contract every profile keeps (built in, or added as a TOML table without touching code);
 declared capabilities; user profile files; refusals; pricing is counts x pJ x 1e-12."""
 

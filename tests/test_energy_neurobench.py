@@ -60,5 +60,5 @@ def test_linear_lif_counts_equal_neurobench() -> None:
     assert t["mac_nnz"] / n == pytest.approx(ops["Effective_MACs"], rel=1e-12)
     assert t["dense"] / n == pytest.approx(ops["Dense"], rel=1e-12)
     assert t["activation_sparsity"] == pytest.approx(results["ActivationSparsity"], rel=1e-12)
-    assert counts.layers["fc1"].mac == 10 * 5 * 8 * 16  # ours also gives the numel-based MAC (README: Energy)
+    assert counts.layers["fc1"].mac == 10 * 5 * 8 * 16  # ours also gives the numel-based MAC (docs/energy.md)
     assert list(counts.uncounted) == ["model"]  # the custom root forward is unknown to the counter: listed, not zero

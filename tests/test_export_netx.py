@@ -271,7 +271,7 @@ def test_spike_driven_runs_in_lava_as_in_our_simulator(trained_sd_run: Path, dat
 
 @pytest.mark.lava
 def test_graded_input_files_need_24_bit_messages(ckpt, tmp_path: Path) -> None:
-    """The README's recipe, checked: a graded-input netx file loaded with input_message_bits = 24
+    """The recipe of docs/deploying.md, checked: a graded-input netx file loaded with input_message_bits = 24
     (what `strl.export.loihi.lava.netx_run` reads from the file's `strl` attribute) spikes as our simulator
     does; loaded with netx's default binary messages its neurons receive nothing and stay silent."""
     reason = _lava_dl_reason()

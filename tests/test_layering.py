@@ -1,4 +1,4 @@
-"""Imports flow one way: strl <- energy <- reports, strl <- export (README: Layout); what runs
+"""Imports flow one way: strl <- energy <- reports, strl <- export (docs/design.md); what runs
 under the Lava interpreter (export/loihi/lava/, and export/__init__ it passes through) never reaches torch."""
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def test_no_unsafe_torch_load() -> None:
         assert "weights_only=" + "False" not in path.read_text().replace(" ", ""), path
 
 
-# The Python 3.10 Lava environment has no torch (README: Deploying): these files, and every project
+# The Python 3.10 Lava environment has no torch (docs/deploying.md): these files, and every project
 # module they import, anywhere in the file and transitively, must not import torch or a package
 # that imports it on import.
 TORCH_FREE = sorted((ROOT / "export" / "loihi" / "lava").rglob("*.py")) + [ROOT / "export" / "__init__.py",
