@@ -8,6 +8,9 @@ therefore runs the very modules of `STRL.forward` / `DecisionTransformer.forward
 token(s) only:
 - STRL: the new token's K and V spikes, per micro-step, are appended to each block's cache
   (stored as bool: spikes are exactly 0 or 1); its query attends over the cache (eq. 7).
+- spike-driven STRL (`strl.spike_driven.SpikeDrivenDecoder`): no softmax, so each block keeps the
+  running sum of k_j^T v_j per micro-step and head instead of the keys and values: a step costs
+  the same at any position (integer counts on spikes: equal to the recompute bit for bit).
 - DT: tokens are (G_t, s_t, a_t); a_t is unknown until step t + 1, so step t feeds a_{t-1}, G_t,
   s_t (the full recompute also hides a_t from s_t) and caches their per-layer K and V.
 The same numbers come out as long as a matrix product's row does not depend on how many rows
@@ -45,6 +48,7 @@ from strl.dt import DecisionTransformer
 from strl.errors import ConfigError
 from strl.families import family_of
 from strl.model import STRL
+from strl.spike_driven import SpikeDrivenDecoder, SpikeDrivenSTRL
 from strl.trajectories import Normalization, PolicyWindow
 
 __all__ = ["ROLLOUT_MODES", "STRLDecoder", "DTDecoder", "decoder_for", "WindowPolicy"]
@@ -128,15 +132,19 @@ class DTDecoder:
         return attn.drop(attn.proj(out.transpose(1, 2).reshape(b, s, d)))
 
 
-def decoder_for(model: nn.Module, episodes: int) -> STRLDecoder | DTDecoder | None:
-    """The incremental decoder of a causal STRL or DT; None for a bidirectional model (it cannot
-    decode incrementally) or a model of another kind."""
+def decoder_for(model: nn.Module, episodes: int) -> STRLDecoder | DTDecoder | SpikeDrivenDecoder | None:
+    """The incremental decoder of a causal STRL, DT or spike-driven STRL (its running sums: constant
+    time per step); None for a bidirectional model (it cannot decode incrementally) or a model of
+    another kind, the spike-driven ANN twin included (its real-valued sums would only agree with the
+    recompute to float rounding; it recomputes)."""
     if getattr(getattr(model, "cfg", None), "attention", None) != "causal":
         return None
     if isinstance(model, STRL):
         return STRLDecoder(model, episodes)
     if isinstance(model, DecisionTransformer):
         return DTDecoder(model, episodes)
+    if isinstance(model, SpikeDrivenSTRL) and family_of(model.cfg).spiking:
+        return SpikeDrivenDecoder(model, episodes)
     return None
 
 

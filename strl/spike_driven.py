@@ -33,10 +33,18 @@ and the scale itself is no op there: ReLU(s A) W_O = s (ReLU(A) W_O) for s > 0, 
 BatchNorm divides a positive input scale out (in training exactly but for its eps: BN(s x) with
 eps is BN(x) with eps / s^2; at inference once its running statistics have converged to the batch
 statistics they estimate). So the twin computes ReLU(A): no multiply, nothing to count (tested).
+
+Constant-time decoding (`SpikeDrivenDecoder`, used by `strl.decode.decoder_for`): with no softmax,
+row i of (Q K^T * M) V under the causal mask is q_i (sum_{j <= i} k_j^T v_j) per head and micro-step,
+so each block keeps one running (d_h x d_h) sum per head and micro-step, and a decision costs the
+same at step 200 as at step 2 (within max_len). Every other layer acts on one token (LIFs over its
+micro-steps, LinearBN folded at inference). On spikes the sums are integer counts, exact in fp32 up
+to 2^24, so the logits equal the full recompute's bit for bit whatever the BLAS does (tested).
 """
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor, nn
 
 from strl.batchnorm import LinearBN, MaskedBatchNorm
@@ -46,8 +54,8 @@ from strl.graph import CHIP, HOST, ROOT, Family, Layer
 from strl.lif import LIF
 from strl.model import ReLUNeuron, ResidualAdd, TokenEmbedding, attention_mask, embed_layers
 
-__all__ = ["SpikeDrivenSTRL", "SpikeAttentionCore", "LinearBN", "MaskedBatchNorm", "SSA_SCALE", "layers", "FAMILY",
-           "ANN_TWIN"]
+__all__ = ["SpikeDrivenSTRL", "SpikeAttentionCore", "SpikeDrivenDecoder", "LinearBN", "MaskedBatchNorm", "SSA_SCALE",
+           "layers", "FAMILY", "ANN_TWIN"]
 
 SSA_SCALE = 0.125  # Spikformer (Zhou et al., ICLR 2023), spiking self-attention's fixed scale s
 
@@ -138,6 +146,58 @@ class SpikeDrivenSTRL(nn.Module):
         for block in self.blocks:
             u = block(u, allowed, mask)
         return self.head(self.out_lif(u)).mean(0)  # the head reads spikes per micro-step
+
+
+class SpikeDrivenDecoder:
+    """Step-by-step causal spike-driven STRL over `episodes` histories, in constant time per step:
+    per block, the running sum of k_j^T v_j over the tokens seen, per micro-step and head (fp32:
+    integer counts on spikes, exact). Every episode must be stepped once per position, in order
+    (as `strl.decode.WindowPolicy` does while the history fits max_len)."""
+
+    def __init__(self, model: SpikeDrivenSTRL, episodes: int) -> None:
+        cfg = model.cfg
+        if cfg.attention != "causal":
+            raise ConfigError("a bidirectional model cannot decode incrementally")
+        self.model, self.heads = model, cfg.n_heads
+        p = next(model.parameters())
+        self.device = p.device
+        d_h = cfg.d_model // cfg.n_heads
+        shape = (cfg.t_steps, episodes, cfg.n_heads, d_h, d_h)  # S = sum_j k_j^T v_j per micro-step, episode, head
+        self.sums = [torch.zeros(shape, device=self.device) for _ in model.blocks]
+        self.seen = torch.zeros(episodes, dtype=torch.long, device=self.device)  # tokens summed per episode
+
+    def step(self, pos: int, rows: Tensor, states: Tensor, prev_actions: Tensor, rtg: Tensor,
+             timesteps: Tensor) -> Tensor:
+        """Logits (n, |A|) of the token at window position `pos` for episodes `rows` (inputs (n, 1, ...),
+        on the model's device); mirrors `SpikeDrivenSTRL.forward` on that one token."""
+        if bool((self.seen[rows] != pos).any()):
+            raise ConfigError(f"the spike-driven decoder steps each episode once per position in order (pos {pos})")
+        m = self.model
+        e = m.embed(states, prev_actions, rtg, timesteps, offset=pos)  # (n, 1, d)
+        u = e.unsqueeze(0).expand(m.cfg.t_steps, *e.shape)  # (T_s, n, 1, d)
+        mask = torch.ones(len(rows), 1, dtype=torch.bool, device=self.device)
+        for block, acc in zip(m.blocks, self.sums):  # mirrors SpikeDrivenBlock.forward
+            sp = block.in_lif(u)
+            q, k, v = (lif(proj(sp, mask)) for lif, proj in ((block.q_lif, block.q_proj), (block.k_lif, block.k_proj),
+                                                             (block.v_lif, block.v_proj)))
+            a = self._attend(q, k, v, acc, rows)
+            u = block.res1(u, block.o_proj(block.attn_lif(a), mask))
+            h = block.lif1(block.fc1(block.mlp_lif(u), mask))
+            u = block.res2(u, block.fc2(h, mask))
+        self.seen[rows] += 1
+        return m.head(m.out_lif(u)).mean(0)[:, 0]
+
+    def _attend(self, q: Tensor, k: Tensor, v: Tensor, acc: Tensor, rows: Tensor) -> Tensor:
+        """q_t (S + k_t^T v_t) per micro-step and head, S updated in place; the dtype the recompute's
+        (Q K^T * M) V has (bf16 under bf16 autocast: the same exact integers, rounded once)."""
+        t, n, _, d = q.shape
+        out_dtype = torch.get_autocast_dtype(q.device.type) if torch.is_autocast_enabled(q.device.type) else q.dtype
+        q, k, v = (x.float().reshape(t, n, self.heads, d // self.heads) for x in (q, k, v))  # (T_s, n, h, d_h)
+        with torch.autocast(q.device.type, enabled=False):
+            s = acc[:, rows] + k.unsqueeze(-1) * v.unsqueeze(-2)  # (T_s, n, h, d_h, d_h): + k_t^T v_t
+            acc[:, rows] = s
+            out = (q.unsqueeze(-2) @ s).squeeze(-2)  # (T_s, n, h, d_h)
+        return out.reshape(t, n, 1, d).to(out_dtype)
 
 
 # ------------------------------------------------------------------------ the family description
