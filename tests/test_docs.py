@@ -4,7 +4,11 @@ output or a docstring names ships."""
 
 from __future__ import annotations
 
+import json
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -57,21 +61,31 @@ def test_sources_cite_only_pages_that_ship() -> None:
             assert (ROOT / ref).is_file(), f"{where} cites {ref}, which does not exist"
 
 
-def test_the_api_page_runs_as_written(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
-    """Every python block of docs/api.md, in order, in one namespace, from an empty folder."""
+_FACTS = """
+import json as _json
+print("FACTS " + _json.dumps({
+    "lif1_kind": counts.layers["lif1"].kind, "lif1_spikes": counts.layers["lif1"].spikes,
+    "fc1_ac": counts.layers["fc1"].ac, "fc2_ac": counts.layers["fc2"].ac, "uncounted": list(counts.uncounted),
+    "report_profiles": sorted(report.energy)}))
+"""
+
+
+def test_the_api_page_runs_as_written(tmp_path: Path) -> None:
+    """Every python block of docs/api.md, in order, in one fresh interpreter started in an empty folder
+    (so only the installed package is importable, not the repository's folders)."""
     pytest.importorskip("snntorch")
     blocks = python_blocks(DOCS / "api.md")
     assert len(blocks) == 3
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.setenv("STRL_CACHE", str(tmp_path / "cache"))
-    ns: dict = {"__name__": "api_page"}
-    exec(compile("\n".join(blocks), str(DOCS / "api.md"), "exec"), ns)
-    out = capsys.readouterr().out
-    counts = ns["counts"]
+    env = {**os.environ, "STRL_CACHE": str(tmp_path / "cache")}
+    env.pop("PYTHONPATH", None)
+    run = subprocess.run([sys.executable, "-c", "\n".join(blocks) + _FACTS], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    facts = json.loads(run.stdout.rsplit("FACTS ", 1)[1])
     # the snnTorch model: both Leaky layers counted, fc2's ACs are lif1's spikes times its 4 outputs
-    assert counts.layers["lif1"].spikes > 0 and counts.layers["lif1"].kind == "lif"
-    assert counts.layers["fc2"].ac == counts.layers["lif1"].spikes * 4 and counts.layers["fc1"].ac == 0
-    assert list(counts.uncounted) == ["model"]
-    assert sorted(ns["report"].energy) == ["cmos45-fp32", "loihi"]
-    assert "onnx verified: True" in out
+    assert facts["lif1_kind"] == "lif" and facts["lif1_spikes"] > 0
+    assert facts["fc2_ac"] == facts["lif1_spikes"] * 4 and facts["fc1_ac"] == 0
+    assert facts["uncounted"] == ["model"]
+    assert facts["report_profiles"] == ["cmos45-fp32", "loihi"]
+    assert "onnx verified: True" in run.stdout
     assert (tmp_path / "api-demo" / "strl.nir").is_file() and (tmp_path / "api-demo" / "fixed-point").is_dir()
