@@ -4,31 +4,31 @@ beyond formatting what the report holds."""
 from __future__ import annotations
 
 import html
-import io
 import json
 from typing import Any
 
 from strl.energy.report import EnergyReport
 from strl.errors import ConfigError
+from strl.terminal import fit_table, wrap_lines
 
 __all__ = ["FORMATS", "render", "layer_rows", "energy_rows", "literature_rows", "breakeven_rows"]
 
 FORMATS = ("table", "json", "csv", "md", "html")
-TEXT_COLUMNS = ("name", "kind", "profile", "op", "where", "dense_ann_priced_on", "convention", "dataflow", "twin",
-                "verdict", "basis")
 LAYER_COLUMNS = ("name", "kind", "neurons", "spikes", "firing_rate", "ac", "mac", "mac_nnz", "adds",
                  "nonlinear", "neuron_updates")
+# a report's key -> the rendered column: a layer's `neurons` is its width summed over the counted tokens
+SHOWN_AS = {"neurons": "neurons_x_tokens"}
 
 
 def layer_rows(report: EnergyReport) -> list[dict[str, Any]]:
-    """One row per layer plus a total row; energy columns `J_<profile>`."""
+    """One row per layer plus a total row; energy columns `J_<profile>` (columns named by SHOWN_AS)."""
     rows = []
     for la in report.layers:
-        row = {k: la[k] for k in LAYER_COLUMNS}
+        row = {SHOWN_AS.get(k, k): la[k] for k in LAYER_COLUMNS}
         row.update({f"J_{p}": j for p, j in la["energy_joules"].items()})
         rows.append(row)
     t = report.totals
-    total = {"name": "total", "kind": "", **{k: t[k] for k in LAYER_COLUMNS[2:] if k in t},
+    total = {"name": "total", "kind": "", **{SHOWN_AS.get(k, k): t[k] for k in LAYER_COLUMNS[2:] if k in t},
              "firing_rate": t["firing_rate"]}
     total.update({f"J_{p}": e["joules_total"] for p, e in report.energy.items()})
     rows.append({k: total.get(k) for k in rows[0]} if rows else total)
@@ -159,22 +159,11 @@ def _header(report: EnergyReport) -> list[str]:
     return lines
 
 
-def _rich(title: str, rows: list[dict[str, Any]]) -> str:
-    from rich.console import Console
-    from rich.table import Table
-
-    table = Table(title=title)
-    for key in rows[0] if rows else []:
-        if key in TEXT_COLUMNS:  # never cut: a layer name is how a reader tells q, k, v and o apart
-            width = max(len(str(key)), *(len(_fmt(r[key])) for r in rows))
-            table.add_column(str(key), justify="left", no_wrap=True, min_width=width)
-        else:  # numbers fold onto a second line rather than lose digits
-            table.add_column(str(key), justify="right", overflow="fold")
-    for row in rows:
-        table.add_row(*(_fmt(v) for v in row.values()))
-    buf = io.StringIO()
-    Console(width=200, file=buf, force_terminal=False, color_system=None).print(table)
-    return buf.getvalue()
+def _rich(title: str, rows: list[dict[str, Any]], width: int | None = None) -> str:
+    """A section as a table that fits the terminal (`strl.terminal.fit_table`): a layer name is how a
+    reader tells q, k, v and o apart, so no name or number is cut; a wide table is split into parts."""
+    header = list(rows[0]) if rows else []
+    return fit_table(title, header, [[_fmt(r[k]) for k in header] for r in rows], width)
 
 
 def _md_text(text: str) -> str:
@@ -217,7 +206,7 @@ def render(report: EnergyReport, fmt: str) -> str:
     sections = [(t, r) for t, r in sections if r]
     header = _header(report)
     if fmt == "table":
-        return "\n".join(header) + "\n" + "".join(_rich(t, r) for t, r in sections)
+        return "\n".join(wrap_lines(header)) + "\n" + "".join(_rich(t, r) for t, r in sections)
     if fmt == "md":
         text = f"# Energy report: {_md_text(report.checkpoint)}\n\n" + "".join(f"- {_md_text(h)}\n" for h in header)
         return text + "".join(f"\n## {_md_text(t)}\n\n{_markdown(r)}" for t, r in sections)

@@ -11,7 +11,6 @@ file it produces (export, data generation), written atomically.
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import math
 import os
@@ -20,12 +19,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from rich.console import Console
-from rich.table import Table
-
 from strl import __version__
 from strl.errors import StrlError
 from strl.files import write_text
+from strl.terminal import fit_table
 
 __all__ = [
     "UserError",
@@ -152,20 +149,13 @@ def add_device(p: argparse.ArgumentParser, precision: bool = False) -> None:
                             "CPU with AVX512-BF16 or AMX, else fp32), fp32, or bf16 mixed precision (torch.autocast)")
 
 
-def render_table(title: str, rows: list[dict[str, Any]]) -> str:
-    """A rich table as plain text (columns from the first row's keys)."""
-    table = Table(title=title)
-    for key in rows[0] if rows else []:
-        if isinstance(rows[0][key], str):  # names are never cut
-            width = max(len(str(key)), *(len(str(r[key])) for r in rows))
-            table.add_column(str(key), justify="left", no_wrap=True, min_width=width)
-        else:  # numbers fold rather than lose digits
-            table.add_column(str(key), justify="right", overflow="fold")
-    for row in rows:
-        table.add_row(*(f"{v:.4f}" if isinstance(v, float) else ("-" if v is None else str(v)) for v in row.values()))
-    console = Console(width=160, record=True, file=io.StringIO(), force_terminal=False)  # recorded, not printed
-    console.print(table)
-    return console.export_text()
+def render_table(title: str, rows: list[dict[str, Any]], width: int | None = None) -> str:
+    """Rows as a plain-text table (columns from the first row's keys) that fits the terminal
+    (`strl.terminal.fit_table`: names and numbers never cut, a wide table split into parts)."""
+    header = [str(k) for k in rows[0]] if rows else []
+    cells = [[f"{v:.4f}" if isinstance(v, float) else ("-" if v is None else str(v)) for v in row.values()]
+             for row in rows]
+    return fit_table(title, header, cells, width)
 
 
 def refuse_output_over_input(output: Path | None, *inputs: Path | None) -> None:

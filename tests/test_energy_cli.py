@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import subprocess
 import sys
 from dataclasses import replace
@@ -288,6 +289,26 @@ def test_table_never_cuts_a_layer_name(report_json: dict, ckpts: dict[str, Path]
             n in enumerate(names)]
     wide = _rich("wide", rows)
     assert "…" not in wide and all(n in wide for n in names)
+
+
+def test_report_fits_100_columns_with_every_layer_name_whole(report_json: dict, ckpts: dict[str, Path],
+                                                            monkeypatch: pytest.MonkeyPatch,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 28: at COLUMNS=100 `strl-energy report CKPT` prints no line longer than 100 characters,
+    and each layer's name stands whole in the first cell of its row in every part of the split
+    per-layer table; the per-layer count of neurons is named for what it is (neurons x tokens)."""
+    monkeypatch.setenv("COLUMNS", "100")
+    assert main(_run(ckpts, "--baseline", str(ckpts["dt"]), "--allow-other-twin")) == 0
+    text = capsys.readouterr().out
+    lines = text.splitlines()
+    assert max(len(line) for line in lines) <= 100, max(lines, key=len)
+    names = [la["name"] for la in report_json["layers"]] + ["total"]
+    tables = re.findall(r"^┏.*?^└", text, re.S | re.M)  # each table (each part of a split one)
+    parts = [t for t in tables if re.search(r"^┃ name ", t, re.M)]  # the per-layer ones: led by the layer's name
+    assert len(parts) >= 2, "the per-layer table is wider than 100 columns: split, not folded"
+    for part in parts:
+        assert [line.split("│")[1].strip() for line in part.splitlines() if line.startswith("│")] == names
+    assert "neurons_x_tokens" in text
 
 
 def test_literature_convention_beside_the_honest_count(report_json: dict) -> None:
