@@ -47,7 +47,11 @@ def _parser() -> Parser:
     r.add_argument("--executor", choices=["local", "ray"], default="local",
                    help="local: one run after another here; ray: each (model, seed) a Ray task (pip "
                         "install 'strl[ray]')")
-    r.add_argument("--address", default=None, help="ray: the cluster to join (default: start a local Ray instance)")
+    r.add_argument("--address", default=None, help="ray: the cluster to join, host:port (its GCS, default port 6379), "
+                                                    "ray://host:port (Ray Client, needs ray[client]) or auto "
+                                                    "(default: start a local Ray instance)")
+    r.add_argument("--connect-timeout", type=finite_float(above=0.0), default=10.0, metavar="SECONDS",
+                   help="ray: seconds the --address may take to answer before the run is refused (default 10)")
     r.add_argument("--cpus-per-run", type=finite_float(above=0.0), default=1.0, help="ray: CPUs each run declares")
     r.add_argument("--gpus-per-run", type=finite_float(at_least=0.0), default=0.0,
                    help="ray: GPUs each run declares (use with --device cuda)")
@@ -104,13 +108,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                 import torch
 
                 torch.set_num_threads(args.threads)
-            if args.executor == "local" and (args.address or args.cpus_per_run != 1.0 or args.gpus_per_run):
+            if args.executor == "local" and (args.address or args.cpus_per_run != 1.0 or args.gpus_per_run
+                                             or args.connect_timeout != 10.0):
                 from strl.cliutil import UserError
 
-                raise UserError("--address, --cpus-per-run and --gpus-per-run apply to --executor ray")
+                raise UserError("--address, --connect-timeout, --cpus-per-run and --gpus-per-run apply to "
+                                "--executor ray")
             run_grid(spec, args.out, args.cache_dir, energy=None if args.no_energy else energy_report_json,
                      device=args.device, precision=args.precision, executor=args.executor, address=args.address,
-                     cpus_per_run=args.cpus_per_run, gpus_per_run=args.gpus_per_run)
+                     cpus_per_run=args.cpus_per_run, gpus_per_run=args.gpus_per_run,
+                     connect_timeout=args.connect_timeout)
             root = args.out
         else:
             root = args.results

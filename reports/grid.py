@@ -187,18 +187,23 @@ EXECUTORS = ("local", "ray")
 def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progress: bool = True,
              energy: Callable[[Path, Path, int, Path | None], None] | None = energy_report_json, *,
              device: str = "cpu", precision: str = "fp32", executor: str = "local", address: str | None = None,
-             cpus_per_run: float = 1.0, gpus_per_run: float = 0.0) -> Path:
+             cpus_per_run: float = 1.0, gpus_per_run: float = 0.0, connect_timeout: float = 10.0) -> Path:
     """Train and evaluate every (model, seed) of the grid into out_dir on `device` in `precision`
     (`strl.train.train`); returns out_dir.
 
     `executor`: "local" runs them one after another in this process; "ray" makes each a Ray task
     (`strl.reports.executors.run_on_ray`: `cpus_per_run` / `gpus_per_run` declared, a local Ray or
-    the cluster at `address`), writing the same files. `energy=None` skips the energy reports (a
+    the cluster at `address`, which must answer within `connect_timeout` seconds: checked before any
+    work), writing the same files. `energy=None` skips the energy reports (a
     later run with them fills in what is missing); the default counts on `device` too (a callable
     of your own is called with the four positional arguments only: bind a device into it, e.g.
     with functools.partial)."""
     if executor not in EXECUTORS:
         raise ConfigError(f"executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
+    if executor == "ray":
+        from strl.reports.executors import check_ray
+
+        check_ray(address, connect_timeout)
     dev = resolve_device(device)
     precision = resolve_precision(precision, dev)  # grid.json records what the runs computed in
     if energy is energy_report_json:
@@ -234,7 +239,8 @@ def run_grid(spec: GridSpec, out_dir: Path, cache_dir: Path | None = None, progr
     if executor == "ray":
         from strl.reports.executors import run_on_ray
 
-        run_on_ray(jobs, run, address=address, cpus=cpus_per_run, gpus=gpus_per_run, progress=progress)
+        run_on_ray(jobs, run, address=address, cpus=cpus_per_run, gpus=gpus_per_run, progress=progress,
+                   connect_timeout=connect_timeout)
     else:
         for name, seed in jobs:
             run(name, seed, dataset=datasets[_data_key(name)], progress=progress)

@@ -78,7 +78,7 @@ def plot_closed_loop(results: Results, ax: Axes) -> Axes:
     models = maze_models(results)
     x = np.arange(len(models))
     for k, (key, label) in enumerate((("success_rate", "success"), ("spl", "SPL"))):
-        vals = [[r.closed_loop[key] for r in results.runs[m]] for m in models]
+        vals = [[v for r in results.runs[m] if (v := r.closed_loop.get(key)) is not None] for m in models]
         ax.bar(x + (k - 0.5) * 0.4, [np.mean(v) for v in vals], 0.4, yerr=[np.std(v) for v in vals], label=label)
     ax.set_xticks(x, models, rotation=20)
     ax.set_ylim(0, 1)

@@ -75,9 +75,10 @@ GRID = _obj(("preset", "seeds", "models", "model_config", "data_config", "train_
                               max_steps=INT_OR_NULL),
             overrides={"type": "object", "propertyNames": NAME, "additionalProperties": INT_OR_NULL})
 
-EPOCH = _obj(("epoch", "train_loss", "train_accuracy", "val_loss", "val_accuracy"), epoch=POS, step=INT,
-             train_loss=NUM, train_accuracy=NUM, val_loss=NUM, val_accuracy=NUM, seconds=NUM,
-             train_spike_rate=NUM_OR_NULL)
+_EPOCH = ("epoch", "train_loss", "train_accuracy", "val_loss", "val_accuracy")
+_EPOCH_FIELDS = dict(epoch=POS, step=INT, train_loss=NUM, train_accuracy=NUM, val_loss=NUM, val_accuracy=NUM,
+                     seconds=NUM, train_spike_rate=NUM_OR_NULL)
+EPOCH = _obj(_EPOCH + ("step",), **_EPOCH_FIELDS)  # a row of metrics.json (strl.train)
 METRICS = {"type": "array", "items": EPOCH, "maxItems": 1_000_000}
 
 CONFUSION = {"type": "array", "minItems": 4, "maxItems": 4,  # the maze's four actions (strl.maze.ACTION_NAMES)
@@ -116,7 +117,8 @@ MAZE2D_STUDY = _obj(
     (), task=TEXT, blind_baselines_val={"type": "object", "additionalProperties": NUM},
     d4rl_reference={"type": "object", "additionalProperties": {
         "if": {"type": "object"}, "then": _obj(("normalized_score",), normalized_score=NUM)}},
-    runs=_named(_obj(("history",), history={"type": "array", "items": EPOCH, "maxItems": 1_000_000},
+    runs=_named(_obj(("history",), history={"type": "array", "items": _obj(_EPOCH, **_EPOCH_FIELDS),
+                                            "maxItems": 1_000_000},
                      best_epoch=INT_OR_NULL,
                      closed_loop=_obj(("success_rate", "normalized_score"), success_rate=NUM, normalized_score=NUM)),
                 1000))
