@@ -35,6 +35,9 @@ CAPABILITIES = ("mac_on_chip", "all_in", "graded_spikes")
 LEGACY_CAPABILITIES = {"cmos": {"mac_on_chip": True, "all_in": False, "graded_spikes": False},
                        "neuromorphic": {"mac_on_chip": False, "all_in": True, "graded_spikes": False}}
 SCHEMA_VERSION = 1
+# a profile that runs MACs itself but gives no weight_bits: its weights are 32-bit float words (the
+# width of an fp32 datapath, as cmos45-fp32's), so the dataflow model can price their reads
+DEFAULT_WEIGHT_BITS = 32
 
 
 class ProfileError(StrlError, ValueError):
@@ -144,7 +147,11 @@ class CostProfile:
             raise ValueError(f"weight_bits must be an integer in 1..64, got {bits!r}")
         kind = str(d.get("kind", ""))
         caps = {**LEGACY_CAPABILITIES.get(kind, {}), **{k: d[k] for k in CAPABILITIES if k in d}}
-        return cls(name, str(d.get("description", "")), kind, ops, tuple(str(a) for a in d.get("assumptions", ())),
+        assumptions = tuple(str(a) for a in d.get("assumptions", ()))
+        if bits is None and caps.get("mac_on_chip", True):  # issue 29: the dataflow model needs a width
+            bits = DEFAULT_WEIGHT_BITS
+            assumptions += (f"weight_bits not given: weights stored as {bits}-bit words (a float datapath)",)
+        return cls(name, str(d.get("description", "")), kind, ops, assumptions,
                    d.get("host"), str(d.get("origin", origin)), bits, **caps)
 
     def to_dict(self) -> dict[str, Any]:
@@ -194,7 +201,7 @@ def _parse(text: str, origin: str) -> dict[str, CostProfile]:
 #      built-in one also needs tests/test_energy_costs.py's table of its figures against their sources.
 def builtin_profiles() -> dict[str, CostProfile]:
     """The shipped profiles: cmos45-fp32, cmos45-int8, loihi, truenorth."""
-    text = resources.files("energy").joinpath("data/profiles.toml").read_text(encoding="utf-8")
+    text = resources.files("strl.energy").joinpath("data/profiles.toml").read_text(encoding="utf-8")
     return _parse(text, "energy/data/profiles.toml")
 
 

@@ -14,6 +14,7 @@ import json
 import sys
 import time
 from collections.abc import Callable, Sequence
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,6 +25,7 @@ from strl.cliutil import (
     add_batch_size,
     add_cache_dir,
     add_split,
+    check_writable,
     emit,
     finite_float,
     make_parser,
@@ -33,7 +35,9 @@ from strl.cliutil import (
     to_json,
 )
 
-__all__ = ["Target", "TARGETS", "FLAGS", "main"]
+__all__ = ["Target", "TARGETS", "FLAGS", "FOLDER_TARGETS", "main"]
+
+FOLDER_TARGETS = ("fixed-point", "netx", "lava")  # -o names a folder the export owns (locked while it writes)
 
 
 
@@ -57,7 +61,7 @@ def _need_output(args: argparse.Namespace) -> Path:
 def _nir(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
     from strl.export.nir.writer import export_nir
 
-    if args.verify_with:
+    if args.verify_with is not None:
         from strl.export.nir.readers import export_verified, parse_readers
 
         readers = parse_readers(args.verify_with)
@@ -177,10 +181,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         from strl.checkpoint import load_checkpoint
         from strl.export.output import VerificationError
         from strl.families import family_of
+        from strl.locks import folder_lock
 
         target = TARGETS[args.to]
+        if args.verify_with is not None and not [r for r in args.verify_with.split(",") if r.strip()]:
+            raise UserError("--verify-with needs at least one NIR reader (comma-separated, e.g. snntorch,norse)")
         for flag, (targets, _) in FLAGS.items():
-            if getattr(args, flag) and args.to not in targets:
+            if getattr(args, flag) not in (None, False) and args.to not in targets:
                 raise UserError(f"--{flag.replace('_', '-')} applies to --to {'/'.join(targets)}, not --to {args.to}")
         if args.max_flip_rate is not None and not args.verify_with:
             raise UserError("--max-flip-rate applies to --verify-with")
@@ -190,6 +197,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.verify and args.to in ("nir", "netx"):
             raise UserError(f"--to {args.to} has no --verify (its checks are the tests: "
                             f"tests/test_export_{args.to}.py)")
+        refuse_output_over_input(args.output, args.checkpoint)
+        check_writable(args.output, folder=args.to in FOLDER_TARGETS)  # before the checkpoint is even read
         ckpt = load_checkpoint(args.checkpoint)
         fam = family_of(ckpt.model_config)
         if not (fam.spiking or fam.name in target.also):
@@ -208,8 +217,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             text = target.table(summary) if (target.table and args.format == "table") else _render(summary, args.format)
             emit(text, None)  # -o names the exported file; the summary goes to stdout
 
+        owns = args.to in FOLDER_TARGETS and args.output is not None
+        owned = folder_lock(args.output, "export folder") if owns else nullcontext()
         try:
-            summary = target.run(ckpt, args)
+            with owned:  # a second export into the same folder at once: one line
+                summary = target.run(ckpt, args)
         except VerificationError as exc:  # the file is written but does not reproduce the model
             if exc.summary is not None:
                 show(exc.summary)

@@ -86,6 +86,11 @@ GRID_MODELS: dict[str, dict] = {
        for t in (1, 2, 4) for lam in (0, 2, 8, 32)},
     **{f"qnn-sd-walls-a{k}": {"kind": "ann-sd", "attention": "causal", "obs": "xy+walls",
                               "model": {"act_bits": k, "weight_bits": 8}} for k in (1, 2)},
+    # the same study with a learnable leak and threshold per LIF layer (ModelConfig.lif_learn "both", strl/lif.py)
+    **{f"sd-walls-t{t}-l{lam}-learn": {"kind": "spike-driven", "attention": "causal", "obs": "xy+walls",
+                                       "model": {"t_steps": t, "lif_learn": "both"},
+                                       "train": {"spike_penalty": float(lam)}}
+       for t in (1, 2) for lam in (2, 8)},
 }
 MAZE2D_STEPS, MAZE2D_SEED = 1_000_000, 0  # the regenerated maze2d-umaze-v1 (D4RL's size; `strl-data maze2d`)
 

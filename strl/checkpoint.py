@@ -27,6 +27,7 @@ from torch import nn
 from strl.config import DataConfig, ModelConfig, TrainConfig, config_from_dict, to_dict
 from strl.errors import StrlError
 from strl.files import atomic_write
+from strl.memory import require_memory
 from strl.trajectories import Normalization
 
 __all__ = ["FORMAT_VERSION", "Checkpoint", "CheckpointError", "save_checkpoint", "load_checkpoint", "build_model",
@@ -160,11 +161,36 @@ def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
             dataset=blob["dataset"],
             resume=blob.get("resume"),
         )
+        _check_sizes(path, ckpt.model_config, ckpt.state_dict)  # before anything is allocated
         build_model(ckpt.model_config).load_state_dict(ckpt.state_dict)
+    except CheckpointError:
+        raise
     except (TypeError, ValueError, KeyError, RuntimeError) as exc:
         raise CheckpointError(f"{path}: invalid checkpoint contents ({str(exc).splitlines()[0][:160]})") from None
     _check_finite(path, ckpt)
     return ckpt
+
+
+def _check_sizes(path: Path, cfg: ModelConfig, state_dict: Any) -> None:
+    """Refuse a config whose sizes (max_len, d_model, n_layers, ...) do not describe the weights
+    the file holds, before any memory is allocated for them (issue 29: a 220 KB checkpoint with
+    max_len = 3e7 took 3.9 GB before it was refused). The model is built on torch's meta device
+    (shapes, no storage); every tensor it would hold must have the file's shape, and the whole
+    must fit this machine's memory (`strl.memory.require_memory`)."""
+    if not isinstance(state_dict, dict):
+        raise CheckpointError(f"{path}: invalid checkpoint contents (its state_dict is not a dict)")
+    if cfg.n_layers > max(len(state_dict), 1):  # every layer holds weights: no meta build of a million blocks
+        raise CheckpointError(f"{path}: invalid checkpoint contents (its config's n_layers {cfg.n_layers} does not "
+                              f"match its {len(state_dict)} weight tensors)")
+    with torch.device("meta"):
+        meta = build_model(cfg)
+    for key, want in meta.state_dict().items():
+        got = state_dict.get(key)
+        if torch.is_tensor(got) and tuple(got.shape) != tuple(want.shape):
+            raise CheckpointError(f"{path}: invalid checkpoint contents (its config does not match its weights: "
+                                  f"{key} is {tuple(want.shape)} by the config, {tuple(got.shape)} in the file)")
+    tensors = [*meta.parameters(), *meta.buffers()]
+    require_memory(sum(t.numel() * t.element_size() for t in tensors), f"{path}: the model its config describes")
 
 
 def _check_finite(path: Path, ckpt: Checkpoint) -> None:

@@ -122,6 +122,9 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                         "valid tokens to the loss (spiking models only; default 0: off)")
     p.add_argument("--spike-target", type=finite_float(at_least=0.0), default=None, metavar="RATE",
                    help="with --spike-penalty: penalise only firing above RATE, LAMBDA x relu(rate - RATE)")
+    p.add_argument("--lif-learn", choices=["none", "leak", "threshold", "both"], default=None,
+                   help="spiking variant (strl/lif.py; not the paper's model): learn each LIF layer's leak (PLIF: "
+                        "alpha = sigmoid(w)), threshold, or both, from the preset's alpha and theta (default: none)")
     p.add_argument("--out", type=Path, default=Path("runs/train"), help="run folder (resumes from its last.pt)")
     p.add_argument("--no-resume", action="store_true", help="start over even if OUT/last.pt exists")
     p.add_argument("--data", default="maze", help=data_spec_help())
@@ -149,7 +152,9 @@ def train_main(argv: Sequence[str] | None = None) -> int:
             distributed.check_family(fam)  # the README's refusal (the spike-driven STRL), before any rank starts
         check_spike_penalty(fam.spiking, fam.label, args.spike_penalty or 0.0)  # before the data too
         bits = _quant_bits(args)
-        if bits:  # the config refuses bits on a spiking model: before the data, as a bad pair
+        if args.lif_learn is not None:
+            bits["lif_learn"] = args.lif_learn
+        if bits:  # the config refuses bits on a spiking model (lif_learn on a model without LIFs): before the data
             run_config(args.preset, kind=fam.name, model=bits)
         device = resolve_device(args.device)  # before the data: a missing GPU is reported at once
         data_cfg = _data_config(args)

@@ -14,10 +14,13 @@ from typing import Any, Literal
 from strl.errors import ConfigError
 
 MAX_T_STEPS = 64  # micro-steps per token; the paper uses 4, and an edited checkpoint must not run until killed
+# which of a LIF's leak and threshold are learnt, per layer (strl/lif.py: PLIF's alpha = sigmoid(w), a theta parameter)
+LIF_LEARN: tuple[str, ...] = ("none", "leak", "threshold", "both")
 MAX_BITS = 16  # act_bits / weight_bits (strl.quant): 2^16 levels, far beyond any width of interest, exact in float32
 
 __all__ = [
     "ModelConfig",
+    "LIF_LEARN",
     "check_bits",
     "DataConfig",
     "TrainConfig",
@@ -85,6 +88,10 @@ class ModelConfig:
     # act_bits and its weight to weight_bits (symmetric per output channel); None: float (the default)
     act_bits: int | None = None
     weight_bits: int | None = None
+    # A learnable leak and/or threshold per LIF layer (strl/lif.py; issue 27, a lever for fewer spikes):
+    # "leak" alpha = sigmoid(w) (PLIF, Fang et al., ICCV 2021), "threshold" theta a parameter, "both";
+    # alpha and theta above are then the initial values. "none": the paper's fixed neuron (the default).
+    lif_learn: Literal["none", "leak", "threshold", "both"] = "none"
 
     def __post_init__(self) -> None:
         if self.kind not in ("strl", "dt"):
@@ -124,6 +131,13 @@ class ModelConfig:
             model = "the Decision Transformer" if self.kind == "dt" else f"a spiking model (neuron={self.neuron!r})"
             raise ConfigError(f"act_bits and weight_bits quantise an ANN twin (neuron='relu', strl-train --model ann); "
                               f"{model} takes none")
+        if self.lif_learn not in LIF_LEARN:
+            raise ConfigError(f"lif_learn must be one of {', '.join(LIF_LEARN)}, got {self.lif_learn!r}")
+        if self.lif_learn != "none" and (self.kind != "strl" or self.neuron != "lif"):
+            model = "the Decision Transformer" if self.kind == "dt" else "the ANN twin (neuron='relu')"
+            raise ConfigError(f"lif_learn={self.lif_learn!r} learns a LIF's leak or threshold; {model} has no LIF")
+        if self.lif_learn in ("leak", "both") and self.alpha <= 0:
+            raise ConfigError("lif_learn with a learnable leak needs alpha > 0 (alpha = sigmoid(w) never reaches 0)")
 
 
 @dataclass(frozen=True)

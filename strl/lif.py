@@ -23,6 +23,22 @@ Two kernels compute the same numbers (`LIF.kernel`, set per model by `set_lif_ke
   TorchInductor; the first call of a process compiles (seconds, then cached on disk).
 Without autograd (evaluation, rollouts, energy counting) the eager kernel runs `_infer_steps`,
 the same recursion in 4 ops a micro-step instead of 7, with the same spikes bit for bit.
+
+Learnable leak and threshold (`LIF(learn=...)`, ModelConfig.lif_learn; an option beside the paper's
+fixed neuron, off by default): one scalar per layer each.
+    "leak":      alpha = sigmoid(w), w initialised to logit(alpha) (PLIF: Fang et al., ICCV 2021,
+                 "Incorporating Learnable Membrane Time Constant to Enhance Learning of Spiking
+                 Neural Networks", eq. 9; their k(a) = sigmoid(a) is our alpha);
+    "threshold": theta a parameter initialised to the config's, used as max(theta, THETA_MIN) so a
+                 layer can never fire on nothing (the learnable threshold of LTMD, Wang et al.,
+                 CVPR 2022, per layer);
+    "both":      the two.
+`LIF.alpha` and `LIF.theta` stay plain floats (the values in use), so every reader of a layer's
+leak or threshold (exporters, energy hooks) sees the learned ones. The compiled kernel's backward
+adds the two scalars' gradients from the same recursion (`_param_grads`):
+    dL/dtheta = -sum_t g_t,  g_t = dL/dh_t - alpha dL/dh_{t+1} (1 - S_t)  (the surrogate's share of dL/dh_t),
+    dL/dalpha = sum_t dL/dh_t U_{t-1}      (U_{t-1} = h_{t-1} (1 - S_{t-1}), U_0 = 0),
+equal to the eager kernel's to float rounding (their sums run in another order).
 """
 
 from __future__ import annotations
@@ -35,12 +51,17 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
+from strl.config import LIF_LEARN
 from strl.errors import ConfigError
 
-__all__ = ["LIF", "spike", "SURROGATES", "KERNELS", "set_lif_kernel"]
+__all__ = ["LIF", "spike", "SURROGATES", "KERNELS", "LEARN", "THETA_MIN", "set_lif_kernel"]
 
 Kernel = Literal["eager", "compiled"]
 KERNELS: tuple[str, ...] = ("eager", "compiled")
+Learn = Literal["none", "leak", "threshold", "both"]
+LEARN = LIF_LEARN  # which of alpha, theta a LIF learns (module docstring)
+THETA_MIN = 1e-3  # floor of a learnable threshold: theta <= 0 would fire on every input (and maps to no Loihi vth)
+Scalar = float | Tensor  # a LIF's alpha or theta: a float, or a 0-dim tensor when learnable
 
 
 def _sigmoid_grad(x: Tensor, k: float) -> Tensor:
@@ -82,7 +103,7 @@ def spike(x: Tensor, surrogate: str = "sigmoid", slope: float = 4.0) -> Tensor:
     return _Spike.apply(x, slope, grad_fn)
 
 
-def _forward_steps(current: Tensor, alpha: float, theta: float) -> tuple[Tensor, Tensor]:
+def _forward_steps(current: Tensor, alpha: Scalar, theta: Scalar) -> tuple[Tensor, Tensor]:
     """Spikes and the potentials h_t before reset, (T, ...) each: the eager loop's arithmetic."""
     u = torch.zeros_like(current[0])
     spikes, hs = [], []
@@ -95,7 +116,7 @@ def _forward_steps(current: Tensor, alpha: float, theta: float) -> tuple[Tensor,
     return torch.stack(spikes), torch.stack(hs)
 
 
-def _infer_steps(current: Tensor, alpha: float, theta: float) -> Tensor:
+def _infer_steps(current: Tensor, alpha: Scalar, theta: Scalar) -> Tensor:
     """Spikes without autograd, in fewer ops than the eager loop and with its potentials: U starts
     at 0 (so U_1 = I_1), S_t = U > theta (which is U - theta > 0 in IEEE floats) and the reset
     writes 0 where U * (1 - S) gives +-0; identical spikes (tests/test_lif.py)."""
@@ -110,7 +131,8 @@ def _infer_steps(current: Tensor, alpha: float, theta: float) -> Tensor:
     return torch.stack(spikes).to(current.dtype)
 
 
-def _backward_steps(grad_spikes: Tensor, h: Tensor, alpha: float, theta: float, slope: float, surrogate: str) -> Tensor:
+def _backward_steps(grad_spikes: Tensor, h: Tensor, alpha: Scalar, theta: Scalar, slope: float,
+                    surrogate: str) -> Tensor:
     """dL/dI from dL/dS and h, formed as autograd forms it through the eager loop."""
     sg = SURROGATES[surrogate]
     last = h.shape[0] - 1
@@ -123,6 +145,15 @@ def _backward_steps(grad_spikes: Tensor, h: Tensor, alpha: float, theta: float, 
     return torch.stack(grads[::-1])
 
 
+def _param_grads(grad_h: Tensor, h: Tensor, alpha: Tensor, theta: Tensor) -> tuple[Tensor, Tensor]:
+    """(dL/dalpha, dL/dtheta) of one LIF from dL/dh and h, (T, ...) each (module docstring)."""
+    fired = (h - theta > 0).to(h.dtype)
+    g = grad_h.clone()
+    g[:-1] -= alpha * grad_h[1:] * (1.0 - fired[:-1])
+    d_alpha = (grad_h[1:] * (h[:-1] * (1.0 - fired[:-1]))).sum()
+    return d_alpha, -g.sum()
+
+
 @functools.cache
 def _compiled() -> tuple[Callable[..., tuple[Tensor, Tensor]], Callable[..., Tensor]]:
     """The two loops compiled by TorchInductor (once per process; shapes dynamic)."""
@@ -133,17 +164,23 @@ class _MultiStepLIF(torch.autograd.Function):
     """All T_s micro-steps in one autograd node, forward and backward compiled."""
 
     @staticmethod
-    def forward(ctx, current: Tensor, alpha: float, theta: float, slope: float, surrogate: str) -> Tensor:  # type: ignore[override]
-        spikes, h = _compiled()[0](current.detach(), alpha, theta)  # detached: Dynamo would read a non-leaf's .grad
+    def forward(ctx, current: Tensor, alpha: Scalar, theta: Scalar, slope: float, surrogate: str) -> Tensor:  # type: ignore[override]
+        # detached: Dynamo would read a non-leaf's .grad
+        a, th = (v.detach() if isinstance(v, Tensor) else v for v in (alpha, theta))
+        spikes, h = _compiled()[0](current.detach(), a, th)
         ctx.save_for_backward(h)
-        ctx.alpha, ctx.theta, ctx.slope, ctx.surrogate = alpha, theta, slope, surrogate
+        ctx.alpha, ctx.theta, ctx.slope, ctx.surrogate = a, th, slope, surrogate
+        ctx.learned = (isinstance(alpha, Tensor), isinstance(theta, Tensor))
         return spikes
 
     @staticmethod
     def backward(ctx, grad_spikes: Tensor) -> tuple[Tensor | None, ...]:  # type: ignore[override]
         (h,) = ctx.saved_tensors
         grad = _compiled()[1](grad_spikes.contiguous(), h, ctx.alpha, ctx.theta, ctx.slope, ctx.surrogate)
-        return grad, None, None, None, None
+        d_alpha = d_theta = None
+        if any(ctx.learned):
+            d_alpha, d_theta = _param_grads(grad, h, torch.as_tensor(ctx.alpha), torch.as_tensor(ctx.theta))
+        return grad, d_alpha if ctx.learned[0] else None, d_theta if ctx.learned[1] else None, None, None
 
 
 class LIF(nn.Module):
@@ -154,39 +191,72 @@ class LIF(nn.Module):
         theta: firing threshold (our default 1.0).
         surrogate: "sigmoid" or "arctan", the derivative used for H in backward.
         slope: steepness of the surrogate.
+        learn: which of alpha and theta are parameters ("none", "leak", "threshold", "both"; module
+            docstring); alpha and theta are then their initial values. A learnable leak needs alpha > 0.
     Input and output: (T_s, ...) time-first; output spikes are exactly 0.0 or 1.0.
     """
 
-    def __init__(self, alpha: float = 0.5, theta: float = 1.0, surrogate: str = "sigmoid", slope: float = 4.0) -> None:
+    def __init__(self, alpha: float = 0.5, theta: float = 1.0, surrogate: str = "sigmoid", slope: float = 4.0,
+                 learn: str = "none") -> None:
         super().__init__()
         if not 0.0 <= alpha < 1.0:
             raise ConfigError(f"alpha must lie in [0, 1), got {alpha}")
         if surrogate not in SURROGATES:
             raise ConfigError(f"unknown surrogate {surrogate!r}; choose one of {', '.join(SURROGATES)}")
-        self.alpha = float(alpha)
-        self.theta = float(theta)
+        if learn not in LEARN:
+            raise ConfigError(f"unknown LIF learn {learn!r}; choose one of {', '.join(LEARN)}")
+        if learn in ("leak", "both") and alpha <= 0.0:
+            raise ConfigError("a learnable leak needs alpha > 0 (alpha = sigmoid(w) never reaches 0)")
+        if learn in ("threshold", "both") and theta < THETA_MIN:
+            raise ConfigError(f"a learnable threshold starts at theta >= {THETA_MIN}, got {theta}")
+        self.learn = learn
+        self._alpha, self._theta = float(alpha), float(theta)  # the fixed values (unused where learnable)
+        if learn in ("leak", "both"):
+            self.leak_logit = nn.Parameter(torch.tensor(math.log(alpha / (1.0 - alpha))))  # alpha = sigmoid(w)
+        if learn in ("threshold", "both"):
+            self.threshold = nn.Parameter(torch.tensor(float(theta)))
         self.surrogate = surrogate
         self.slope = float(slope)
         self.kernel: Kernel = "eager"  # how forward computes (module docstring); never the result
 
+    def _alpha_in_use(self) -> Scalar:
+        return torch.sigmoid(self.leak_logit) if self.learn in ("leak", "both") else self._alpha
+
+    def _theta_in_use(self) -> Scalar:
+        return self.threshold.clamp_min(THETA_MIN) if self.learn in ("threshold", "both") else self._theta
+
+    @property
+    def alpha(self) -> float:
+        """The leak in use (the learned one where `learn` has it), as a float."""
+        a = self._alpha_in_use()
+        return float(a.detach()) if isinstance(a, Tensor) else a
+
+    @property
+    def theta(self) -> float:
+        """The threshold in use (the learned one, floored at THETA_MIN, where `learn` has it), as a float."""
+        th = self._theta_in_use()
+        return float(th.detach()) if isinstance(th, Tensor) else th
+
     def forward(self, current: Tensor) -> Tensor:
+        alpha, theta = self._alpha_in_use(), self._theta_in_use()
         if self.kernel == "compiled" and not torch.jit.is_tracing():
-            if torch.is_grad_enabled() and current.requires_grad:
-                return _MultiStepLIF.apply(current, self.alpha, self.theta, self.slope, self.surrogate)
-            return _compiled()[0](current, self.alpha, self.theta)[0]
+            if torch.is_grad_enabled() and (current.requires_grad or self.learn != "none"):
+                return _MultiStepLIF.apply(current, alpha, theta, self.slope, self.surrogate)
+            return _compiled()[0](current, *(v.detach() if isinstance(v, Tensor) else v for v in (alpha, theta)))[0]
         if not torch.is_grad_enabled():
-            return _infer_steps(current, self.alpha, self.theta)
+            return _infer_steps(current, alpha, theta)
         u = torch.zeros_like(current[0])
         out = []
         for i_t in current:  # micro-steps
-            u = self.alpha * u + i_t
-            s = spike(u - self.theta, self.surrogate, self.slope)
+            u = alpha * u + i_t
+            s = spike(u - theta, self.surrogate, self.slope)
             out.append(s)
             u = u * (1.0 - s)  # hard reset to 0
         return torch.stack(out)
 
     def extra_repr(self) -> str:
-        return f"alpha={self.alpha}, theta={self.theta}, surrogate={self.surrogate}, slope={self.slope}"
+        return (f"alpha={self.alpha}, theta={self.theta}, surrogate={self.surrogate}, slope={self.slope}"
+                + (f", learn={self.learn}" if self.learn != "none" else ""))
 
 
 def set_lif_kernel(model: nn.Module, kernel: str) -> nn.Module:

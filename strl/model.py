@@ -41,7 +41,7 @@ def make_lif(cfg: ModelConfig) -> nn.Module:
     """The model's neuron: the paper's LIF, or a ReLU in the ANN twin."""
     if cfg.neuron == "relu":
         return ReLUNeuron()
-    return LIF(cfg.alpha, cfg.theta, cfg.surrogate, cfg.surrogate_slope)
+    return LIF(cfg.alpha, cfg.theta, cfg.surrogate, cfg.surrogate_slope, learn=cfg.lif_learn)
 
 
 def attention_mask(mask: Tensor, causal: bool) -> Tensor:

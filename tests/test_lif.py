@@ -90,3 +90,28 @@ def test_inference_loop_gives_the_eager_spikes(alpha: float, theta: float) -> No
     with torch.no_grad():
         plain = lif(x)
     assert torch.equal(fast, ref) and torch.equal(plain, ref) and fast.dtype == ref.dtype
+
+
+@pytest.mark.parametrize("learn", ["leak", "threshold", "both"])
+def test_compiled_kernel_gives_the_learnable_leak_and_threshold_their_eager_gradients(compiler: None,
+                                                                                      learn: str) -> None:
+    """A learnable leak and threshold (strl/lif.py, `learn`): the compiled kernel's spikes and input
+    gradients are the eager loop's bit for bit, and its dL/dw (alpha = sigmoid(w)) and dL/dtheta,
+    summed in another order, the eager ones within float32 tolerances."""
+    g = torch.Generator().manual_seed(4)
+    for alpha, theta, t in [(0.5, 1.0, 4), (0.81, 0.7, 2), (0.3, 1.3, 1)]:
+        x = torch.randn(t, 5, 32, generator=g) * 1.5
+        w = torch.randn(x.shape, generator=g)
+        eager, fast = LIF(alpha, theta, learn=learn), LIF(alpha, theta, learn=learn)
+        fast.kernel = "compiled"
+        (y0, g0), (y1, g1) = _run(eager, x, w), _run(fast, x, w)
+        assert torch.equal(y0, y1) and torch.equal(g0, g1), (alpha, theta, t)
+        p0, p1 = dict(eager.named_parameters()), dict(fast.named_parameters())
+        names = {"leak": {"leak_logit"}, "threshold": {"threshold"}, "both": {"leak_logit", "threshold"}}[learn]
+        assert set(p0) == names
+        for name in p0:
+            if name == "leak_logit" and t == 1:  # one micro-step: alpha multiplies U_0 = 0 only
+                assert p0[name].grad == 0 and p1[name].grad == 0
+                continue
+            assert p0[name].grad != 0, name
+            torch.testing.assert_close(p1[name].grad, p0[name].grad, rtol=1e-5, atol=1e-5)

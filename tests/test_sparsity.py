@@ -25,6 +25,13 @@ def _captured_train(monkeypatch: pytest.MonkeyPatch, spec: GridSpec, name: str, 
     return seen["cfg"]
 
 
+def _captured_model(monkeypatch: pytest.MonkeyPatch, spec: GridSpec, name: str, tmp_path: Path):
+    seen = {}
+    monkeypatch.setattr(grid, "train", lambda model, data, train_cfg, run_dir, **kw: seen.setdefault("cfg", model))
+    run_one(spec, tmp_path, None, None, "cpu", "fp32", name, 0, dataset=SimpleNamespace(state_dim=6))
+    return seen["cfg"]
+
+
 def test_a_row_s_train_overrides_reach_train_config(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     """A row's "train" overrides reach its TrainConfig, over the grid's own; rows without any keep the
     preset's; only the study's rows carry one; an unknown field is refused in one line."""
@@ -34,7 +41,12 @@ def test_a_row_s_train_overrides_reach_train_config(monkeypatch: pytest.MonkeyPa
     twin = _captured_train(monkeypatch, spec, "ann-sd-walls", tmp_path)
     assert (twin.spike_penalty, twin.epochs) == (0.0, 3)
     assert {m for m, s in GRID_MODELS.items() if "train" in s} == {
-        f"sd-walls-t{t}-l{lam}" for t in (1, 2, 4) for lam in (0, 2, 8, 32)}
+        f"sd-walls-t{t}-l{lam}" for t in (1, 2, 4) for lam in (0, 2, 8, 32)} | {
+        f"sd-walls-t{t}-l{lam}-learn" for t in (1, 2) for lam in (2, 8)}
+    assert GRID_MODELS["sd-walls-t1-l8-learn"] == {**GRID_MODELS["sd-walls-t1-l8"],
+                                                   "model": {"t_steps": 1, "lif_learn": "both"}}
+    learn = _captured_model(monkeypatch, spec, "sd-walls-t2-l2-learn", tmp_path)
+    assert (learn.lif_learn, learn.t_steps, learn.variant) == ("both", 2, "spike-driven")
     assert GRID_MODELS["sd-walls-t4-l32"] == {"kind": "spike-driven", "attention": "causal", "obs": "xy+walls",
                                               "model": {"t_steps": 4}, "train": {"spike_penalty": 32.0}}
     assert [GRID_MODELS[f"qnn-sd-walls-a{k}"]["model"] for k in (1, 2)] == [
@@ -185,3 +197,19 @@ def test_pareto_points_keep_what_nothing_dominates() -> None:
     assert {n for n, p in got.items() if p["front"]} == {"cheap", "good", "tie", "twin"}
     assert got["twin"]["twin"] and not got["cheap"]["twin"] and got["cheap"]["breakeven_firing_rate"] is None
     assert sparsity.pareto_points(pts, twins, "cmos45-int8") == []
+
+
+def test_a_learnable_point_is_compared_with_the_fixed_one_at_its_t_s_and_penalty() -> None:
+    """learn_lines: each point whose LIFs learn leak and threshold beside the fixed point of the same
+    (T_s, penalty), its firing rate, success and ratios after the fixed one's; none without a partner."""
+    fixed = _pt("sd-walls-t4-l8", {"monolithic": {"cmos45-int8": 1.2, "loihi": 1.5}}, -1.0, success=0.6)
+    learn = _pt("sd-walls-t4-l8-learn", {"monolithic": {"cmos45-int8": 0.9, "loihi": 1.1}}, -2.0, success=0.55)
+    learn.update(lif_learn="both", firing_rate=0.08)
+    for p in (fixed, learn):
+        p["seeds"] = 1
+    (line,) = sparsity.learn_lines([fixed, learn])
+    assert line.startswith("- Learnable leak and threshold at T_s 4, penalty 8 (sd-walls-t4-l8 -> sd-walls-t4-l8-learn")
+    assert "firing rate 0.100 -> 0.080" in line and "success 60.0% -> 55.0%" in line
+    assert "cmos45-int8 1.20x -> 0.90x; loihi 1.50x -> 1.10x" in line
+    learn["spike_penalty"] = 2.0
+    assert sparsity.learn_lines([fixed, learn]) == []

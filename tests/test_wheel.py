@@ -60,8 +60,11 @@ def test_the_installed_commands_run_and_no_generic_name_is_claimed(venv: Path, t
     cwd = tmp_path / "empty"
     cwd.mkdir()
     py = str(venv / "bin" / "python")
-    where = subprocess.run([py, "-c", "import strl, strl.energy, strl.export, strl.reports; print(strl.__file__)"],
-                           cwd=cwd, capture_output=True, text=True, timeout=300)
+    code = ("import strl, strl.energy, strl.export, strl.reports\n"
+            "from strl.energy.costs import load_profiles\n"
+            "assert 'loihi' in load_profiles()  # the package data, read through the installed name\n"
+            "print(strl.__file__)")
+    where = subprocess.run([py, "-c", code], cwd=cwd, capture_output=True, text=True, timeout=300)
     assert where.returncode == 0, where.stderr
     assert Path(where.stdout.strip()).is_relative_to(venv)  # the wheel's copy, not the source tree
     for name in ("energy", "export", "reports"):

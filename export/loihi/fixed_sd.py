@@ -18,6 +18,11 @@ into it). Three kinds of population:
               coincidence counts c. Its threshold theta / s (the SSA scale s folded in) maps to
               vth = round(2^k theta / s), so a = c 2^k is exact, with the largest k whose
               bound max_len x d_h x 2^k stays within |a| <= 2^17 (`attention_vth`).
+Each population's leak and threshold are its LIF's own (learned ones where ModelConfig.lif_learn has
+them). The stream's current unit is theta_0 / vth with theta_0 the first stream population's
+(blocks.0.in_lif) threshold; a stream population of another threshold theta_i gets
+vth_i = round(vth theta_i / theta_0) (the threshold it realises, theta_0 vth_i / vth, and the
+difference in its report as `theta_error`; none where all are equal, as with fixed neurons).
 The host keeps the embedding, the attention core and the head (float, on out_lif's spikes, then
 the mean over micro-steps). LIFs run without the Dense delay, as `strl.export.loihi.fixed_paper` does. The
 primitives are the bit-exact Dense and LIF of `strl.export.loihi.fixed_point`. `NetxSpikeDriven` runs every
@@ -243,7 +248,9 @@ def _check_lifs(model: nn.Module, known: set[str]) -> None:
 def quantize_spike_driven(model: nn.Module) -> QuantizedSpikeDriven:
     """Quantise every population and Dense of a spike-driven STRL (see the module docstring)."""
     cfg: ModelConfig = model.cfg  # type: ignore[assignment]
-    d, theta, alpha = cfg.d_model, cfg.theta, cfg.alpha
+    d = cfg.d_model
+    modules = dict(model.named_modules())
+    theta = model.blocks[0].in_lif.theta  # the stream's unit: theta / vth (module docstring)
     # the stream's Dense layers, in order
     feeding = [b.o_proj if k == 0 else b.fc2 for b in model.blocks for k in (0, 1)]
     sums = np.cumsum([layer.folded()[1].detach().double().numpy() for layer in feeding], axis=0)
@@ -254,8 +261,16 @@ def quantize_spike_driven(model: nn.Module) -> QuantizedSpikeDriven:
     stream_bias = np.zeros(d)
 
     def stream_lif(name: str) -> None:
-        params, report = _population(d, vth, alpha, stream_bias.copy() if stream_bias.any() else None, theta)
-        layers.append(QuantLayer(name, "stream", "graded", params, theta, report))
+        lif = modules[name]
+        vth_i = vth if lif.theta == theta else round(vth * lif.theta / theta)
+        if not 1 <= vth_i <= VTH_MAX:
+            raise QuantizationError(f"{name}: threshold {lif.theta:.3g} is {lif.theta / theta:.3g}x the stream's "
+                                    f"{theta:.3g}, beyond a 17-bit vth at the stream's current step")
+        theta_i = theta if vth_i == vth else theta * vth_i / vth  # the threshold the integers realise
+        params, report = _population(d, vth_i, lif.alpha, stream_bias.copy() if stream_bias.any() else None, theta_i)
+        if theta_i != lif.theta:
+            report["theta_error"] = abs(theta_i - lif.theta)
+        layers.append(QuantLayer(name, "stream", "graded", params, theta_i, report, lif.alpha))
 
     def stream_dense(name: str, layer: nn.Module) -> None:
         w, b = (t.detach().double().numpy() for t in layer.folded())
@@ -272,9 +287,9 @@ def quantize_spike_driven(model: nn.Module) -> QuantizedSpikeDriven:
             layers.append(quantize_spike_fed(spec, getattr(block, f"{w}_proj").folded_linear(),
                                              getattr(block, f"{w}_lif")))
         attn_vth, k = attention_vth(block.attn_lif.theta, cfg.max_len, d // cfg.n_heads)
-        params, report = _population(d, attn_vth, alpha, None, block.attn_lif.theta)
+        params, report = _population(d, attn_vth, block.attn_lif.alpha, None, block.attn_lif.theta)
         layers.append(QuantLayer(f"{p}.attn_lif", f"{p}.core", "graded", params, block.attn_lif.theta,
-                                 {**report, "count_shift": k}))
+                                 {**report, "count_shift": k}, block.attn_lif.alpha))
         shifts[p] = k
         stream_dense(f"{p}.o_proj", block.o_proj)
         stream_lif(f"{p}.mlp_lif")
@@ -330,8 +345,9 @@ class FixedPointSpikeDriven:
         return self._run(q.lif, a, (t, b, s))[1]
 
     def _embedding(self, e: Tensor) -> Tensor:
-        """The embedding e as the stream's graded integers a_e = round(e vth / theta), clipped."""
-        a_e = np.rint(e.double().numpy() * (self.q.layer("out_lif").params.vth / self.model.cfg.theta))
+        """The embedding e as the stream's graded integers a_e = round(e vth / theta), clipped (the
+        stream's unit: its first population's, blocks.0.in_lif)."""
+        a_e = np.rint(e.double().numpy() * self.q.layer("blocks.0.in_lif").current_scale)
         self.clipped["embed"] = int((np.abs(a_e) > A_IN_LIMIT).sum())
         return torch.from_numpy(np.clip(a_e, -A_IN_LIMIT, A_IN_LIMIT)).to(torch.float32)
 

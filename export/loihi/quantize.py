@@ -18,6 +18,8 @@ so one float unit of current is `scale = vth / theta` units of the synaptic inpu
     sums) gets the float current from the host as a graded spike through an identity Dense:
     a = round(I * vth / theta), clipped to |a| <= 2^17; vth = 4096 (`GRADED_VTH`), i.e. a
     current step of theta / 4096 and a range of 32 theta.
+alpha and theta are each LIF's own (`LIF.alpha`, `LIF.theta`): the learned ones where the model
+learns them (ModelConfig.lif_learn), so a learned leak or threshold is what the integers hold.
 The per-layer report gives the quantisation error of weights, biases and leak. Weights exactly
 on the grid, alpha = 0.5 and a power-of-two vth (theta = 1) quantise without error; see
 tests/test_quantize.py for the spike trains that then agree bit for bit.
@@ -186,6 +188,8 @@ class QuantLayer:
     params: LayerParams
     theta: float
     report: dict[str, Any]
+    # the float LIF's leak (its own: a learned one where ModelConfig.lif_learn has it); None: the config's alpha
+    alpha: float | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in ("dense", "graded"):
@@ -269,7 +273,7 @@ def quantize_spike_fed(spec: SpikingLayer, linear: nn.Linear, lif: LIF) -> Quant
     dv = leak_to_dv(lif.alpha)
     params = LayerParams(weights=mant, vth=vth, weight_exp=exp, sign_mode=SignMode.MIXED, du=DU_NO_MEMORY, dv=dv,
                          bias_mant=bm, bias_exp=be, graded=False)
-    return QuantLayer(spec.lif, spec.linear, "dense", params, lif.theta, report)
+    return QuantLayer(spec.lif, spec.linear, "dense", params, lif.theta, report, lif.alpha)
 
 
 def _graded_layer(spec: SpikingLayer, lif: LIF, n: int) -> QuantLayer:
@@ -278,7 +282,7 @@ def _graded_layer(spec: SpikingLayer, lif: LIF, n: int) -> QuantLayer:
     params = LayerParams(weights=np.eye(n, dtype=np.int64), vth=GRADED_VTH, sign_mode=SignMode.EXCITATORY,
                          du=DU_NO_MEMORY, dv=leak_to_dv(lif.alpha), graded=True)
     report = {"current_step": lif.theta / GRADED_VTH, "current_range": A_IN_LIMIT * lif.theta / GRADED_VTH}
-    return QuantLayer(spec.lif, spec.linear, "graded", params, lif.theta, report)
+    return QuantLayer(spec.lif, spec.linear, "graded", params, lif.theta, report, lif.alpha)
 
 
 def _width(model: nn.Module, spec: SpikingLayer) -> int:
@@ -319,7 +323,8 @@ class QuantizedSTRL:
         return None
 
     def report_rows(self) -> list[dict[str, Any]]:
-        return [{**q.describe(), "alpha_error": abs((1 - q.params.dv / DECAY_UNITY) - self.model_config.alpha),
+        return [{**q.describe(), "alpha_error": abs((1 - q.params.dv / DECAY_UNITY)
+                                                    - (self.model_config.alpha if q.alpha is None else q.alpha)),
                  **q.report}
                 for q in self.layers]
 

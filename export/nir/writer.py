@@ -48,7 +48,10 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
+import tempfile
 from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -58,7 +61,7 @@ from torch import nn
 
 from strl.errors import ConfigError
 from strl.export.loihi import ACT_SHIFT, DECAY_UNITY
-from strl.export.output import atomic_output, check_targets
+from strl.export.output import OutputError, atomic_output, check_targets
 from strl.families import family_of
 from strl.graph import ROOT, Layer
 from strl.lif import LIF
@@ -454,8 +457,11 @@ def partition_summary(exported: ExportedGraph) -> dict[str, Any]:
 def write_nir(exported: ExportedGraph, out: Path, force: bool = False, segments: bool = False,
               summary: dict[str, Any] | None = None) -> list[Path]:
     """Write the whole graph, its JSON sidecar (`<out>.host.json`) and optionally each segment
-    (`<stem>.segments/<name>.nir`). Returns the written paths. Nothing is left half-written:
-    every file goes to a temp file first; on any failure the ones already renamed are removed."""
+    (`<stem>.segments/<name>.nir`). Returns the written paths. Nothing is left half-written and an
+    earlier export is never lost (issue 29: a full disk during `--segments --force` over an
+    export deleted the old one): every file is written beside its target first (the segments into
+    a new folder beside the old), and only when all are written are they swapped into place; on any
+    failure before that the new files are removed and the old export stays as it was."""
     import nir
 
     out = Path(out)
@@ -464,6 +470,8 @@ def write_nir(exported: ExportedGraph, out: Path, force: bool = False, segments:
     segs = graph_segments(exported) if segments else []
     targets = [out, sidecar, *(seg_dir / f"{s.name}.nir" for s in segs)]
     check_targets(targets, force)
+    if segs and not force and seg_dir.is_dir() and any(seg_dir.iterdir()):
+        raise OutputError(f"{seg_dir}: exists (use --force to replace it)")
     side = {
         "format": FORMAT,
         "nir_file": out.name,
@@ -477,23 +485,52 @@ def write_nir(exported: ExportedGraph, out: Path, force: bool = False, segments:
                       "file": f"{seg_dir.name}/{s.name}.nir"} for s in segs],
         "partition": summary if summary is not None else partition_summary(exported),
     }
-    written: list[Path] = []
+    new_dir: Path | None = None
     try:
-        with atomic_output(out, force) as tmp:
+        with ExitStack() as renames:  # each temp file is renamed onto its target when the block ends
+            tmp = renames.enter_context(atomic_output(out, force))
             nir.write(tmp, exported.graph)
-        written.append(out)
-        with atomic_output(sidecar, force) as tmp:
+            tmp = renames.enter_context(atomic_output(sidecar, force))
             tmp.write_text(json.dumps(side, indent=2) + "\n")
-        written.append(sidecar)
-        for s, t in zip(segs, targets[2:]):
-            with atomic_output(t, force) as tmp:
-                nir.write(tmp, s.graph)
-            written.append(t)
+            if segs:
+                new_dir = Path(tempfile.mkdtemp(dir=seg_dir.parent, prefix=f".{seg_dir.name}.", suffix=".tmp"))
+                for s, t in zip(segs, targets[2:]):
+                    nir.write(new_dir / t.name, s.graph)
+                    _fsync(new_dir / t.name)
+        if new_dir is not None:
+            _swap_folder(new_dir, seg_dir)
+            new_dir = None
+    finally:
+        if new_dir is not None:
+            shutil.rmtree(new_dir, ignore_errors=True)
+    return targets
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _swap_folder(new: Path, target: Path) -> None:
+    """Put the folder `new` in the place of `target` by renames (the old one is removed only once
+    the new one is in place), with the mode a plain mkdir gives."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(new, 0o777 & ~mask)
+    if not target.exists():
+        os.rename(new, target)
+        return
+    old = target.with_name(f".{target.name}.{os.getpid()}.old")
+    os.rename(target, old)
+    try:
+        os.rename(new, target)
     except BaseException:
-        for p in written:
-            p.unlink(missing_ok=True)
+        os.rename(old, target)
         raise
-    return written
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def export_nir(ckpt: Any, out: Path, force: bool = False, segments: bool = False, quantized: bool = False,
