@@ -174,6 +174,12 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                 return distributed.launch(args.nproc, "strl.cli",
                                           ["train", *_without_nproc(sys.argv[1:] if argv is None else argv)],
                                           held=[args.out], prog="strl-train")
+            missing = _no_compiler(device) if run.train.lif_kernel == "compiled" else None
+            if missing:  # the eager kernel gives the same numbers: train on, saying so (issue 29)
+                if owner:
+                    print(f"strl-train: {missing}; training with the eager LIF kernel (the same results, slower)",
+                          file=sys.stderr)
+                run = replace(run, train=replace(run.train, lif_kernel="eager"))
             over = {"prev_action_input": False, **bits} if args.no_prev_action else dict(bits)
             if args.attention_scale is not None:
                 over["attention_scale"] = args.attention_scale
@@ -193,6 +199,23 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         return 0
 
     return run_main("strl-train", body)
+
+
+def _no_compiler(device: Any) -> str | None:
+    """Why `--lif-kernel compiled` cannot run here (None when it can): TorchInductor compiles the
+    CPU kernel with a C++ compiler ($CXX, else g++ or clang++), and without one dies mid-training in
+    a Dynamo traceback."""
+    if getattr(device, "type", str(device)) != "cpu":
+        return None
+    try:
+        from torch._inductor.cpp_builder import get_cpp_compiler
+    except ImportError:  # another torch layout: let TorchInductor say it
+        return None
+    try:
+        get_cpp_compiler()
+    except Exception:  # torch._inductor.exc.InvalidCxxCompiler
+        return "--lif-kernel compiled needs a C++ compiler (TorchInductor; set $CXX or install g++) and none was found"
+    return None
 
 
 def _act_bits(text: str) -> int | str:
