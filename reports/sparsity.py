@@ -1,7 +1,9 @@
 """The activity-regularisation study (issue 27): the spike-driven STRL with walls observed, trained at
 T_s 1, 2 and 4 under each activity penalty (`TrainConfig.spike_penalty`, strl/activity.py: lambda x the
 LIFs' firing rate added to the loss; 0 the unpenalised reference, trained in the same folder), each
-point priced against its strongest fair twin.
+point priced against its strongest fair twin. Rows whose model learns each LIF layer's leak and threshold
+(`ModelConfig.lif_learn`, strl/lif.py: PLIF's alpha = sigmoid(w) and a threshold parameter) are points of
+their own beside the fixed-neuron ones at the same (T_s, penalty): `learn_lines` compares the two.
 
 The strongest fair twin of a point, per profile and memory organisation: the cheaper of the spike-driven
 STRL's own ANN twin (`strl.reports.tables.twin_info`: `ann-sd-walls`, each LIF a ReLU, one pass) and its
@@ -47,7 +49,7 @@ if TYPE_CHECKING:
 
 __all__ = ["TARGET", "HEADLINE_MEMORY", "DATAFLOW", "STUDY_JSON", "study_rows", "point_of", "candidate_twins",
            "fair_twins", "meets", "points", "twin_points", "pareto_points", "verdict", "weaker_twin_lines",
-           "study_numbers", "points_table", "plot_pareto", "summary_lines", "SECTION"]
+           "study_numbers", "points_table", "plot_pareto", "summary_lines", "learn_lines", "learn_of", "SECTION"]
 
 TARGET = {"over_twin": 0.5, "success_points": 3.0, "profiles": ("cmos45-int8", "loihi")}
 HEADLINE_MEMORY = "monolithic"  # the grid reports' own memory organisation
@@ -72,11 +74,17 @@ def point_of(results: Results, model: str) -> tuple[int, float]:
     return int(t), float(spec["train"]["spike_penalty"])
 
 
+def learn_of(results: Results, model: str) -> str:
+    """What a study row's LIFs learn (`ModelConfig.lif_learn`: the row's, else the grid's; "none": fixed)."""
+    return str((_spec(results, model).get("model") or {}).get(
+        "lif_learn", results.grid["model_config"].get("lif_learn", "none")))
+
+
 def study_rows(results: Results) -> list[str]:
     """The study's rows with finished runs that have energy reports, by T_s then penalty."""
     rows = [m for m in results.grid["models"] if _is_study_row(_spec(results, m))
             and any(r.energy for r in results.runs.get(m, []))]
-    return sorted(rows, key=lambda m: point_of(results, m))
+    return sorted(rows, key=lambda m: (*point_of(results, m), learn_of(results, m) != "none", learn_of(results, m)))
 
 
 def _candidates(results: Results, model: str) -> list[str]:
@@ -155,7 +163,8 @@ def points(results: Results) -> list[dict[str, Any]]:
         t, lam = point_of(results, model)
         success = mean_std([r.closed_loop["success_rate"] for r in runs])[0]
         head = [repriced(rep, Pricing(DATAFLOW, HEADLINE_MEMORY, ANN))["energy"] for rep in reps]
-        entry = {"model": model, "t_steps": t, "spike_penalty": lam, "seeds": len(runs),
+        entry = {"model": model, "t_steps": t, "spike_penalty": lam, "lif_learn": learn_of(results, model),
+                 "seeds": len(runs),
                  "firing_rate": mean_std([rep["totals"]["firing_rate"] for rep in reps])[0],
                  "train_spike_rate": _mean_or_none([r.history[-1].get("train_spike_rate") if r.history else None
                                                     for r in runs]),
@@ -219,6 +228,7 @@ def pareto_points(pts: list[dict], twins: list[dict], profile: str,
             continue
         fair = _at(p, memory, profile)
         out.append({"name": p["model"], "t_steps": p["t_steps"], "spike_penalty": p["spike_penalty"],
+                    "lif_learn": p.get("lif_learn", "none"),
                     "joules": (fair["joules"] if fair else p["joules"][profile]), "success": p["success"],
                     "twin": False, "firing_rate": p["firing_rate"],
                     "breakeven_firing_rate": fair["breakeven"]["firing_rate"] if fair else None,
@@ -230,6 +240,11 @@ def pareto_points(pts: list[dict], twins: list[dict], profile: str,
         p["front"] = not any(q is not p and q["joules"] <= p["joules"] and q["success"] >= p["success"]
                              and (q["joules"] < p["joules"] or q["success"] > p["success"]) for q in out)
     return out
+
+
+_LEARN_TAG = {"leak": "PLIF", "threshold": "θ", "both": "PLIF+θ"}  # a learnable point's tag in the figures
+_LEARN_WORDS = {"none": "fixed", "leak": "learnable leak", "threshold": "learnable threshold",
+                "both": "learnable leak and threshold"}
 
 
 def _rate(v: float | None) -> str:
@@ -273,7 +288,8 @@ def verdict(pts: list[dict]) -> dict[str, Any]:
     closest = None
     if near is not None:
         closest = {"model": near["model"], "t_steps": near["t_steps"], "spike_penalty": near["spike_penalty"],
-                   "firing_rate": near["firing_rate"], "success": near["success"], "profiles": {}}
+                   "lif_learn": near.get("lif_learn", "none"), "firing_rate": near["firing_rate"],
+                   "success": near["success"], "profiles": {}}
         for q in TARGET["profiles"]:
             e = _at(near, HEADLINE_MEMORY, q)
             closest["profiles"][q] = {
@@ -321,7 +337,8 @@ def points_table(numbers: dict[str, Any]) -> pd.DataFrame:
     memory organisation, the success gap and the break-even rates (at 1x and 0.5x the twin)."""
     rows = []
     for p in numbers["points"]:
-        row = {"model": p["model"], "T_s": p["t_steps"], "penalty": f"{p['spike_penalty']:g}", "seeds": p["seeds"],
+        row = {"model": p["model"], "T_s": p["t_steps"], "penalty": f"{p['spike_penalty']:g}",
+               "LIF learns": p.get("lif_learn", "none"), "seeds": p["seeds"],
                "firing rate": f"{p['firing_rate']:.4f}", "test acc": f"{100 * p['accuracy']:.2f}%",
                "success": f"{100 * p['success']:.1f}%"}
         row |= {f"J {q}": f"{j:.3e}" for q, j in p["joules"].items()}
@@ -405,8 +422,10 @@ def _met_words(v: dict[str, Any]) -> str:
             else:
                 text += ", and no T_s reaches it at its rate"
         parts.append(text)
+    learn = c.get("lif_learn", "none")
     return (f"Target ({goal}): missed by every point under every memory organisation. Nearest under "
             f"{HEADLINE_MEMORY} memory: {c['model']} (T_s {c['t_steps']}, penalty {c['spike_penalty']:g}, "
+            + ("" if learn == "none" else f"{_LEARN_WORDS[learn]}, ") +
             f"{100 * c['success']:.1f}% success): " + "; ".join(parts) + ".")
 
 
@@ -447,9 +466,11 @@ def summary_lines(numbers: dict[str, Any]) -> list[str]:
     if not pts:
         return []
     lines = []
-    for t in sorted({p["t_steps"] for p in pts}):
-        mine = [p for p in pts if p["t_steps"] == t]
-        lines.append(f"- Activity penalty at T_s {t}: " + "; ".join(
+    for t, learn in sorted({(p["t_steps"], p.get("lif_learn", "none")) for p in pts},
+                           key=lambda k: (k[0], k[1] != "none", k[1])):
+        mine = [p for p in pts if p["t_steps"] == t and p.get("lif_learn", "none") == learn]
+        lines.append(f"- Activity penalty at T_s {t}" + ("" if learn == "none" else f" ({_LEARN_WORDS[learn]})")
+                     + ": " + "; ".join(
             f"penalty {p['spike_penalty']:g}: fires at {p['firing_rate']:.3f}, {100 * p['accuracy']:.2f}% per step, "
             f"{100 * p['success']:.1f}% success, {p['joules'].get('cmos45-int8', float('nan')):.2e} J on cmos45-int8"
             for p in mine) + ".")
@@ -458,7 +479,26 @@ def summary_lines(numbers: dict[str, Any]) -> list[str]:
     if best:
         lines.append(f"- Best ratio to the strongest fair twin ({DATAFLOW}, {HEADLINE_MEMORY} memory): {best}.")
     lines.append("- " + _met_words(v))
-    return lines + weaker_twin_lines(pts)
+    return lines + learn_lines(pts) + weaker_twin_lines(pts)
+
+
+def learn_lines(pts: list[dict], memory: str = HEADLINE_MEMORY) -> list[str]:
+    """Each point whose LIFs learn leak or threshold beside the fixed-neuron point at the same (T_s,
+    penalty): firing rate, closed-loop success and the ratio to the strongest fair twin on each target
+    profile, the fixed one's first."""
+    fixed = {(p["t_steps"], p["spike_penalty"]): p for p in pts if p.get("lif_learn", "none") == "none"}
+    out = []
+    for p in pts:
+        ref = fixed.get((p["t_steps"], p["spike_penalty"]))
+        if p.get("lif_learn", "none") == "none" or ref is None:
+            continue
+        ratios = "; ".join(f"{q} {_short((_at(ref, memory, q) or {}).get('ratio'))}x -> "
+                           f"{_short((_at(p, memory, q) or {}).get('ratio'))}x" for q in TARGET["profiles"])
+        out.append(f"- {_LEARN_WORDS[p['lif_learn']].capitalize()} at T_s {p['t_steps']}, penalty "
+                   f"{p['spike_penalty']:g} ({ref['model']} -> {p['model']}, {ref['seeds']} -> {p['seeds']} seeds): "
+                   f"firing rate {ref['firing_rate']:.3f} -> {p['firing_rate']:.3f}, success "
+                   f"{100 * ref['success']:.1f}% -> {100 * p['success']:.1f}%, fair-twin ratio ({memory}) {ratios}.")
+    return out
 
 
 def _applies(results: Results) -> bool:
@@ -475,7 +515,8 @@ def _parts(results: Results, figs: Path) -> list[str]:
     parts = ["## Activity regularisation: the spike-driven STRL against its strongest fair twin (issue 27)",
              "The spike-driven STRL with walls observed at T_s 1, 2 and 4, trained with `--spike-penalty` lambda "
              "(strl/activity.py: lambda x the LIFs' firing rate added to the loss; 0 is the unpenalised reference, "
-             "trained in this folder). Each point against its strongest fair twin: per profile and memory "
+             "trained in this folder); the rows ending in `-learn` also learn each LIF layer's leak and threshold "
+             "(`--lif-learn both`, strl/lif.py). Each point against its strongest fair twin: per profile and memory "
              f"organisation the cheaper of `ann-sd-walls` and the equal-bit QNN twin at its T_s "
              "(ceil(log2(T_s + 1))-bit activations, 8-bit weights), both priced as ANNs at their best (zero-skip; a "
              "QNN at its own widths); both sides' committed counts priced again in memory under the same terms "
