@@ -112,6 +112,7 @@ bench: $(STAMP) lava-env
 	$(BIN)/python -m pip install -q --no-deps "spikingjelly==2.0.0" "loguru>=0.7"
 	$(BIN)/python benchmarks/bench_train.py --presets tiny small paper
 	$(BIN)/python benchmarks/bench_decode.py
+	$(BIN)/python benchmarks/bench_decode.py --presets tiny --episodes 16 --models spike-driven --repeats 3 --json benchmarks/results/decode_spike_driven.json
 	$(BIN)/python benchmarks/bench_data.py
 	$(BIN)/python benchmarks/bench_fixed_point.py
 	$(BIN)/python benchmarks/bench_energy.py

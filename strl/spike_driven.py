@@ -45,6 +45,7 @@ to 2^24, so the logits equal the full recompute's bit for bit whatever the BLAS 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from strl.batchnorm import LinearBN, MaskedBatchNorm
@@ -91,8 +92,7 @@ def _lif(cfg: ModelConfig, theta: float | None = None) -> LIF | ReLUNeuron:
     it has no threshold, so `theta` does not apply: see the module docstring for LIF_attn's)."""
     if cfg.neuron == "relu":
         return ReLUNeuron()
-    return LIF(cfg.alpha, cfg.theta if theta is None else theta, cfg.surrogate, cfg.surrogate_slope,
-               learn=cfg.lif_learn)
+    return LIF(cfg.alpha, cfg.theta if theta is None else theta, cfg.surrogate, cfg.surrogate_slope)
 
 
 class SpikeDrivenBlock(nn.Module):
@@ -157,8 +157,8 @@ class SpikeDrivenDecoder:
 
     def __init__(self, model: SpikeDrivenSTRL, episodes: int) -> None:
         cfg = model.cfg
-        if cfg.attention != "causal":
-            raise ConfigError("a bidirectional model cannot decode incrementally")
+        if cfg.attention != "causal" or model.training:
+            raise ConfigError("the spike-driven decoder needs a causal model in eval mode (BN's running statistics)")
         self.model, self.heads = model, cfg.n_heads
         p = next(model.parameters())
         self.device = p.device
@@ -166,6 +166,9 @@ class SpikeDrivenDecoder:
         shape = (cfg.t_steps, episodes, cfg.n_heads, d_h, d_h)  # S = sum_j k_j^T v_j per micro-step, episode, head
         self.sums = [torch.zeros(shape, device=self.device) for _ in model.blocks]
         self.seen = torch.zeros(episodes, dtype=torch.long, device=self.device)  # tokens summed per episode
+        with torch.no_grad():  # each LinearBN's folded (weight, bias), once: `LinearBN.forward` folds them every call
+            self.folded = [{name: getattr(block, name).folded() for name in ("q_proj", "k_proj", "v_proj", "o_proj",
+                                                                             "fc1", "fc2")} for block in model.blocks]
 
     def step(self, pos: int, rows: Tensor, states: Tensor, prev_actions: Tensor, rtg: Tensor,
              timesteps: Tensor) -> Tensor:
@@ -176,15 +179,14 @@ class SpikeDrivenDecoder:
         m = self.model
         e = m.embed(states, prev_actions, rtg, timesteps, offset=pos)  # (n, 1, d)
         u = e.unsqueeze(0).expand(m.cfg.t_steps, *e.shape)  # (T_s, n, 1, d)
-        mask = torch.ones(len(rows), 1, dtype=torch.bool, device=self.device)
-        for block, acc in zip(m.blocks, self.sums):  # mirrors SpikeDrivenBlock.forward
+        for block, acc, w in zip(m.blocks, self.sums, self.folded):  # mirrors SpikeDrivenBlock.forward at inference
             sp = block.in_lif(u)
-            q, k, v = (lif(proj(sp, mask)) for lif, proj in ((block.q_lif, block.q_proj), (block.k_lif, block.k_proj),
-                                                             (block.v_lif, block.v_proj)))
+            q, k, v = (lif(F.linear(sp, *w[name])) for lif, name in ((block.q_lif, "q_proj"), (block.k_lif, "k_proj"),
+                                                                     (block.v_lif, "v_proj")))
             a = self._attend(q, k, v, acc, rows)
-            u = block.res1(u, block.o_proj(block.attn_lif(a), mask))
-            h = block.lif1(block.fc1(block.mlp_lif(u), mask))
-            u = block.res2(u, block.fc2(h, mask))
+            u = block.res1(u, F.linear(block.attn_lif(a), *w["o_proj"]))
+            h = block.lif1(F.linear(block.mlp_lif(u), *w["fc1"]))
+            u = block.res2(u, F.linear(h, *w["fc2"]))
         self.seen[rows] += 1
         return m.head(m.out_lif(u)).mean(0)[:, 0]
 
