@@ -202,3 +202,20 @@ def test_trains_under_bf16_autocast() -> None:
     out.float().square().mean().backward()
     assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
     assert model.blocks[0].q_proj.bn.running_mean.dtype == torch.float32
+
+
+def test_strl_eval_rollout_check_reports_equal_actions(trained_sd_run: Path, tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """`strl-eval --rollout check` on a trained spike-driven STRL: the running-sum decoder served
+    every step and its logits and actions equal the recompute's; incremental is the default."""
+    from strl.cli import eval_main
+
+    common = [str(trained_sd_run / "best.pt"), "--cache-dir", str(tmp_path), "--rollouts", "3", "--precision", "fp32",
+              "--format", "json"]
+    assert eval_main([*common, "--rollout", "check"]) == 0
+    check = json.loads(capsys.readouterr().out)["closed_loop"]
+    assert check["decoding_check"]["steps"] > 0
+    assert check["decoding_check"]["unequal_steps"] == 0 and check["decoding_check"]["action_mismatches"] == 0
+    assert eval_main(common) == 0
+    fast = json.loads(capsys.readouterr().out)["closed_loop"]
+    assert fast["decoding"] == "incremental" and fast["success_rate"] == check["success_rate"]
