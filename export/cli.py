@@ -14,7 +14,7 @@ import json
 import sys
 import time
 from collections.abc import Callable, Sequence
-from contextlib import nullcontext
+from contextlib import nullcontext, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -137,6 +137,29 @@ def _render(summary: dict[str, Any], fmt: str) -> str:
     return render_table(f"strl-export --to {summary.get('target', '?')}", rows)
 
 
+def _run_leaving_no_empty_folder(target: Target, ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
+    """target.run; when it fails (a verification aside: its file stays), the empty folders it made
+    under -o go again (nothing in them is deleted: only empty ones are removed; -o itself, left with
+    nothing but its lock, goes with the lock, `strl.locks.folder_lock`)."""
+    out = None if args.output is None else Path(args.output)
+    before = set(_folders(out))
+    try:
+        return target.run(ckpt, args)
+    except BaseException as exc:  # an interrupt too
+        from strl.export.output import VerificationError
+
+        if not isinstance(exc, VerificationError):
+            for folder in sorted(set(_folders(out)) - before, key=lambda f: len(f.parts), reverse=True):
+                with suppress(OSError):  # not empty: something was written there, and it stays
+                    folder.rmdir()
+        raise
+
+
+def _folders(out: Path | None) -> list[Path]:
+    """-o and every folder under it (none when it is not a folder)."""
+    return [out, *(f for f in out.rglob("*") if f.is_dir())] if out is not None and out.is_dir() else []
+
+
 def build_parser() -> argparse.ArgumentParser:
     targets = "\n".join(f"  {k}: {t.help}" for k, t in TARGETS.items())
     p = make_parser("strl-export", f"Export a trained STRL checkpoint. Targets:\n{targets}",
@@ -221,7 +244,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         owned = folder_lock(args.output, "export folder") if owns else nullcontext()
         try:
             with owned:  # a second export into the same folder at once: one line
-                summary = target.run(ckpt, args)
+                summary = _run_leaving_no_empty_folder(target, ckpt, args)
         except VerificationError as exc:  # the file is written but does not reproduce the model
             if exc.summary is not None:
                 show(exc.summary)

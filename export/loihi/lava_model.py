@@ -71,6 +71,7 @@ def lava_runner(workdir: Path, python: Path | None = None, timeout: float = 3600
     """lava-nc via lava-dl netx: the segment's file and its token stream go to `workdir`, one
     subprocess runs it with the per-token reset recipe, the recorded spikes come back."""
     py = python or lava_python()
+    workdir = Path(workdir).absolute()  # the subprocess runs in the repository, not in the caller's folder
     calls = {"n": 0}
 
     def run(seg: NetxSegment, x: np.ndarray) -> list[np.ndarray]:
