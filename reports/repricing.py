@@ -67,7 +67,7 @@ def repriced(d: dict[str, Any], pricing: Pricing) -> dict[str, Any]:
         out = reprice(d, profiles, chosen, pricing).to_dict()
     except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:  # a field the schema leaves to the counts
         what = f"{type(exc).__name__}: {str(exc)[:120]}" if not isinstance(exc, DataError) else str(exc)
-        raise DataError(f"the energy report of {str(d.get('checkpoint', '?'))[:200]}: cannot be priced again "
+        raise DataError(f"the energy report beside {str(d.get('checkpoint', '?'))[:200]}: cannot be priced again "
                         f"({what})") from None
     _CACHE[key] = (d, out)
     while len(_CACHE) > _CACHE_SIZE:

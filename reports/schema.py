@@ -45,6 +45,10 @@ TEXT = {"type": "string", "maxLength": 500, "pattern": r"^[^\x00-\x1f\x7f]*(?![\
         "description": "one line of text (at most 500 characters, no control characters)"}
 NUM = {"type": "number"}
 NUM_OR_NULL = {"type": ["number", "null"]}
+FRACTION = {"type": "number", "minimum": 0, "maximum": 1, "description": "a fraction from 0 to 1"}
+FRACTION_OR_NULL = {**FRACTION, "type": ["number", "null"]}
+NONNEG = {"type": "number", "minimum": 0, "description": "a number of at least 0"}
+NONNEG_OR_NULL = {**NONNEG, "type": ["number", "null"]}
 INT = {"type": "integer", "minimum": 0, "maximum": 2**53, "description": "a whole number from 0 to 2^53"}
 POS = {"type": "integer", "minimum": 1, "maximum": 1_000_000, "description": "a whole number from 1 to 1,000,000"}
 INT_OR_NULL = {"type": ["integer", "null"], "minimum": 0, "maximum": 2**53}
@@ -76,8 +80,8 @@ GRID = _obj(("preset", "seeds", "models", "model_config", "data_config", "train_
             overrides={"type": "object", "propertyNames": NAME, "additionalProperties": INT_OR_NULL})
 
 _EPOCH = ("epoch", "train_loss", "train_accuracy", "val_loss", "val_accuracy")
-_EPOCH_FIELDS = dict(epoch=POS, step=INT, train_loss=NUM, train_accuracy=NUM, val_loss=NUM, val_accuracy=NUM,
-                     seconds=NUM, train_spike_rate=NUM_OR_NULL)
+_EPOCH_FIELDS = dict(epoch=POS, step=INT, train_loss=NONNEG, train_accuracy=FRACTION, val_loss=NONNEG,
+                     val_accuracy=FRACTION, seconds=NONNEG, train_spike_rate=FRACTION_OR_NULL)
 EPOCH = _obj(_EPOCH + ("step",), **_EPOCH_FIELDS)  # a row of metrics.json (strl.train)
 METRICS = {"type": "array", "items": EPOCH, "maxItems": 1_000_000}
 
@@ -86,14 +90,14 @@ CONFUSION = {"type": "array", "minItems": 4, "maxItems": 4,  # the maze's four a
              "description": "a 4 x 4 matrix of counts"}
 TEST_METRICS = _obj(
     ("test", "closed_loop"),
-    test=_obj(("loss", "accuracy", "confusion", "path_fidelity"), loss=NUM, accuracy=NUM, confusion=CONFUSION,
-              path_fidelity=NUM, split=TEXT, tokens=INT),
-    closed_loop=_obj(("success_rate", "episodes", "t_max", "target_return"), success_rate=NUM, episodes=INT,
-                     t_max=INT, target_return=NUM, spl=NUM_OR_NULL, path_length_ratio=NUM_OR_NULL,
+    test=_obj(("loss", "accuracy", "confusion", "path_fidelity"), loss=NONNEG, accuracy=FRACTION,
+              confusion=CONFUSION, path_fidelity=FRACTION, split=TEXT, tokens=INT),
+    closed_loop=_obj(("success_rate", "episodes", "t_max", "target_return"), success_rate=FRACTION, episodes=INT,
+                     t_max=INT, target_return=NUM, spl=FRACTION_OR_NULL, path_length_ratio=NONNEG_OR_NULL,
                      normalized_score=NUM_OR_NULL),
     best_epoch=INT_OR_NULL)
 
-PRICED = _named(_obj(("joules_per_decision",), joules_per_decision=NUM, joules_total=NUM), 100)
+PRICED = _named(_obj(("joules_per_decision",), joules_per_decision=NONNEG, joules_total=NONNEG), 100)
 ANN_SIDE = {"type": ["object", "null"], "properties": {"energy": PRICED}}
 ENERGY = _obj(
     ("energy",),
@@ -104,23 +108,25 @@ ENERGY = _obj(
     pricing={"type": ["object", "null"], "required": ["dataflow", "memory", "ann"],
              "properties": {"dataflow": TEXT, "memory": TEXT, "ann": TEXT}},
     dataflow=_obj(name=TEXT, memory_organisation=TEXT, parameters=INT),
-    totals=_obj(firing_rate=NUM_OR_NULL),
+    totals=_obj(firing_rate=FRACTION_OR_NULL),
     layers={"type": "array", "maxItems": 100_000,
             "items": _obj(("name", "kind"), name=TEXT, kind=TEXT, placement={"type": ["string", "null"]},
-                          energy_joules={"type": "object", "additionalProperties": NUM})},
-    spike_budget=_obj(firing_rate=NUM_OR_NULL, spikes_per_synapse_per_inference=NUM_OR_NULL))
+                          energy_joules={"type": "object", "additionalProperties": NONNEG})},
+    spike_budget=_obj(firing_rate=FRACTION_OR_NULL, spikes_per_synapse_per_inference=NONNEG_OR_NULL))
 
-BASELINES = _obj(("majority", "repeat", "table", "tokens"), majority=NUM, repeat=NUM, table=NUM, tokens=INT)
+BASELINES = _obj(("majority", "repeat", "table", "tokens"), majority=FRACTION, repeat=FRACTION, table=FRACTION,
+                 tokens=INT)
 
 STUDY = {"type": "object"}  # a study's file whose section declares no schema of its own
 MAZE2D_STUDY = _obj(
-    (), task=TEXT, blind_baselines_val={"type": "object", "additionalProperties": NUM},
+    (), task=TEXT, blind_baselines_val={"type": "object", "additionalProperties": FRACTION},
     d4rl_reference={"type": "object", "additionalProperties": {
         "if": {"type": "object"}, "then": _obj(("normalized_score",), normalized_score=NUM)}},
     runs=_named(_obj(("history",), history={"type": "array", "items": _obj(_EPOCH, **_EPOCH_FIELDS),
                                             "maxItems": 1_000_000},
                      best_epoch=INT_OR_NULL,
-                     closed_loop=_obj(("success_rate", "normalized_score"), success_rate=NUM, normalized_score=NUM)),
+                     closed_loop=_obj(("success_rate", "normalized_score"), success_rate=FRACTION,
+                                      normalized_score=NUM)),
                 1000))
 
 SWEEP = _obj(("rows",), rows={"type": "array", "items": _obj(("name",), name={"type": "string", "maxLength": 500}),

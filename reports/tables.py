@@ -126,8 +126,8 @@ def closed_loop_table(results: Results) -> pd.DataFrame:
             "target return": f"{c0['target_return']:.2f}",
             "success": fmt([r.closed_loop["success_rate"] for r in runs], True),
             "success range": spread([r.closed_loop["success_rate"] for r in runs], True),
-            "SPL": fmt([r.closed_loop["spl"] for r in runs]),
-            "length / A*": fmt([r.closed_loop["path_length_ratio"] for r in runs]),
+            "SPL": fmt([r.closed_loop.get("spl") for r in runs]),
+            "length / A*": fmt([r.closed_loop.get("path_length_ratio") for r in runs]),
         })
     return pd.DataFrame(rows)
 

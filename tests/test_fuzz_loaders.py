@@ -171,3 +171,77 @@ def test_profile_values(tmp_path: Path, op: str, field: str, value: str, bits: s
     event("loaded")
     for cost in profiles["mine"].ops.values():
         assert cost.pj is None or (type(cost.pj) in (int, float) and math.isfinite(cost.pj) and 0 <= cost.pj <= 1e9)
+
+
+# issue 29: the renderer's loader (strl.reports.results.load_results and strl.reports.schema) fed random JSON
+
+JSON_VALUE = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats() | st.text(max_size=12),
+    lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=8), kids, max_size=4), max_leaves=10)
+RESULT_FILES = ["grid.json", "baselines-xy.json", "strl-causal/seed0/metrics.json",
+                "strl-causal/seed0/test_metrics.json", "strl-causal/seed0/energy.json", "dt/seed0/test_metrics.json"]
+
+
+def _draw_only(path: Path, draw, figsize: tuple[float, float] = (6, 4)) -> str:
+    """sections.figure without the PNG: the plot code runs on an Agg figure; nothing is rasterised."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    draw(fig.add_subplot())
+    return path.name
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                                 HealthCheck.too_slow])
+@given(data=st.data())
+def test_render_of_random_json_is_a_report_or_one_line(tmp_path_factory: pytest.TempPathFactory,
+                                                       data: st.DataObject) -> None:
+    """One file of a valid folder edited at a random node (a random value, a key dropped, deep
+    nesting, a huge string): render gives the report or the one-line error, never another exception."""
+    import json
+
+    from test_results_refusals import write_folder
+
+    from strl.reports import render as render_module
+    from strl.reports import sections, sparsity, tradeoff
+
+    root = write_folder(tmp_path_factory.mktemp("fuzz") / "results")
+    name = data.draw(st.sampled_from(RESULT_FILES), "file")
+    obj = json.loads((root / name).read_text())
+    parent, key, node = None, None, obj
+    while isinstance(node, (dict, list)) and node and data.draw(st.integers(0, 3), "descend"):
+        parent, key = node, data.draw(st.sampled_from(sorted(node) if isinstance(node, dict) else range(len(node))))
+        node = node[key]
+    how = data.draw(st.sampled_from(["value", "drop", "nest", "huge"]), "how")
+    value = {"value": lambda: data.draw(JSON_VALUE, "value"),
+             "nest": lambda: "\x01nest\x01",  # a stand-in, replaced by the nested text below
+             "huge": lambda: "x" * data.draw(st.integers(1, 200_000), "length"),
+             "drop": lambda: None}[how]()
+    if parent is None:
+        obj = value
+    elif how == "drop" and isinstance(parent, dict):
+        del parent[key]
+    else:
+        parent[key] = value
+    text = json.dumps(obj)
+    if how == "nest":  # written as text: json.dumps itself would recurse too deep
+        depth = data.draw(st.integers(1, 3000), "depth")
+        text = text.replace(json.dumps("\x01nest\x01"), "[" * depth + json.dumps(node) + "]" * depth)
+    (root / name).write_text(text)
+    event(f"{name} {how}")
+    with pytest.MonkeyPatch.context() as mp:
+        for module in (render_module, sections, sparsity, tradeoff):
+            for attr in ("figure", "_figure"):
+                if hasattr(module, attr):
+                    mp.setattr(module, attr, _draw_only)
+        try:
+            md = render_module.render(root)
+        except StrlError as exc:
+            event("refused")
+            assert "\n" not in str(exc) and str(root) in str(exc)
+            assert not (root / "reproduction.md").exists()
+            return
+    event("rendered")
+    assert md.is_file() and md.with_suffix(".html").is_file()
