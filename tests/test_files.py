@@ -63,3 +63,32 @@ def test_every_writer_uses_the_one_atomic_write() -> None:
                     s in text for s in ("mkstemp", "os.replace(", ".replace(path)", "NamedTemporaryFile(")):
                 offenders.append(str(path.relative_to(root)))
     assert not offenders, offenders
+
+
+def test_a_write_under_root_refuses_a_folder_that_links_out(tmp_path: Path) -> None:
+    """root=: the target's folder, links resolved, must stay under root (issue 29); nothing is written
+    outside, no folder made there, and a link that stays inside is followed."""
+    from strl.errors import StrlError
+    from strl.files import check_inside
+
+    root, outside = tmp_path / "root", tmp_path / "outside"
+    root.mkdir()
+    outside.mkdir()
+    (root / "out").symlink_to(outside, target_is_directory=True)
+    for write in (lambda p: write_text(p, "x", root=root), lambda p: write_json(p, {}, root=root),
+                  lambda p: atomic_write(p, lambda fh: fh.write(b"x"), root=root)):
+        with pytest.raises(StrlError, match="outside"):
+            write(root / "out" / "sub" / "f.txt")
+    assert list(outside.iterdir()) == []
+    with pytest.raises(StrlError, match="outside"), atomic_path(root / ".." / "escaped.txt", root=root) as tmp:
+        tmp.write_text("no")
+    assert not (tmp_path / "escaped.txt").exists()
+    (root / "real").mkdir()
+    (root / "inside").symlink_to(root / "real", target_is_directory=True)
+    write_text(root / "inside" / "f.txt", "ok", root=root)
+    assert (root / "real" / "f.txt").read_text() == "ok"
+    link = root / "to-outside-file"
+    link.symlink_to(outside / "target.txt")
+    write_text(link, "replaced", root=root)  # the rename replaces the link itself, never follows it
+    assert not (outside / "target.txt").exists() and link.read_text() == "replaced" and not link.is_symlink()
+    assert check_inside(root / "a" / "b.txt", root) == root / "a" / "b.txt"
