@@ -199,3 +199,27 @@ def test_quantisers_hold_each_layer_s_learned_leak_and_threshold(model_cfg: Mode
         else:
             assert layer.theta == theta, layer.lif
     assert len({layer.params.vth for layer in qs.layers if layer.linear == "stream"}) > 1
+
+
+@pytest.mark.parametrize("variant", ["paper", "spike-driven"])
+def test_onnx_carries_each_layer_s_learned_values(model_cfg: ModelConfig, variant: str) -> None:
+    """The ONNX file (micro-steps unrolled) holds the learned leak and threshold: onnxruntime gives the
+    model's logits, and they differ from the same weights' under the config's fixed values."""
+    pytest.importorskip("onnxruntime")
+    from strl.export.onnx import run_onnx, to_onnx_bytes
+
+    cfg = replace(model_cfg, variant=variant, lif_learn="both", max_len=30,
+                  **({"attention_scale": "fixed"} if variant == "spike-driven" else {}))
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    _spread(model)
+    args = _batch(cfg)
+    with torch.no_grad():
+        ours = model(*args).numpy()
+        fixed = build_model(replace(cfg, lif_learn="none")).eval()
+        fixed.load_state_dict(model.state_dict(), strict=False)
+        other = fixed(*args).numpy()
+    names = ("states", "prev_actions", "rtg", "timesteps", "mask")
+    theirs = run_onnx(to_onnx_bytes(model), {n: a.numpy() for n, a in zip(names, args, strict=True)})
+    np.testing.assert_allclose(theirs, ours, rtol=1e-4, atol=1e-5)
+    assert not np.allclose(other, ours, rtol=1e-4, atol=1e-5)
