@@ -117,10 +117,63 @@ def save_checkpoint(
     atomic_write(path, lambda fh: torch.save(blob, fh))
 
 
-def _load_failure(exc: BaseException) -> str:
-    """Why torch.load refused a file, in our words. A pickle that needs more than tensors and
-    plain containers (a class, a function: code a full unpickle would run) gets our sentence,
-    not torch's advice on how such a file "can still be loaded", which is the one thing to avoid."""
+# the first bytes of the files a user may give by mistake, and what each is
+_MAGIC = ((b"\x89HDF\r\n\x1a\n", "HDF5 (as NIR graphs and netx networks are)"),
+          (b"\x93NUMPY", "a NumPy .npy array"))
+
+
+def _looks_like(path: Path) -> str | None:
+    """What a file that torch.save did not write looks like (HDF5, ONNX, text, ...), from its first
+    bytes; None for a pickle or a torch archive (what torch refused in it is then the reason)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4096)
+    except OSError:
+        return None
+    if not head:
+        return "an empty file"
+    if head.startswith(b"\x80"):  # a pickle (torch's legacy format): not ours to name
+        return None
+    for magic, what in _MAGIC:
+        if head.startswith(magic):
+            return what
+    if head.startswith(b"PK\x03\x04"):
+        return _zip_kind(path)
+    if head[0] == 0x08 and 1 <= head[1] <= 0x20 and head[2] in (0x12, 0x1A, 0x3A):  # ONNX ModelProto: ir_version,
+        return "ONNX (an exported model)"  # then producer_name, producer_version or graph
+    try:
+        text = head.decode("utf-8")
+    except UnicodeDecodeError as exc:  # binary, or text whose 4096th byte falls inside a character
+        text = head[: exc.start].decode("utf-8") if exc.start >= len(head) - 3 else None
+    if text is None or "\x00" in text:
+        return "binary data of no format known here"
+    return "JSON text" if text.lstrip().startswith(("{", "[")) else "text"
+
+
+def _zip_kind(path: Path) -> str | None:
+    """A zip that holds no torch archive's data.pkl: a NumPy .npz or another zip (None: torch's)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+    except (zipfile.BadZipFile, OSError):
+        return "a zip archive cut short or damaged (a checkpoint whose writing was interrupted?)"
+    if any(n.endswith("data.pkl") for n in names):
+        return None
+    if names and all(n.endswith(".npy") for n in names):
+        return "a NumPy .npz archive"
+    return "a zip archive that torch.save did not write"
+
+
+def _load_failure(path: Path, exc: BaseException) -> str:
+    """Why torch.load refused a file, in our words. A file of another kind (HDF5, ONNX, text, an
+    .npz) is named for what it looks like. A pickle that needs more than tensors and plain
+    containers (a class, a function: code a full unpickle would run) gets our sentence, not
+    torch's advice on how such a file "can still be loaded", which is the one thing to avoid."""
+    kind = _looks_like(path)
+    if kind is not None:
+        return f"not a PyTorch checkpoint at all: it looks like {kind}"
     if isinstance(exc, pickle.UnpicklingError) or "weights only load failed" in str(exc).lower():
         return ("it holds Python objects beyond tensors, which only a full unpickle (that can run code) would "
                 "build; nothing was run")
@@ -140,7 +193,7 @@ def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
             warnings.simplefilter("ignore")
             blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # truncated zip, random bytes, a pickle with code: all refused
-        raise CheckpointError(f"{path}: not a strl checkpoint ({_load_failure(exc)})") from None
+        raise CheckpointError(f"{path}: not a strl checkpoint ({_load_failure(path, exc)})") from None
     if not isinstance(blob, dict) or not all(k in blob for k in _REQUIRED):
         raise CheckpointError(f"{path}: not a strl checkpoint (missing keys)")
     if blob["format_version"] != FORMAT_VERSION:

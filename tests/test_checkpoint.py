@@ -95,3 +95,62 @@ def test_loading_runs_nothing_in_a_subprocess(tmp_path: Path) -> None:
     # in our words: no torch advice on how the file "can still be loaded", no terminal colour codes
     assert ("nothing was run" in proc.stderr and "still be loaded" not in proc.stderr.lower()
             and "\x1b[" not in proc.stderr)
+
+
+def _onnx_bytes() -> bytes:
+    from onnx import TensorProto, helper
+
+    x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1])
+    graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "g", [x],
+                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1])])
+    return helper.make_model(graph, producer_name="pytorch").SerializeToString()
+
+
+def _hdf5(path: Path) -> None:
+    import h5py
+    import numpy as np
+
+    with h5py.File(path, "w") as f:
+        f["x"] = np.arange(3)
+
+
+def _npz(path: Path) -> None:
+    import numpy as np
+
+    with path.open("wb") as fh:
+        np.savez(fh, x=np.arange(3))
+
+
+FOREIGN = {  # a file given as a checkpoint by mistake -> what the refusal calls it
+    "text": (lambda p: p.write_text("python -m strl.demo\n" * 3), "looks like text"),
+    "json": (lambda p: p.write_text('{"tokens": 3}\n'), "looks like JSON text"),
+    "onnx": (lambda p: p.write_bytes(_onnx_bytes()), "looks like ONNX"),
+    "hdf5": (_hdf5, "looks like HDF5"),
+    "npz": (_npz, "looks like a NumPy .npz archive"),
+    "empty": (lambda p: p.write_bytes(b""), "looks like an empty file"),
+    "random": (lambda p: p.write_bytes(bytes(range(256)) * 10), "binary data of no format known here"),
+}
+
+
+@pytest.mark.parametrize("kind", list(FOREIGN))
+def test_a_file_of_another_kind_is_named_for_what_it_is(kind: str, tmp_path: Path) -> None:
+    """Issue 28 item 9: a text, ONNX or HDF5 file given as a checkpoint was refused as holding
+    "Python objects beyond tensors"; it is now called what it looks like, and only a pickle that
+    needs code gets that sentence."""
+    write, said = FOREIGN[kind]
+    path = tmp_path / "given.pt"
+    write(path)
+    with pytest.raises(CheckpointError) as err:
+        load_checkpoint(path)
+    text = str(err.value)
+    assert "not a strl checkpoint (not a PyTorch checkpoint at all: it " in text and said in text, text
+    assert "beyond tensors" not in text and len(text.splitlines()) == 1
+
+
+def test_a_pickle_with_code_still_says_so(tmp_path: Path) -> None:
+    evil = tmp_path / "evil.pt"
+    with evil.open("wb") as fh:
+        pickle.dump(_Evil(tmp_path / "pwned"), fh)
+    with pytest.raises(CheckpointError, match="beyond tensors") as err:
+        load_checkpoint(evil)
+    assert "not a PyTorch checkpoint" not in str(err.value) and not (tmp_path / "pwned").exists()
