@@ -51,7 +51,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     def body() -> int:
-        from strl.cliutil import UserError, check_output
+        from strl.cliutil import UserError, check_output, check_writable
         from strl.energy.costs import load_profiles, resolve
         from strl.energy.pricing import Pricing
         from strl.energy.render import render
@@ -60,6 +60,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.batch_size < 1:
             raise UserError(f"--batch-size must be >= 1, got {args.batch_size}")
         check_output(args.output, args.force, args.checkpoint, args.baseline, *args.profile_file)
+        check_writable(args.plots, folder=True)  # the plots' folder too, before any counting (issue 29)
         profiles = load_profiles(args.profile_file)
         chosen = resolve(args.profile, profiles)
         if args.command == "reprice":

@@ -141,10 +141,15 @@ class CostProfile:
                 raise ValueError(f"op {k!r} must be a table of pj or host, unit, source")
             if not isinstance(v.get("host", False), bool):
                 raise ValueError(f"op {k!r}: host must be true or false, got {v['host']!r}")
-            ops[k] = OpCost(v.get("pj"), str(v.get("unit", "")), str(v.get("source", "")), v.get("host", False))
+            try:  # a user's table missing a field: the line names the op (issue 29)
+                ops[k] = OpCost(v.get("pj"), str(v.get("unit", "")), str(v.get("source", "")), v.get("host", False))
+            except ValueError as exc:
+                raise ValueError(f"op {k!r}: {exc}") from None
         bits = d.get("weight_bits")
         if bits is not None and (isinstance(bits, bool) or not isinstance(bits, int) or not 1 <= bits <= 64):
             raise ValueError(f"weight_bits must be an integer in 1..64, got {bits!r}")
+        if "kind" not in d:
+            raise ValueError(f"missing kind (one of {', '.join(PROFILE_KINDS)})")
         kind = str(d.get("kind", ""))
         caps = {**LEGACY_CAPABILITIES.get(kind, {}), **{k: d[k] for k in CAPABILITIES if k in d}}
         assumptions = tuple(str(a) for a in d.get("assumptions", ()))

@@ -213,6 +213,11 @@ def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostPr
 def _check_twin(ckpt: Checkpoint, base: Checkpoint, allow: bool) -> None:
     if family_of(base.model_config).spiking:
         raise ConfigError(f"the baseline is a spiking model ({model_label(base.model_config)}): give an ANN")
+    mine, theirs = ckpt.dataset.get("name"), base.dataset.get("name")
+    if mine != theirs or ckpt.model_config.state_dim != base.model_config.state_dim:
+        raise ConfigError(f"the baseline was trained on other data ({theirs}, state_dim "
+                          f"{base.model_config.state_dim}) than the model ({mine}, state_dim "
+                          f"{ckpt.model_config.state_dim}): give an ANN trained on the model's data")
     a, b = _architecture(ckpt.model_config), _architecture(base.model_config)
     if a != b and not allow:
         raise ConfigError(f"the baseline's architecture ({'/'.join(b)}) differs from the model's ({'/'.join(a)}): "

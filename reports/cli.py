@@ -14,6 +14,7 @@ from strl.cliutil import (
     add_common,
     add_device,
     check_output,
+    check_writable,
     emit,
     finite_float,
     int_at_least,
@@ -114,10 +115,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
                 raise UserError("--address, --connect-timeout, --cpus-per-run and --gpus-per-run apply to "
                                 "--executor ray")
-            run_grid(spec, args.out, args.cache_dir, energy=None if args.no_energy else energy_report_json,
-                     device=args.device, precision=args.precision, executor=args.executor, address=args.address,
-                     cpus_per_run=args.cpus_per_run, gpus_per_run=args.gpus_per_run,
-                     connect_timeout=args.connect_timeout)
+            check_writable(args.out, folder=True)  # before any work (issue 29)
+            from strl.locks import folder_lock
+
+            with folder_lock(args.out, "grid folder"):  # a second grid run in it at once: one line
+                run_grid(spec, args.out, args.cache_dir, energy=None if args.no_energy else energy_report_json,
+                         device=args.device, precision=args.precision, executor=args.executor,
+                         address=args.address, cpus_per_run=args.cpus_per_run, gpus_per_run=args.gpus_per_run,
+                         connect_timeout=args.connect_timeout)
             root = args.out
         else:
             root = args.results
