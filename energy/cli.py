@@ -35,7 +35,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "the model's --variant)")
     p.add_argument("--allow-other-twin", action="store_true",
                    help="accept a baseline of another architecture (e.g. the DT against STRL), labelled in the report")
-    p.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write PNG plots into this folder")
+    p.add_argument("--plots", type=Path, default=None, metavar="DIR",
+                   help="write PNG plots into this folder; with --format html the page embeds them, so DIR must lie "
+                        "inside the page's folder (that of -o, else the current one)")
     add_batch_size(p, 64, "trajectories per forward pass (counts do not depend on it)")
     p.add_argument("--dataflow", choices=list(DATAFLOWS), default="per-token",
                    help="weight reads (energy/dataflow.py): once per token, reused over the micro-steps (default); per "
@@ -61,6 +63,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise UserError(f"--batch-size must be >= 1, got {args.batch_size}")
         check_output(args.output, args.force, args.checkpoint, args.baseline, *args.profile_file)
         check_writable(args.plots, folder=True)  # the plots' folder too, before any counting (issue 29)
+        page_dir = (args.output.parent if args.output is not None else Path.cwd()).resolve()
+        if args.plots is not None and args.format == "html":
+            _inside(args.plots, page_dir)
         profiles = load_profiles(args.profile_file)
         chosen = resolve(args.profile, profiles)
         if args.command == "reprice":
@@ -74,15 +79,32 @@ def main(argv: Sequence[str] | None = None) -> int:
                                   cache_dir=args.cache_dir, progress=True, device=args.device,
                                   dataflow=args.dataflow, memory=args.memory, ann_pricing=args.ann_pricing,
                                   allow_other_twin=args.allow_other_twin)
-        emit(render(report, args.format), args.output)
-        if args.plots is not None:
+        plots = []
+        if args.plots is not None:  # before the page, which embeds them
             from strl.energy.plots import write_plots
 
-            for path in write_plots(report, args.plots):
+            plots = write_plots(report, args.plots)
+            for path in plots:
                 print(f"strl-energy: wrote {path}", file=sys.stderr)
+        images = [_inside(path, page_dir) for path in plots] if args.format == "html" else []
+        emit(render(report, args.format, images), args.output)
         return 0
 
     return run_main("strl-energy", body)
+
+
+def _inside(path: Path, page_dir: Path) -> str:
+    """`path` relative to the HTML page's folder (the page links it so), or a one-line error when it
+    lies outside that folder."""
+    import os
+
+    from strl.cliutil import UserError
+
+    rel = Path(os.path.relpath(Path(path).resolve(), page_dir))
+    if rel.parts[:1] == ("..",):
+        raise UserError(f"--plots {path}: with --format html the plots must lie inside the page's folder "
+                        f"({page_dir}), which links them by relative path")
+    return rel.as_posix()
 
 
 def _read_report(path: Path) -> dict:

@@ -1,11 +1,14 @@
 """Plots of a saved EnergyReport. Each takes `ax=` and returns the artists; `write_plots` saves
-PNGs with matplotlib's Agg canvas (no pyplot, no display)."""
+PNGs with matplotlib's Agg canvas (no pyplot, no display). Energy is drawn as ratios or on linear
+axes (a log axis makes a 0.75x ratio look like a quarter); host work on a neuromorphic profile is
+hatched and named."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
 
+import matplotlib
 import numpy as np
 
 from strl.energy.report import EnergyReport
@@ -29,44 +32,77 @@ def plot_firing_rates(report: EnergyReport, ax) -> Any:
     return bars
 
 
-def plot_energy_by_profile(report: EnergyReport, ax) -> Any:
-    """Joules per decision per profile: the model, the dense ANN and the baseline checkpoint."""
-    profiles = list(report.energy)
-    series = [(report.kind.upper(), [report.energy[p]["joules_per_decision"] or 0 for p in profiles])]
-    dense = report.ann_baseline["dense_same_network"]["energy"]
-    series.append(("dense ANN (same net)", [dense[p]["joules_per_decision"] or 0 for p in profiles]))
+def _host(report: EnergyReport, profile: str) -> str | None:
+    """The profile that prices `profile`'s host work where its chip runs no MAC, else None."""
+    prof = report.profiles.get(profile) or {}
+    return prof.get("host") if prof.get("host") and not prof.get("mac_on_chip", True) else None
+
+
+def _sides(report: EnergyReport) -> list[tuple[str, dict[str, Any]]]:
+    """(label, per-profile energy) of each ANN side the report priced."""
+    out = [("dense ANN (same net)", report.ann_baseline["dense_same_network"]["energy"])]
     for key in ("zero_skip_same_network", "checkpoint", "checkpoint_dense"):
         side = report.ann_baseline.get(key)
         if side:
             name = "zero-skip ANN (same net)" if key == "zero_skip_same_network" else \
                 f"{side['kind'].upper()} baseline ({side['pricing']})"
-            series.append((name, [side["energy"][p]["joules_per_decision"] or 0 for p in profiles]))
+            out.append((name, side["energy"]))
+    return out
+
+
+def plot_energy_by_profile(report: EnergyReport, ax) -> Any:
+    """The model's joules per decision over each ANN side's, per profile, on a linear axis with 1
+    (equal energy) drawn; each bar says its ratio, each profile the model's joules. On a neuromorphic
+    profile the ANN sides run on its host (the tick label says at which prices)."""
+    profiles = list(report.energy)
     x = np.arange(len(profiles))
-    w = 0.8 / len(series)
-    artists = [ax.bar(x + i * w - 0.4 + w / 2, vals, w, label=name) for i, (name, vals) in enumerate(series)]
-    ax.set_xticks(x, profiles)
-    ax.set_yscale("log")
-    ax.set_ylabel("J per decision")
-    ax.set_title("energy per decision by profile (ANN baselines priced on CMOS)")
-    ax.legend(fontsize=8)
+    sides = _sides(report)
+    w = 0.8 / len(sides)
+    artists = []
+    for i, (name, energy) in enumerate(sides):
+        ratios = [report.energy[p]["joules_per_decision"] / energy[p]["joules_per_decision"]
+                  if p in energy and energy[p]["joules_per_decision"] else np.nan for p in profiles]
+        bars = ax.bar(x + i * w - 0.4 + w / 2, ratios, w, label=f"{report.kind.upper()} / {name}")
+        ax.bar_label(bars, fmt="%.2fx", fontsize=6, padding=1)
+        artists.append(bars)
+    ax.axhline(1.0, color="k", lw=0.8, ls="--")
+    ticks = [f"{p}\n{report.energy[p]['joules_per_decision']:.2e} J"
+             + (f"\nANNs at {h} (host)" if (h := _host(report, p)) else "") for p in profiles]
+    ax.set_xticks(x, ticks, fontsize=7)
+    ax.set_ylim(bottom=0)
+    ax.set_ylabel(f"{report.kind.upper()} J per decision / ANN's (below 1: the model costs less)")
+    ax.set_title(f"energy per decision against the ANN baselines ({report.split} split)")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return artists
 
 
 def plot_breakdown(report: EnergyReport, ax) -> Any:
-    """Stacked joules per decision by op kind for each profile."""
+    """Stacked joules per decision by op kind for each profile (linear axis); work a neuromorphic
+    profile leaves to its host is hatched."""
     profiles = list(report.energy)
     ops = list(next(iter(report.energy.values()))["breakdown"]) if profiles else []
     bottom = np.zeros(len(profiles))
     artists = []
-    for op in ops:
-        vals = np.array([report.energy[p]["breakdown"][op]["joules"] / max(report.tokens, 1) for p in profiles])
+    hatched = False
+    colours = matplotlib.colormaps["tab20"].colors  # one colour per op kind (there are more than ten)
+    for k, op in enumerate(ops):
+        vals = np.array([1e6 * report.energy[p]["breakdown"][op]["joules"] / max(report.tokens, 1) for p in profiles])
         if not vals.any():
             continue
-        artists.append(ax.bar(profiles, vals, bottom=bottom, label=op))
+        host = ["///" if str(report.energy[p]["breakdown"][op].get("where", "")).startswith("host") else None
+                for p in profiles]
+        bars = ax.bar(profiles, vals, bottom=bottom, label=op, color=colours[k % len(colours)])
+        for bar, h in zip(bars, host):
+            bar.set_hatch(h)
+            hatched = hatched or h is not None
+        artists.append(bars)
         bottom += vals
-    ax.set_ylabel("J per decision")
-    ax.set_title("energy by op kind (host work included)")
-    ax.legend(fontsize=7)
+    if hatched:
+        hosts = sorted({h for p in profiles if (h := _host(report, p))})
+        ax.bar([0], [0], color="white", edgecolor="k", hatch="///", label=f"host work ({', '.join(hosts)} prices)")
+    ax.set_ylabel("µJ per decision")
+    ax.set_title(f"energy by op kind, host work included ({report.split} split)")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return artists
 
 
@@ -91,14 +127,17 @@ def plot_breakeven(report: EnergyReport, ax, dataflow: str | None = None) -> Any
     top = max([top] + [1.2 * e["breakeven_firing_rate"] for e in entries.values() if e["breakeven_firing_rate"]])
     rates = np.linspace(0.0, top, 200)
     for p, e in entries.items():
-        (line,) = ax.plot(rates, breakeven_curve(e, rates), label=f"{p} (twin: {e['twin']})")
+        host = f", twin at {h} host prices" if (h := _host(report, p)) else ""
+        (line,) = ax.plot(rates, breakeven_curve(e, rates), label=f"{p} (twin: {e['twin']}{host})")
         ax.plot([e["firing_rate"]], [e["ratio"]], "o", color=line.get_color())
         artists.append(line)
-    ax.axhline(1.0, color="k", lw=0.8, ls="--")
-    ax.set_xlabel("mean firing rate (measured: dots; spikes scaled linearly)")
+    ax.plot([], [], "o", color="gray", label="measured firing rate")
+    ax.axhline(1.0, color="k", lw=0.8, ls="--", label="break-even (ratio 1)")
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("mean firing rate (spikes scaled linearly from the measured one)")
     ax.set_ylabel("J per decision / twin's")
     ax.set_title(f"break-even against the strongest fair twin ({dataflow})")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return artists
 
 
@@ -110,7 +149,7 @@ def write_plots(report: EnergyReport, out_dir: Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     for name, fn in zip(PLOT_FILES, (plot_firing_rates, plot_energy_by_profile, plot_breakdown, plot_breakeven)):
-        fig = Figure(figsize=(8, 5), layout="constrained")
+        fig = Figure(figsize=(10, 5), layout="constrained")
         FigureCanvasAgg(fig)
         fn(report, fig.add_subplot())
         path = out_dir / name

@@ -5,13 +5,16 @@ from __future__ import annotations
 
 import html
 import json
-from typing import Any
+from importlib import resources
+from pathlib import PurePosixPath
+from typing import Any, Sequence
 
 from strl.energy.report import EnergyReport
 from strl.errors import ConfigError
 from strl.terminal import fit_table, wrap_lines
 
-__all__ = ["FORMATS", "render", "layer_rows", "energy_rows", "literature_rows", "breakeven_rows"]
+__all__ = ["FORMATS", "render", "layer_rows", "energy_rows", "literature_rows", "breakeven_rows", "stylesheet",
+           "html_page", "check_src"]
 
 FORMATS = ("table", "json", "csv", "md", "html")
 LAYER_COLUMNS = ("name", "kind", "neurons", "spikes", "firing_rate", "ac", "mac", "mac_nnz", "adds",
@@ -187,10 +190,55 @@ def _html_table(rows: list[dict[str, Any]]) -> str:
     keys = list(rows[0])
     head = "".join(f"<th>{html.escape(k)}</th>" for k in keys)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(r[k]))}</td>" for k in keys) + "</tr>" for r in rows)
-    return f"<table border=\"1\"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
-def render(report: EnergyReport, fmt: str) -> str:
+def stylesheet() -> str:
+    """The one stylesheet of the HTML reports (energy/data/report.css, shipped as package data)."""
+    return resources.files("strl.energy").joinpath("data/report.css").read_text(encoding="utf-8")
+
+
+def html_page(title: str, body: str) -> str:
+    """A whole HTML document: `body` (markup already safe) under the inlined stylesheet."""
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
+            f"<title>{html.escape(title)}</title>\n<style>\n{stylesheet()}</style></head>\n<body>\n{body}\n"
+            "</body></html>\n")
+
+
+def check_src(src: str) -> str:
+    """`src` if it is a relative path inside the page's folder (no scheme, no root, no `..`, no
+    backslash): the only link or image source a report writes; else a ConfigError."""
+    path = PurePosixPath(src)
+    if (not src or "\\" in src or ":" in path.parts[0] or path.is_absolute() or ".." in path.parts
+            or any(c in src for c in "\"'<>?#")):
+        raise ConfigError(f"{src!r}: a report links only relative paths inside its own folder")
+    return src
+
+
+def _html(report: EnergyReport, header: list[str], sections: list[tuple[str, list[dict[str, Any]]]],
+          images: Sequence[str]) -> str:
+    """The HTML report: the headline table first, its plots, then the other tables, the profiles and
+    assumptions, and the per-layer table last; a contents list at the top."""
+    ordered = sorted(sections, key=lambda s: s[0].startswith("per layer"))  # the 40-row per-layer table last
+    blocks = [(t, _html_table(r)) for t, r in ordered[:1]]
+    if images:
+        blocks.append(("plots (written by the same call, --plots)", "".join(
+            f"<figure><img src=\"{html.escape(check_src(src))}\" alt=\"{html.escape(PurePosixPath(src).stem)}\">"
+            f"<figcaption>{html.escape(src)}</figcaption></figure>" for src in images)))
+    blocks += [(t, _html_table(r)) for t, r in ordered[1:-1]] if len(ordered) > 1 else []
+    blocks.append(("profiles and assumptions", "<ul>" + "".join(f"<li>{html.escape(h)}</li>" for h in header[1:])
+                   + "</ul>"))
+    blocks += [(t, _html_table(r)) for t, r in ordered[-1:]] if len(ordered) > 1 else []
+    toc = "".join(f"<li><a href=\"#s{k}\">{html.escape(t)}</a></li>" for k, (t, _) in enumerate(blocks))
+    parts = [f"<h1>Energy report: {html.escape(report.checkpoint)}</h1>", f"<p>{html.escape(header[0])}</p>",
+             f"<nav class=\"toc\"><ul>{toc}</ul></nav>"]
+    parts += [f"<h2 id=\"s{k}\">{html.escape(t)}</h2>{b}" for k, (t, b) in enumerate(blocks)]
+    return html_page("strl energy report", "\n".join(parts))
+
+
+def render(report: EnergyReport, fmt: str, images: Sequence[str] = ()) -> str:
+    """The report in `fmt`; `images` (html only): the plots to embed, as paths relative to the page."""
     if fmt == "json":
         return json.dumps(report.to_dict(), indent=2)
     if fmt == "csv":
@@ -211,9 +259,5 @@ def render(report: EnergyReport, fmt: str) -> str:
         text = f"# Energy report: {_md_text(report.checkpoint)}\n\n" + "".join(f"- {_md_text(h)}\n" for h in header)
         return text + "".join(f"\n## {_md_text(t)}\n\n{_markdown(r)}" for t, r in sections)
     if fmt == "html":
-        parts = [f"<h1>Energy report: {html.escape(report.checkpoint)}</h1><ul>"]
-        parts += [f"<li>{html.escape(h)}</li>" for h in header] + ["</ul>"]
-        parts += [f"<h2>{html.escape(t)}</h2>{_html_table(r)}" for t, r in sections]
-        head = "<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>strl energy report</title></head><body>"
-        return head + "".join(parts) + "</body></html>\n"
+        return _html(report, header, sections, images)
     raise ConfigError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")

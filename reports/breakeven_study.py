@@ -207,18 +207,23 @@ def ratio_line(row: dict) -> tuple[float, float, float | None]:
     return a, b, ((1 - a) / b if a < 1 and b > 0 else None)
 
 
-def plot_breakeven(rows: list[dict], model: str, ax: Axes, dataflow: str = "per-token") -> Axes:
+def plot_breakeven(rows: list[dict], model: str, ax: Axes, dataflow: str = "per-token",
+                   hosts: dict[str, str] | None = None) -> Axes:
     """The model's ratio to its twin against the firing rate, one line per profile (`ratio_line`),
-    the measured rate marked (circle) and the break-even where a line crosses 1 (cross)."""
+    the measured rate marked (circle) and the break-even where a line crosses 1 (cross); `hosts`:
+    profile -> the profile pricing its host work, named in the legend (the twin runs there)."""
     mine = [r for r in rows if r["model"] == model and r["dataflow"] == dataflow]
     x = np.linspace(0.0, 1.0, 101)
     for r in mine:
         a, b, cross = ratio_line(r)
-        (line,) = ax.plot(x, a + b * x, label=r["profile"])
+        host = f" (twin at {h} host prices)" if (h := (hosts or {}).get(r["profile"])) else ""
+        (line,) = ax.plot(x, a + b * x, label=r["profile"] + host)
         if r["firing_rate"] is not None:
             ax.plot([r["firing_rate"]], [a + b * r["firing_rate"]], "o", color=line.get_color())
         if cross is not None and cross <= 1:
             ax.plot([cross], [1.0], "x", color=line.get_color(), markersize=9)
+    ax.plot([], [], "o", color="gray", label="measured rate (mean over seeds)")
+    ax.plot([], [], "x", color="gray", markersize=9, label="break-even (crosses 1)")
     ax.axhline(1.0, color="k", lw=0.8, ls="--")
     ax.set_xlim(0, 1)
     ax.set_ylim(bottom=0)
@@ -227,7 +232,7 @@ def plot_breakeven(rows: list[dict], model: str, ax: Axes, dataflow: str = "per-
     twin = mine[0]["twin_label"] if mine else "-"
     memory = mine[0]["memory"] if mine else "-"
     ax.set_title(f"{model} against {twin}: {dataflow}, {memory} memory", fontsize=9)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return ax
 
 

@@ -8,6 +8,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from markdown.extensions import Extension
+from markdown.treeprocessors import Treeprocessor
+
+from strl.energy.render import check_src, html_page
+from strl.errors import ConfigError
 from strl.files import check_inside, write_text
 from strl.reports import plots, tables
 from strl.reports.grid import GRID_MODELS, report_sections
@@ -22,7 +27,7 @@ from strl.reports.sections import pts as _pts
 from strl.reports.sections import success as _success
 from strl.reports.tables import mean_std
 
-__all__ = ["render", "interpretation", "command"]
+__all__ = ["render", "interpretation", "command", "to_html"]
 
 
 def _no_markup(text: str) -> str:
@@ -243,20 +248,21 @@ def _figure_sections(results: Results, figs: Path) -> list[str]:
         parts.append("## Figures 2 and 3: causal against bidirectional")
         for key in ("val_accuracy", "val_loss", "train_accuracy"):
             name = _figure(figs / f"compare-{key}.png", lambda ax,
-                           k=key: plots.plot_compare(results, compare, k, ax), (7, 4))
+                           k=key: plots.plot_compare(results, compare, k, ax), (7, 4.2))
             parts.append(f"![{key}](figures/{name})")
     for model in results.runs:
         parts += _model_sections(results, figs, model)
     if mazes:
         parts.append("## Figures: closed loop and energy")
-        name = _figure(figs / "closed-loop.png", lambda ax: plots.plot_closed_loop(results, ax), (7, 4))
+        name = _figure(figs / "closed-loop.png", lambda ax: plots.plot_closed_loop(results, ax),
+                       (9, plots.bar_height(len(mazes))))
         parts.append(f"![closed loop](figures/{name})")
     if results.runs:
         profiles = list(dict.fromkeys(p for runs in results.runs.values() for r in runs if r.energy
                                       for p in r.energy["energy"]))
         for profile in profiles:
             name = _figure(figs / f"energy-{profile}.png", lambda ax,
-                           p=profile: plots.plot_energy(results, p, ax), (7, 4))
+                           p=profile: plots.plot_energy(results, p, ax), (9.5, plots.bar_height(len(results.runs))))
             parts.append(f"![energy {profile}](figures/{name})")
     return parts
 
@@ -274,13 +280,47 @@ def _model_sections(results: Results, figs: Path, model: str) -> list[str]:
 
 
 def _write_report(root: Path, markdown_text: str) -> Path:
-    """Write the Markdown (markup escaped) and its HTML beside it; return the .md path."""
-    import markdown
-
+    """Write the Markdown (markup escaped) and its HTML beside it (one inlined stylesheet, a table of
+    contents, every link and image a relative path inside the folder); return the .md path."""
     text = _no_markup(markdown_text)
     md_path = root / "reproduction.md"
-    write_text(md_path, text)
-    html = markdown.markdown(text, extensions=["tables"])
-    write_text(md_path.with_suffix(".html"),
-               f"<!doctype html><meta charset='utf-8'><title>STRL reproduction</title>\n{html}\n")
+    write_text(md_path, text, root=root)
+    write_text(md_path.with_suffix(".html"), to_html(text, "STRL reproduction"), root=root)
     return md_path
+
+
+def to_html(text: str, title: str) -> str:
+    """A report's Markdown as a whole HTML page (`strl.energy.render.html_page`): tables, a table of
+    contents before the first section, and any link or image whose target is not a relative path
+    inside the report's folder (a scheme such as `javascript:`, a root, `..`) turned into its text."""
+    import markdown
+
+    md = markdown.Markdown(extensions=["tables", "toc", _SafeLinks()], extension_configs={"toc": {"toc_depth": "2-3"}})
+    body = md.convert(text)
+    toc = md.toc if md.toc_tokens else ""  # <div class="toc">: the h2 and h3 headings, linked
+    head, sep, rest = body.partition("<h2")
+    return html_page(title, head + toc + sep + rest if sep else body + toc)
+
+
+class _SafeLinks(Extension):
+    """Markdown extension: a link or image source that `check_src` refuses becomes plain text."""
+
+    def extendMarkdown(self, md) -> None:  # noqa: N802 (Python-Markdown's name)
+        md.treeprocessors.register(_SafeLinkTree(md), "strl-safe-links", 0)
+
+
+class _SafeLinkTree(Treeprocessor):
+    def run(self, root) -> None:
+        for el in root.iter():
+            attr = {"a": "href", "img": "src"}.get(el.tag)
+            if attr is None or el.get(attr) is None:
+                continue
+            target = el.get(attr)
+            if el.tag == "a" and target.startswith("#"):  # the contents' own anchors
+                continue
+            try:
+                check_src(target)
+            except ConfigError:
+                text = el.get("alt") if el.tag == "img" else "".join(el.itertext())
+                el.clear()
+                el.tag, el.text = "span", f"{text} ({target})"

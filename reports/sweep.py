@@ -21,7 +21,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from strl.checkpoint import load_checkpoint
 from strl.cliutil import COUNT, int_at_least
@@ -31,7 +31,10 @@ from strl.files import write_json
 from strl.reports import schema
 from strl.train import train
 
-__all__ = ["SweepPoint", "SWEEP", "run_sweep", "plot_sweep"]
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+
+__all__ = ["SweepPoint", "SWEEP", "run_sweep", "plot_sweep", "draw_sweep", "SWEEP_MARKERS"]
 
 
 @dataclass(frozen=True)
@@ -121,27 +124,33 @@ def run_sweep(out_dir: Path, points: tuple[SweepPoint, ...] = SWEEP, steps: int 
     return path
 
 
-def plot_sweep(path: Path, png: Path) -> None:
-    """Validation accuracy against optimiser steps, one line per point, the paper's 99.64% dashed."""
+SWEEP_MARKERS = "os^vDP*Xhd<>p8"  # with tab20's colours: no two of up to 14 points look alike
+
+
+def draw_sweep(rows: list[dict[str, Any]], ax: Axes) -> Axes:
+    """Validation accuracy against optimiser steps, one line per point (each its own colour and
+    marker), the paper's 99.64% dashed; the legend beside the axes."""
     import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from strl.files import atomic_path
-
-    rows = _load(path)["rows"]
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for r in rows:
-        ax.plot([h["step"] for h in r["history"]], [h["val_accuracy"] for h in r["history"]], label=r["name"])
+    colours = matplotlib.colormaps["tab20"].colors
+    for k, r in enumerate(rows):
+        steps = [h["step"] for h in r["history"]]
+        ax.plot(steps, [h["val_accuracy"] for h in r["history"]], label=r["name"], color=colours[k % len(colours)],
+                marker=SWEEP_MARKERS[k % len(SWEEP_MARKERS)], markersize=4, markevery=max(1, len(steps) // 6), lw=1.2)
     ax.axhline(0.9964, ls="--", c="k", lw=0.8, label="paper 99.64%")
     ax.set_xlabel("optimiser steps")
     ax.set_ylabel("validation accuracy (bidirectional)")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    with atomic_path(png) as tmp:
-        fig.savefig(tmp, format="png", dpi=120)
-    plt.close(fig)
+    ax.set_title("bidirectional STRL sweep: one seed per point, validation split")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    return ax
+
+
+def plot_sweep(path: Path, png: Path) -> None:
+    """sweep.json's rows drawn (`draw_sweep`) into `png`."""
+    from strl.reports.sections import figure
+
+    rows = _load(path)["rows"]
+    figure(png, lambda ax: draw_sweep(rows, ax), (10, 4.5))
 
 
 if __name__ == "__main__":

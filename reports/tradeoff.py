@@ -23,8 +23,9 @@ from typing import TYPE_CHECKING
 import pandas as pd
 
 from strl.reports import breakeven_study, schema
+from strl.reports.plots import UJ_PER_J, host_note, host_of
 from strl.reports.results import Results
-from strl.reports.sections import Section, acc, figure, md, pct, success
+from strl.reports.sections import Section, acc, figure, label_points, md, pct, success
 from strl.reports.tables import ann_energy, fmt, mean_std, pricing_label, twin_info, twin_of
 
 if TYPE_CHECKING:
@@ -233,22 +234,29 @@ def dataflow_ratios(results: Results, model: str, seed: int = 0) -> dict[str, di
 
 
 def plot_pareto(results: Results, profile: str, ax: Axes) -> Axes:
-    """Closed-loop success against joules per decision (log) of the study's models on one profile;
-    filled markers are on the Pareto front, circles see (x, y), squares the walls too."""
-    pts = pareto_points(results, profile)
+    """Closed-loop success against joules per decision (linear) of the study's models on one profile,
+    mean over seeds; filled markers are on the Pareto front, circles see (x, y), squares the walls
+    too; labels placed clear of each other (`label_points`). On a neuromorphic profile the title says
+    at which host prices the ANNs and the DT run."""
+    pts = [{**p, "joules": UJ_PER_J * p["joules"]} for p in pareto_points(results, profile)]
     for p in pts:
         marker = "s" if p["obs"] == "xy+walls" else "o"
         ax.scatter(p["joules"], p["success"], marker=marker, s=50, edgecolors="k",
-                   facecolors="tab:red" if p["front"] else "none")
-        ax.annotate(p["model"], (p["joules"], p["success"]), textcoords="offset points", xytext=(4, 4), fontsize=7)
+                   facecolors="tab:red" if p["front"] else "none", zorder=3)
     front = sorted((p for p in pts if p["front"]), key=lambda p: p["joules"])
     if len(front) > 1:
         ax.step([p["joules"] for p in front], [p["success"] for p in front], where="post", color="tab:red", alpha=0.5)
-    ax.set_xscale("log")
-    ax.set_xlabel(f"J per decision ({profile})")
+    for marker, face, label in (("o", "none", "observes (x, y)"), ("s", "none", "observes (x, y) and the walls"),
+                                ("o", "tab:red", "on the Pareto front (filled)")):
+        ax.scatter([], [], marker=marker, s=50, edgecolors="k", facecolors=face, label=label)
+    ax.set_xlim(0, 1.1 * max((p["joules"] for p in pts), default=1))
+    ax.set_xlabel(f"µJ per decision ({profile}, mean over seeds)")
     ax.set_ylabel("closed-loop success")
     ax.set_ylim(-0.05, 1.05)
-    ax.set_title(f"accuracy-energy trade-off ({profile})")
+    ax.set_title(f"accuracy-energy trade-off ({profile}){host_note(profile, host_of(results, profile))}",
+                 fontsize=9)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    label_points(ax, [p["joules"] for p in pts], [p["success"] for p in pts], [p["model"] for p in pts])
     return ax
 
 
@@ -356,9 +364,10 @@ def pricing_parts(results: Results, figs: Path) -> list[str]:
         parts.append("The ratio to the twin against the firing rate (per-token, monolithic memory): per seed "
                      "(F + (r / r_measured) V) / E_twin with F the spike-free and V the spike-driven joules, averaged "
                      "over seeds; a circle marks the measured rate, a cross the break-even where a line crosses 1.")
+    hosts = {p: h for p in dict.fromkeys(r["profile"] for r in rows) if (h := host_of(results, p))}
     for model in dict.fromkeys(r["model"] for r in rows):
-        draw = lambda ax, m=model: breakeven_study.plot_breakeven(rows, m, ax)  # noqa: E731
-        name = figure(figs / f"breakeven-{model}.png", draw, (7, 4.5))
+        draw = lambda ax, m=model: breakeven_study.plot_breakeven(rows, m, ax, hosts=hosts)  # noqa: E731
+        name = figure(figs / f"breakeven-{model}.png", draw, (9.5, 4.5))
         parts.append(f"![break-even {model}](figures/{name})")
     return parts
 
@@ -379,7 +388,7 @@ def _parts(results: Results, figs: Path) -> list[str]:
         parts += ["Seed 0 under every dataflow (`python benchmarks/energy_dataflows.py --study`):", md(flows)]
     for profile in ("cmos45-int8", "loihi"):
         draw = lambda ax, p=profile: plot_pareto(results, p, ax)  # noqa: E731
-        name = figure(figs / f"pareto-{profile}.png", draw, (7, 4.5))
+        name = figure(figs / f"pareto-{profile}.png", draw, (9.5, 5))
         parts.append(f"![pareto {profile}](figures/{name})")
     return parts + pricing_parts(results, figs)
 

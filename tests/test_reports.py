@@ -6,6 +6,7 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -294,6 +295,11 @@ class _Tags:
         return bad
 
 
+def _body(page: str) -> str:
+    """A page after its <head> (which holds the reports' own inlined stylesheet, not data)."""
+    return page.split("</head>", 1)[-1]
+
+
 HOSTILE = "<script>alert(1)</script><img src=x onerror=alert(2)>"
 
 
@@ -311,7 +317,7 @@ def test_rendered_report_of_hostile_strings_has_no_live_markup(grid_dir: Path, t
     md = render(root).read_text()
     page = (root / "reproduction.html").read_text()
     assert "<script" not in md and "&lt;script&gt;" in page or "&lt;script>" in page
-    assert _Tags(page).live_markup() == []
+    assert _Tags(_body(page)).live_markup() == []
     assert "alert(1)" in page  # the string is there, as text
 
 
@@ -328,7 +334,7 @@ def test_energy_report_of_a_hostile_path_has_no_live_markup(trained_run: Path, t
     rep = build_report(ckpt, None, profiles, resolve(["loihi"], profiles), max_trajectories=2)
     import markdown
 
-    for page in (render_energy(rep, "html"), markdown.markdown(render_energy(rep, "md"), extensions=["tables"])):
+    for page in (_body(render_energy(rep, "html")), markdown.markdown(render_energy(rep, "md"), extensions=["tables"])):
         assert _Tags(page).live_markup() == [] and "onerror=alert(1)" in page.replace("&lt;", "<").replace("&gt;", ">")
 
 
@@ -533,3 +539,142 @@ def test_render_of_the_study_names_each_twin_and_draws_the_break_even(study_dir:
     results = load_results(root)
     assert tables.twin_info(results, "sd-causal-walls")["label"].startswith("ann-walls (another architecture")
     assert "another architecture" in render(root).read_text()
+
+
+# issue 28: styled HTML with contents, every Markdown table a table, links only inside the folder, a real browser
+
+_TABLE_RULE = re.compile(r"^\|(\s*:?-+:?\s*\|)+\s*$", re.M)  # a Markdown table's header rule
+
+
+def _html_tags(page: str) -> list[tuple[str, dict[str, str | None]]]:
+    tags = _Tags(page).tags
+    return [(tag, dict(attrs)) for tag, attrs in tags]
+
+
+def test_every_markdown_table_is_an_html_table_and_the_page_is_styled(grid_dir: Path, tmp_path: Path) -> None:
+    """The Blind baselines header `P(a | x, y, a_prev)` holds a pipe: escaped, it stays one cell."""
+    import shutil
+
+    root = tmp_path / "html"
+    shutil.copytree(grid_dir, root, ignore=shutil.ignore_patterns("*.pt", "cache"))
+    text = render(root).read_text()
+    page = (root / "reproduction.html").read_text()
+    tags = _html_tags(page)
+    assert len(_TABLE_RULE.findall(text)) == sum(t == "table" for t, _ in tags) >= 4
+    assert "P(a \\| x, y, a_prev)" in text and re.search(r"<th[^>]*>table P\(a \| x, y, a_prev\)</th>", page)
+    assert not re.search(r"<p>\|", page)  # no table left as a paragraph of raw pipes
+    assert sum(t == "style" for t, _ in tags) == 1 and "border-collapse" in page
+    assert not any(t == "link" for t, _ in tags)  # the stylesheet is inlined, nothing fetched
+    toc = [a["href"] for t, a in tags if t == "a" and (a.get("href") or "").startswith("#")]
+    ids = {a["id"] for t, a in tags if t in ("h2", "h3") and a.get("id")}
+    assert '<div class="toc">' in page and len(toc) >= 5 and set(toc) == {f"#{i}" for i in ids}
+
+
+def test_links_and_images_from_data_stay_inside_the_report_folder(grid_dir: Path, tmp_path: Path) -> None:
+    """A Markdown link or image in a string from grid.json (a `javascript:` href, a remote image, a
+    path out of the folder) reaches the page as text; the report's own figures still load."""
+    import shutil
+
+    root = tmp_path / "links"
+    shutil.copytree(grid_dir, root, ignore=shutil.ignore_patterns("*.pt", "cache"))
+    grid = json.loads((root / "grid.json").read_text())
+    grid["preset"] = "[click](javascript:alert(1)) ![x](http://example.invalid/x.png) [up](../../secret.txt)"
+    (root / "grid.json").write_text(json.dumps(grid))
+    render(root)
+    page = (root / "reproduction.html").read_text()
+    tags = _html_tags(page)
+    hrefs = [a.get("href") or "" for t, a in tags if t == "a"]
+    srcs = [a.get("src") or "" for t, a in tags if t == "img"]
+    assert hrefs and all(h.startswith("#") for h in hrefs)  # only the contents' anchors
+    assert srcs and all(s.startswith("figures/") and (root / s).is_file() for s in srcs)
+    assert "javascript:alert(1)" in page and "click" in page  # kept as text
+    assert _Tags(_body(page)).live_markup() == []
+
+
+def test_check_src_refuses_every_link_out_of_the_folder() -> None:
+    from strl.energy.render import check_src
+    from strl.errors import ConfigError
+
+    assert check_src("figures/a.png") == "figures/a.png" and check_src("plots/x-1.png") == "plots/x-1.png"
+    for bad in ("javascript:alert(1)", "JavaScript:x", "http://h/x.png", "//h/x.png", "/etc/passwd", "../x.png",
+                "a/../../x.png", "data:image/png;base64,AA", "a\\b.png", "x.png?y", ""):
+        with pytest.raises(ConfigError):
+            check_src(bad)
+
+
+def _committed_energy():
+    from strl.energy.report import EnergyReport
+
+    path = COMMITTED / "strl-causal-walls" / "seed0" / "energy.json"
+    if not path.is_file():
+        pytest.skip("no committed energy report")
+    return EnergyReport.from_dict(json.loads(path.read_text()))
+
+
+def test_energy_html_puts_the_headline_first_embeds_its_plots_and_the_per_layer_table_last() -> None:
+    from strl.energy.render import render as render_energy
+
+    page = render_energy(_committed_energy(), "html", ["plots/energy_per_decision.png", "plots/breakeven.png"])
+    heads = re.findall(r"<h2 id=\"[^\"]+\">([^<]+)</h2>", page)
+    assert heads[0].startswith("energy per decision") and heads[-1].startswith("per layer")
+    assert heads[1].startswith("plots")
+    tags = _html_tags(page)
+    assert [a["src"] for t, a in tags if t == "img"] == ["plots/energy_per_decision.png", "plots/breakeven.png"]
+    assert sum(t == "style" for t, _ in tags) == 1 and '<nav class="toc">' in page
+    assert {a["href"] for t, a in tags if t == "a"} == {f"#s{k}" for k in range(len(heads))}
+    with pytest.raises(Exception, match="relative paths inside"):
+        render_energy(_committed_energy(), "html", ["javascript:alert(1)"])
+
+
+def test_energy_cli_html_embeds_the_plots_of_the_same_call(trained_run: Path, tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    from strl.energy.cli import main
+
+    page = tmp_path / "page" / "report.html"
+    args = ["report", str(trained_run / "best.pt"), "--max-trajectories", "2", "--profile", "loihi",
+            "--format", "html", "-o", str(page)]
+    assert main(args + ["--plots", str(tmp_path / "page" / "plots")]) == 0
+    srcs = [a["src"] for t, a in _html_tags(page.read_text()) if t == "img"]
+    assert srcs and all(s.startswith("plots/") and (page.parent / s).is_file() for s in srcs)
+    capsys.readouterr()
+    assert main(args + ["--force", "--plots", str(tmp_path / "elsewhere")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("strl-energy: error: --plots")
+    assert "inside the page's folder" in err[0] and not (tmp_path / "elsewhere").exists()
+
+
+def _browser() -> str | None:
+    import shutil
+
+    return next((b for n in ("chromium-headless-shell", "chromium", "chromium-browser", "google-chrome")
+                 if (b := shutil.which(n))), None)
+
+
+@pytest.mark.skipif(_browser() is None, reason="no headless Chromium on PATH (Debian: apt-get install "
+                                               "chromium-headless-shell; .ci/run installs it)")
+def test_both_reports_render_in_headless_chromium(grid_dir: Path, tmp_path: Path) -> None:
+    """Each HTML report opened in a real browser: the screenshot is not blank (ink on at least 3% of
+    it, in more than one colour), and the report's images loaded (a page without them has less)."""
+    import shutil
+    import subprocess
+
+    from matplotlib.image import imread
+
+    from strl.energy.plots import write_plots
+    from strl.energy.render import render as render_energy
+
+    root = tmp_path / "browser"
+    shutil.copytree(grid_dir, root, ignore=shutil.ignore_patterns("*.pt", "cache"))
+    render(root)
+    rep = _committed_energy()
+    energy = tmp_path / "energy"
+    plots = write_plots(rep, energy / "plots")
+    (energy / "report.html").write_text(render_energy(rep, "html", [f"plots/{p.name}" for p in plots]))
+    for page in (root / "reproduction.html", energy / "report.html"):
+        shot = tmp_path / f"{page.parent.name}.png"
+        subprocess.run([_browser(), "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+                        "--window-size=1200,2400", f"--screenshot={shot}", page.as_uri()],
+                       check=True, capture_output=True, timeout=120)
+        pixels = imread(shot)[..., :3]
+        ink = (np.abs(pixels - pixels[0, 0]).sum(-1) > 0.1).mean()
+        assert ink > 0.03 and len(np.unique(pixels.reshape(-1, 3).round(1), axis=0)) > 8, page
