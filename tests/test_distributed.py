@@ -93,3 +93,80 @@ def test_strl_train_nproc_relaunches_under_torchrun(tmp_path: Path) -> None:
     bad = subprocess.run([str(exe), "--preset", "tiny", "--nproc", "0", "--out", str(tmp_path / "x")],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+
+# ------------------------------------------------------------------ the launcher as one process (issue 29)
+def _nproc_train(tmp_path: Path, *extra: str) -> list[str]:
+    exe = Path(sys.executable).parent / "strl-train"
+    return [str(exe), "--preset", "tiny", "--mazes", "40", "--t-max", "30", "--batch-size", "8", "--rollouts", "1",
+            "--rollout-t-max", "5", "--nproc", "2", "--cache-dir", str(tmp_path / "cache"), "--out",
+            str(tmp_path / "run"), *extra]
+
+
+def _error_lines(stderr: str) -> list[str]:
+    return [ln for ln in stderr.replace("\r", "\n").splitlines() if ln.strip() and not ln.startswith(("mazes",))]
+
+
+def test_a_refusal_on_every_rank_is_one_line_and_the_exit_code_of_one_process(tmp_path: Path) -> None:
+    exe = Path(sys.executable).parent / "strl-train"
+    first = subprocess.run([str(exe), "--preset", "tiny", "--mazes", "40", "--t-max", "30", "--max-steps", "1",
+                            "--rollouts", "0", "--cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path / "run")],
+                           capture_output=True, text=True, timeout=600)
+    assert first.returncode == 0, first.stderr[-3000:]
+    again = subprocess.run(_nproc_train(tmp_path, "--max-steps", "1", "--lr", "0.01"), capture_output=True, text=True,
+                           timeout=600)  # the run folder holds a run with another lr: every rank refuses it
+    lines = _error_lines(again.stderr)
+    assert again.returncode == 2, again.stderr[-3000:]
+    assert len(lines) == 1 and "other settings" in lines[0], again.stderr[-3000:]
+    assert "Traceback" not in again.stderr and "ChildFailedError" not in again.stderr
+
+
+@pytest.mark.slow
+def test_ctrl_c_of_a_data_parallel_run_is_one_line_and_130(tmp_path: Path) -> None:
+    import os
+    import signal
+    import time
+
+    proc = subprocess.Popen(_nproc_train(tmp_path, "--epochs", "500"), stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        time.sleep(20)  # the ranks are training
+        os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err[-3000:]
+    assert _error_lines(err)[-1] == "strl-train: interrupted" and "Traceback" not in err, err[-3000:]
+    assert "SignalException" not in err
+
+
+@pytest.mark.slow
+def test_the_ranks_die_with_their_launcher(tmp_path: Path) -> None:
+    import os
+    import signal
+    import time
+
+    proc = subprocess.Popen(_nproc_train(tmp_path, "--epochs", "500"), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        ranks: list[int] = []
+        for _ in range(600):
+            ranks = [int(p) for p in subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True,
+                                                    text=True).stdout.split()]
+            if len(ranks) == 2:
+                break
+            time.sleep(0.1)
+        assert len(ranks) == 2, "the two ranks never started"
+        os.kill(proc.pid, signal.SIGKILL)  # the launcher dies without a word to its ranks
+        proc.wait()
+        for _ in range(100):
+            alive = [r for r in ranks if Path(f"/proc/{r}").exists()
+                     and Path(f"/proc/{r}/stat").read_text().split()[2] != "Z"]
+            if not alive:
+                break
+            time.sleep(0.1)
+        assert not alive, f"ranks {alive} outlived their launcher"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
