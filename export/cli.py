@@ -21,6 +21,7 @@ from typing import Any
 
 from strl.cliutil import (
     COUNT,
+    RawHelpFormatter,
     UserError,
     add_batch_size,
     add_cache_dir,
@@ -165,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = make_parser("strl-export", f"Export a trained STRL checkpoint. Targets:\n{targets}",
                     output_help="the file to write (nir, onnx: one file; netx, fixed-point: a folder); the "
                                 "summary goes to stdout")
-    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.formatter_class = RawHelpFormatter  # the targets one a line; each option's default once
     p.add_argument("checkpoint", type=Path, help="checkpoint file (best.pt of a strl-train run)")
     p.add_argument("--to", required=True, choices=list(TARGETS), help="export target")
     p.add_argument("--segments", action="store_true",

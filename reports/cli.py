@@ -9,6 +9,7 @@ from typing import Sequence
 from strl import __version__
 from strl.cliutil import (
     COUNT,
+    HelpFormatter,
     Parser,
     add_cache_dir,
     add_common,
@@ -33,11 +34,13 @@ def _parser() -> Parser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
     r = sub.add_parser("run", help="train and evaluate every (model, seed); resumes; then renders")
     r.add_argument("--preset", default="cpu", help="tiny | small | cpu | paper (default cpu: the reproduction preset)")
-    r.add_argument("--seeds", type=COUNT, default=5)
-    r.add_argument("--models", nargs="+", default=list(GRID_MODELS), help=f"subset of {', '.join(GRID_MODELS)}")
-    r.add_argument("--epochs", type=COUNT, default=None)
-    r.add_argument("--max-steps", type=COUNT, default=None)
-    r.add_argument("--mazes", type=int_at_least(3), default=None)
+    r.add_argument("--seeds", type=COUNT, default=5, help="seeds per model: runs 0 to N-1 of each")
+    r.add_argument("--models", nargs="+", default=list(GRID_MODELS),
+                   help=f"the grid's rows to run (default: every one): {', '.join(GRID_MODELS)}")
+    r.add_argument("--epochs", type=COUNT, default=None, help="training epochs of each run (default: the preset's)")
+    r.add_argument("--max-steps", type=COUNT, default=None, help="stop each run after this many optimiser steps")
+    r.add_argument("--mazes", type=int_at_least(3), default=None,
+                   help="number of mazes of the dataset (default: the preset's)")
     r.add_argument("--rollouts", type=int_at_least(0), default=None,
                    help="closed-loop episodes per run (default: the preset's)")
     r.add_argument("--energy-trajectories", type=COUNT, default=200, help="test trajectories counted per energy report")
@@ -58,22 +61,24 @@ def _parser() -> Parser:
                    help="ray: GPUs each run declares (use with --device cuda)")
     add_cache_dir(r)
     add_device(r, precision=True)
-    r.add_argument("--out", type=Path, default=Path("runs/reproduce"))
+    r.add_argument("--out", type=Path, default=Path("runs/reproduce"),
+                   help="the grid's folder: a run per (model, seed), grid.json and the report (a rerun resumes)")
     d = sub.add_parser("render", help="render reproduction.md/.html and figures from a results folder")
-    d.add_argument("results", type=Path)
+    d.add_argument("results", type=Path, help="a results folder (the --out of strl-reproduce run)")
     from strl.energy.dataflow import MEMORIES
     from strl.energy.pricing import ANN_PRICINGS
 
     e = sub.add_parser("reprice", help="price every energy.json under a results folder again from its counts, "
                                        "in place (each keeps its dataflow; no checkpoint or data needed); "
                                        "`render` it after")
-    e.add_argument("results", type=Path)
+    e.add_argument("results", type=Path, help="a results folder (the --out of strl-reproduce run)")
     e.add_argument("--memory", choices=list(MEMORIES), default="monolithic",
                    help="where the weights live, both sides alike (energy/dataflow.py; default monolithic)")
     e.add_argument("--ann-pricing", choices=list(ANN_PRICINGS), default="zero-skip",
                    help="an ANN's MACs: zero-skip (no MAC and no weight row for a zero input; default, the ANN "
                         "at its best) or dense")
     for q in (r, d, e):
+        q.formatter_class = HelpFormatter  # each option's default in its help, once
         add_common(q, output_help="write the summary (where the report went, what was repriced) here instead of "
                                   "stdout")
     return p

@@ -97,10 +97,11 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--attention-scale", choices=["fixed", "learnable"], default=None,
                    help="STRL variant: a learnable gain per head on Q K^T / sqrt(d_h) (learnable; not the paper's "
                         "model; default: the preset's)")
-    p.add_argument("--epochs", type=COUNT, default=None)
+    p.add_argument("--epochs", type=COUNT, default=None, help="passes over the training split (default: the preset's)")
     p.add_argument("--max-steps", type=COUNT, default=None, help="stop after this many optimiser steps")
     add_batch_size(p, None, "trajectories per optimiser step (default: the preset's)")
-    p.add_argument("--lr", type=finite_float(above=0.0), default=None)
+    p.add_argument("--lr", type=finite_float(above=0.0), default=None,
+                   help="AdamW's peak learning rate, annealed by a cosine per step (default: the preset's)")
     p.add_argument("--seed", type=SEED, default=None, help="training seed")
     p.add_argument("--rollouts", type=int_at_least(0), default=None, help="closed-loop episodes on test mazes")
     p.add_argument("--rollout-t-max", type=COUNT, default=None, help="closed-loop horizon")
@@ -273,7 +274,7 @@ def _summary(dataset: str, name: str, metrics: dict, first_title: str | None = N
 
 def eval_main(argv: Sequence[str] | None = None) -> int:
     p = make_parser("strl-eval", "Evaluate a checkpoint: test-split accuracy, confusion, path fidelity, closed loop.")
-    p.add_argument("checkpoint", type=Path)
+    p.add_argument("checkpoint", type=Path, help="checkpoint file (best.pt of a strl-train run)")
     add_split(p, "the split to evaluate (closed loop: on its mazes)")
     p.add_argument("--rollouts", type=int_at_least(0), default=None,
                    help="closed-loop episodes (default: the checkpoint's)")

@@ -35,6 +35,8 @@ __all__ = [
     "check_writable",
     "check_nproc",
     "Parser",
+    "HelpFormatter",
+    "RawHelpFormatter",
     "make_parser",
     "add_common",
     "add_cache_dir",
@@ -61,10 +63,25 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """argparse's "(default: X)" after an option's help, once: not after a help that states its
+    default in words, and not for a default of None (no value) or a flag's False."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if "default" in text.lower() or action.default is None or action.default is False:
+            return text
+        return super()._get_help_string(action)
+
+
+class RawHelpFormatter(argparse.RawDescriptionHelpFormatter, HelpFormatter):
+    """HelpFormatter for a description laid out by hand (a list of targets, one a line)."""
+
+
 def make_parser(prog: str, description: str, formats: Sequence[str] = ("table", "json"),
                 output_help: str = "write the output here instead of stdout") -> Parser:
     """The parser with --version, --format and -o (whose help says what this command writes)."""
-    p = Parser(prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = Parser(prog=prog, description=description, formatter_class=HelpFormatter)
     add_common(p, formats, output_help)
     return p
 

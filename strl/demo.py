@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Sequence
 
 from strl.cli import summary_row
-from strl.cliutil import render_table
+from strl.cliutil import HelpFormatter, render_table
 from strl.config import get_preset
 from strl.data import load_or_build
 from strl.families import run_config
@@ -29,9 +29,10 @@ MODELS: dict[str, dict[str, str]] = {
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m strl.demo", description=__doc__)
-    p.add_argument("--out", type=Path, default=Path("runs/demo"))
-    p.add_argument("--preset", default="tiny")
+    p = argparse.ArgumentParser(prog="python -m strl.demo", description=__doc__, formatter_class=HelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("runs/demo"),
+                   help="folder of everything it writes: the dataset cache, a run folder per model, summary.json")
+    p.add_argument("--preset", default="tiny", help="tiny | small | cpu | paper: the size of data and models")
     args = p.parse_args(argv)
     preset = get_preset(args.preset)
     t0 = time.perf_counter()
