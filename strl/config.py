@@ -91,6 +91,7 @@ class ModelConfig:
     # A learnable leak and/or threshold per LIF layer (strl/lif.py; issue 27, a lever for fewer spikes):
     # "leak" alpha = sigmoid(w) (PLIF, Fang et al., ICCV 2021), "threshold" theta a parameter, "both";
     # alpha and theta above are then the initial values. "none": the paper's fixed neuron (the default).
+    # At t_steps 1 the leak multiplies the zero start state only: it gets no gradient and stays put.
     lif_learn: Literal["none", "leak", "threshold", "both"] = "none"
 
     def __post_init__(self) -> None:
