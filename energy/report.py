@@ -114,16 +114,15 @@ class EnergyReport:
 
 @torch.no_grad()  # not inference_mode: the hooks read tensor version counters
 def measure(model: nn.Module, traj: Trajectories, norm, n_actions: int, batch_size: int = 64,
-            progress: bool = False) -> OpCounts:
+            progress: bool = False, desc: str = "counting") -> OpCounts:
     """Run the model over the trajectories with count_ops (batches moved to the model's device);
-    return the counts."""
+    return the counts. `progress`: a bar named `desc` (strl.progress: lines in a log)."""
+    from strl.progress import bar
+
     model.eval()
     device = model_device(model)
-    batches = iter_batches(traj, norm, n_actions, batch_size)
-    if progress:
-        from tqdm import tqdm
-
-        batches = tqdm(batches, total=-(-len(traj) // batch_size), desc="counting", unit="batch", disable=None)
+    batches = bar(iter_batches(traj, norm, n_actions, batch_size), total=-(-len(traj) // batch_size), desc=desc,
+                  unit="batch", enabled=progress)
     with count_ops(model) as counts:
         for b in batches:
             model(*model_inputs(move_batch(b, device)))
@@ -149,9 +148,10 @@ def policy_summary(ckpt: Checkpoint) -> dict[str, Any]:
             "accuracy": test.get("accuracy"), "closed_loop_success": closed.get("success_rate")}
 
 
-def _counted(ckpt, traj, batch_size: int, progress: bool, device: torch.device) -> tuple[OpCounts, dict[str, Any]]:
+def _counted(ckpt, traj, batch_size: int, progress: bool, device: torch.device,
+             role: str = "model") -> tuple[OpCounts, dict[str, Any]]:
     counts = measure(ckpt.build_model(device), traj, ckpt.normalization, ckpt.model_config.n_actions,
-                     batch_size, progress)
+                     batch_size, progress, f"counting {role} ({family_of(ckpt.model_config).name})")
     return counts, counts.totals()
 
 
@@ -171,9 +171,10 @@ def _architecture(cfg) -> tuple[str, str]:
 
 
 def _count_side(ckpt: Checkpoint, path: Path, traj: Trajectories, batch_size: int, progress: bool,
-                device: torch.device) -> tuple[Side, OpCounts]:
-    """Count a checkpoint over trajectories: its Side (layers placed by the partition)."""
-    counts, totals = _counted(ckpt, traj, batch_size, progress, device)
+                device: torch.device, role: str = "model") -> tuple[Side, OpCounts]:
+    """Count a checkpoint over trajectories: its Side (layers placed by the partition); `role`
+    (model, baseline) names its progress bar."""
+    counts, totals = _counted(ckpt, traj, batch_size, progress, device, role)
     cfg = ckpt.model_config
     place = partition(cfg)
     layers = [r.to_dict() | {"placement": place.get(r.name, "host")} for r in counts.layers.values()
@@ -206,7 +207,7 @@ def build_report(checkpoint: Path, split: str | None, profiles: dict[str, CostPr
     bside = None
     if base is not None:
         _, _, btraj = _split(base, split, max_trajectories, cache_dir)
-        bside, _ = _count_side(base, baseline, btraj, batch_size, progress, dev)
+        bside, _ = _count_side(base, baseline, btraj, batch_size, progress, dev, "baseline")
     return assemble(side, bside, profiles, chosen, pricing, data, split)
 
 

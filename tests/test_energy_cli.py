@@ -296,12 +296,17 @@ def test_report_fits_100_columns_with_every_layer_name_whole(report_json: dict, 
                                                             capsys: pytest.CaptureFixture[str]) -> None:
     """Issue 28: at COLUMNS=100 `strl-energy report CKPT` prints no line longer than 100 characters,
     and each layer's name stands whole in the first cell of its row in every part of the split
-    per-layer table; the per-layer count of neurons is named for what it is (neurons x tokens)."""
+    per-layer table; the per-layer count of neurons is named for what it is (neurons x tokens), and
+    the progress bars for what they count (the model, the baseline)."""
     monkeypatch.setenv("COLUMNS", "100")
     assert main(_run(ckpts, "--baseline", str(ckpts["dt"]), "--allow-other-twin")) == 0
-    text = capsys.readouterr().out
+    captured = capsys.readouterr()
+    text = captured.out
     lines = text.splitlines()
     assert max(len(line) for line in lines) <= 100, max(lines, key=len)
+    # the two counting bars (stderr not a terminal: lines) say what each counts
+    bars = {line.split(":")[0] for line in captured.err.splitlines() if line.startswith("counting")}
+    assert bars == {"counting model (strl)", "counting baseline (dt)"}, captured.err
     names = [la["name"] for la in report_json["layers"]] + ["total"]
     tables = re.findall(r"^┏.*?^└", text, re.S | re.M)  # each table (each part of a split one)
     parts = [t for t in tables if re.search(r"^┃ name ", t, re.M)]  # the per-layer ones: led by the layer's name
