@@ -92,6 +92,18 @@ def test_nproc_above_the_machine_is_refused_before_anything_forks(tmp_path: Path
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.parametrize("gpus", [0, 1, 2])
+def test_nproc_with_cuda_is_bounded_by_the_gpus(gpus: int, monkeypatch) -> None:
+    from strl.cliutil import UserError, check_nproc
+
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: gpus)
+    check_nproc(1, "cuda")  # one process needs no launcher
+    if gpus >= 2:
+        check_nproc(2, "cuda:0")
+    with pytest.raises(UserError, match=f"has {gpus} GPU"):
+        check_nproc(max(gpus + 1, 2), "cuda")
+
+
 def test_nproc_spike_driven_is_the_readmes_one_line(tmp_path: Path) -> None:
     proc = _run(["strl-train", *TINY, "--variant", "spike-driven", "--nproc", "2", "--out", str(tmp_path / "run")],
                 timeout=60)
