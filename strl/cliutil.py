@@ -34,8 +34,6 @@ __all__ = [
     "check_output",
     "check_writable",
     "check_nproc",
-    "check_writable",
-    "check_nproc",
     "Parser",
     "HelpFormatter",
     "RawHelpFormatter",
@@ -213,31 +211,6 @@ def check_writable(path: Path | None, folder: bool = False) -> None:
         raise UserError(f"{probe}: not writable by this user")
 
 
-def check_writable(path: Path | None, folder: bool = False) -> None:
-    """Refuse, before any work, a path the command could not write at the end (issue 29): a part
-    of it that is a regular file (`-o FILE/x.json`, `--out FILE/run`), a folder output that is a
-    file, or a nearest existing folder this user may not write in. Nothing is created."""
-    if path is None:
-        return
-    path = Path(path)
-    if folder and path.exists() and not path.is_dir():
-        raise UserError(f"{path}: a file is in the way (a part of this path is a file, not a folder)")
-    if path.exists() and (path.is_dir() if folder else not path.is_dir()):
-        parent = path if folder else path.parent
-        if not os.access(parent, os.W_OK | os.X_OK):
-            raise UserError(f"{parent}: not writable by this user")
-        return
-    probe = path.parent if path.exists() or not folder else path
-    while not probe.exists():
-        if probe.is_symlink():  # a dangling link: its target's folder is not ours to create
-            raise UserError(f"{probe}: a dangling symbolic link is in the way")
-        probe = probe.parent
-    if not probe.is_dir():
-        raise UserError(f"{probe}: a file is in the way (a part of this path is a file, not a folder)")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise UserError(f"{probe}: not writable by this user")
-
-
 def check_output(output: Path | None, force: bool, *inputs: Path | None) -> None:
     """The one overwrite rule (issue 18), checked before any work: an output is never one of the
     inputs, an existing output is replaced only with --force, and the path can be written
@@ -282,27 +255,6 @@ def to_json(obj: Any) -> str:
 def _one_line(exc: BaseException) -> str:
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
-
-
-def _say(line: str) -> None:
-    """A command's one-line error on stderr; on a torchrun rank other than 0, left for the launcher
-    instead (strl.distributed), so that a refusal every rank meets is printed once."""
-    if _TORCHRUN in os.environ and os.environ.get("RANK", "0") != "0":
-        from strl.distributed import report_rank_error
-
-        report_rank_error(line)
-    else:
-        print(line, file=sys.stderr)
-
-
-_TORCHRUN = "TORCHELASTIC_RUN_ID"  # strl.distributed.IN_TORCHRUN (not imported: it pulls in torch)
-
-
-def _os_error(exc: OSError) -> str:
-    """An OSError on a write (a full disk, a read-only file system, a quota) in one line naming the path."""
-    where = exc.filename if exc.filename else None
-    why = exc.strerror or _one_line(exc)
-    return f"{where}: {why}" if where else why
 
 
 def _say(line: str) -> None:
