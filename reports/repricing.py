@@ -76,7 +76,10 @@ def repriced(d: dict[str, Any], pricing: Pricing) -> dict[str, Any]:
 
 
 def _read(path: Path) -> dict[str, Any]:
-    return schema.load_json(path, schema.ENERGY)
+    """A saved report: any JSON object (an older schema is skipped by name), checked against the
+    energy report's schema where its counts are to be priced again."""
+    d = schema.load_json(path, {"type": "object"})
+    return schema.check(d, schema.ENERGY, str(path)) if d.get("schema_version") in REPRICEABLE else d
 
 
 def reprice_results(root: Path, memory: str = "monolithic",

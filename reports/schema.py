@@ -129,8 +129,10 @@ MAZE2D_STUDY = _obj(
                                       normalized_score=NUM)),
                 1000))
 
-SWEEP = _obj(("rows",), rows={"type": "array", "items": _obj(("name",), name={"type": "string", "maxLength": 500}),
-                              "maxItems": 100_000})
+SWEEP = _obj(("rows",), rows={"type": "array", "maxItems": 100_000, "items": _obj(
+    ("name", "history"), name={"type": "string", "maxLength": 500},
+    history={"type": "array", "maxItems": 1_000_000,
+             "items": _obj(("step", "val_accuracy"), step=INT, val_accuracy=FRACTION)})})
 
 _VALIDATORS: dict[int, Draft202012Validator] = {}
 
