@@ -41,7 +41,7 @@ from strl.files import write_json
 from strl.reports.breakeven_study import twin_priced
 from strl.reports.repricing import report_profiles, repriced
 from strl.reports.results import Results
-from strl.reports.sections import Section, figure, md
+from strl.reports.sections import Section, figure, label_points, md
 from strl.reports.tables import mean_std, qnn_twin_of, twin_info
 
 if TYPE_CHECKING:
@@ -361,34 +361,53 @@ def twins_table(numbers: dict[str, Any]) -> pd.DataFrame:
                           **{f"J {q}": f"{j:.3e}" for q, j in t["joules"].items()}} for t in numbers["twins"]])
 
 
-def plot_pareto(pareto: list[dict], profile: str, ax: Axes) -> Axes:
-    """Closed-loop success against joules per decision (log) on one profile: the study's points
-    (circles, T_s by colour) and the twins (squares); filled on the Pareto front; each point labelled
-    with its penalty, measured firing rate and break-even rates against its strongest fair twin."""
+def plot_pareto(pareto: list[dict], profile: str, ax: Axes, host: str | None = None) -> Axes:
+    """Closed-loop success against joules per decision (linear) on one profile: the study's points
+    (circles, T_s by colour; diamonds where the LIFs learn leak or threshold) and the twins (squares);
+    filled on the Pareto front; each point labelled with its penalty, measured firing rate and
+    break-even rates against its strongest fair twin, the labels clear of each other (`label_points`).
+    `host`: the profile pricing a neuromorphic profile's host work (default: the shipped profile's)."""
     colours = {1: "tab:blue", 2: "tab:orange", 4: "tab:green"}
+    pareto = [{**p, "joules": 1e6 * p["joules"]} for p in pareto]  # microjoules: no offset text on the axis
+    texts, tints = [], []
     for p in pareto:
         if p["twin"]:
             ax.scatter(p["joules"], p["success"], marker="s", s=55, edgecolors="k",
-                       facecolors="tab:red" if p["front"] else "none")
-            ax.annotate(p["name"], (p["joules"], p["success"]), textcoords="offset points", xytext=(4, -9),
-                        fontsize=6)
+                       facecolors="tab:red" if p["front"] else "none", zorder=3)
+            texts.append(p["name"])
+            tints.append("black")
             continue
         c = colours.get(p["t_steps"], "tab:gray")
-        ax.scatter(p["joules"], p["success"], marker="o", s=40, edgecolors=c, facecolors=c if p["front"] else "none")
-        ax.annotate(f"T{p['t_steps']} λ{p['spike_penalty']:g} r {p['firing_rate']:.2f} "
-                    f"r* {_short(p['breakeven_firing_rate'])}/{_short(p['breakeven_firing_rate_at_target'])}",
-                    (p["joules"], p["success"]), textcoords="offset points", xytext=(4, 3), fontsize=5.5, color=c)
+        learn = p.get("lif_learn", "none")
+        ax.scatter(p["joules"], p["success"], marker="o" if learn == "none" else "D", s=40, edgecolors=c,
+                   facecolors=c if p["front"] else "none", zorder=3)
+        tints.append(c)
+        texts.append(f"T{p['t_steps']} λ{p['spike_penalty']:g}{'' if learn == 'none' else ' ' + _LEARN_TAG[learn]} "
+                     f"r {p['firing_rate']:.2f} "
+                     f"r* {_short(p['breakeven_firing_rate'])}/{_short(p['breakeven_firing_rate_at_target'])}")
     front = sorted((p for p in pareto if p["front"]), key=lambda p: p["joules"])
     if len(front) > 1:
         ax.step([p["joules"] for p in front], [p["success"] for p in front], where="post", color="k", alpha=0.3)
     for t, c in colours.items():
         ax.scatter([], [], marker="o", edgecolors=c, facecolors="none", label=f"spike-driven, T_s {t}")
+    if any(p.get("lif_learn", "none") != "none" for p in pareto):
+        ax.scatter([], [], marker="D", edgecolors="k", facecolors="none", label="learnable leak/threshold")
     ax.scatter([], [], marker="s", edgecolors="k", facecolors="none", label="twin (ANN at its best)")
-    ax.set_xscale("log")
-    ax.set_xlabel(f"J per decision ({profile}, {DATAFLOW}, {HEADLINE_MEMORY} memory)")
+    ax.scatter([], [], marker="o", edgecolors="k", facecolors="k", label="on the Pareto front (filled)")
+    xs, ys = [p["joules"] for p in pareto], [p["success"] for p in pareto]
+    ax.set_xlim(0, 1.1 * max(xs, default=1))
+    ax.set_xlabel(f"µJ per decision ({profile}, {DATAFLOW}, {HEADLINE_MEMORY} memory)")
     ax.set_ylabel("closed-loop success")
-    ax.set_title(f"activity regularisation ({profile}); r* = break-even rate at 1x / 0.5x the fair twin", fontsize=8)
-    ax.legend(fontsize=6, loc="upper left")
+    if host is None:
+        from strl.energy.costs import builtin_profiles
+
+        prof = builtin_profiles().get(profile)
+        host = prof.host if prof is not None and not prof.mac_on_chip else None
+    note = f"\non {profile} the twins run on the host, priced at {host}" if host else ""
+    ax.set_title(f"activity regularisation ({profile}); label: T_s, λ, r = firing rate, r* = break-even rate at "
+                 f"1x / 0.5x the fair twin{note}", fontsize=8)
+    ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    label_points(ax, xs, ys, texts, tints, fontsize=5.5)
     return ax
 
 
