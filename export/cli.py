@@ -90,7 +90,8 @@ def _fixed_point_table(summary: dict[str, Any]) -> str:
 def _onnx(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
     from strl.export.onnx import export_onnx
 
-    return export_onnx(ckpt, _need_output(args), force=args.force, verify=args.verify, cache_dir=args.cache_dir)
+    return export_onnx(ckpt, _need_output(args), force=args.force, verify=args.verify, cache_dir=args.cache_dir,
+                       progress=True)
 
 
 def _netx(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:

@@ -137,12 +137,16 @@ def _session(data: bytes) -> Any:
 
 @torch.no_grad()
 def verify_onnx(data: bytes, model: nn.Module, traj: Trajectories, norm: Normalization,
-                batch_size: int = 64) -> dict[str, Any]:
-    """onnxruntime vs torch on trajectories: max |logit diff| and argmax agreement on valid tokens."""
+                batch_size: int = 64, progress: bool = False) -> dict[str, Any]:
+    """onnxruntime vs torch on trajectories: max |logit diff| and argmax agreement on valid tokens
+    (`progress`: a bar over the batches, strl.progress)."""
+    from strl.progress import bar
+
     sess = _session(data)
     model = model.eval()
     max_diff, tokens, same = 0.0, 0, 0
-    for b in iter_batches(traj, norm, model.cfg.n_actions, batch_size):
+    batches = iter_batches(traj, norm, model.cfg.n_actions, batch_size)
+    for b in bar(batches, total=-(-len(traj) // batch_size), desc="verify onnx", unit="batch", enabled=progress):
         ref = model(*(b[k] for k in INPUT_NAMES))
         (got,) = sess.run(["logits"], {k: b[k].numpy() for k in INPUT_NAMES})
         got = torch.from_numpy(got)
@@ -156,8 +160,9 @@ def verify_onnx(data: bytes, model: nn.Module, traj: Trajectories, norm: Normali
 
 
 def export_onnx(ckpt: Any, out: Path, force: bool = False, verify: bool = False, cache_dir: Path | None = None,
-                dataset: Any = None) -> dict[str, Any]:
-    """`strl-export --to onnx`: write the checked ONNX file; with verify, compare on the held-out split.
+                dataset: Any = None, progress: bool = False) -> dict[str, Any]:
+    """`strl-export --to onnx`: write the checked ONNX file; with verify, compare on the held-out split
+    (`progress`: a bar over its batches).
 
     A failed verification raises VerificationError after the file is written, so the caller sees
     both the file and the numbers that failed."""
@@ -172,7 +177,8 @@ def export_onnx(ckpt: Any, out: Path, force: bool = False, verify: bool = False,
     if verify:
         dataset = dataset_for(ckpt, cache_dir) if dataset is None else dataset
         result = {"verify_split": dataset.held_out, "verify_dataset": dataset.name,
-                  **verify_onnx(data, model, dataset.split(dataset.held_out), ckpt.normalization)}
+                  **verify_onnx(data, model, dataset.split(dataset.held_out), ckpt.normalization,
+                                progress=progress)}
         summary.update(result)
         if not result["verified"]:
             raise VerificationError(f"onnx verification failed: max |logit diff| {result['max_abs_logit_diff']:.3g} "

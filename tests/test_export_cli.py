@@ -77,3 +77,15 @@ def test_a_failed_export_keeps_a_folder_that_was_there(trained_run: Path, tmp_pa
     assert rc == 2 and "fake lava" in capsys.readouterr().err
     left = sorted(p.name for p in out.iterdir() if p.name != LOCK_NAME)  # the folder's lock stays with it
     assert left == ["keep.txt"] and (out / "keep.txt").read_text() == "mine\n"
+
+
+def test_onnx_verify_shows_progress(trained_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 28: `--to onnx --verify` ran its comparison without a word; its bar (stderr not a
+    terminal: lines) names what it does and ends at the split's batch count."""
+    assert main(["--to", "onnx", str(trained_run / "best.pt"), "-o", str(tmp_path / "m.onnx"), "--verify",
+                 "--cache-dir", str(tmp_path / "cache"), "--format", "json"]) == 0
+    captured = capsys.readouterr()
+    lines = [line for line in captured.err.splitlines() if line.startswith("verify onnx:")]
+    assert lines and "\r" not in captured.err
+    done, total = lines[-1].split("|")[-1].split()[0].split("/")
+    assert done == total and int(total) >= 1
