@@ -293,7 +293,8 @@ def run_main(prog: str, body: Callable[[], int]) -> int:
         _say(f"{prog}: error: {_one_line(exc)}")
         return 2
     except OSError as exc:
-        _say(f"{prog}: error: {_os_error(exc)}; any earlier version of the file is unchanged")
+        kept = "; any earlier version of the file is unchanged" if exc.filename else ""  # strl.files' atomic writes
+        _say(f"{prog}: error: {_os_error(exc)}{kept}")
         return 2
     except KeyboardInterrupt:
         if _TORCHRUN not in os.environ:  # under torchrun the launcher says it, once (strl.distributed.launch)
