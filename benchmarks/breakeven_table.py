@@ -19,6 +19,7 @@ sys.path.insert(0, str(ROOT))
 
 from strl.reports import breakeven_study as bs  # noqa: E402
 from strl.reports.results import load_results  # noqa: E402
+from strl.reports.sections import md  # noqa: E402  (table pipes escaped)
 
 COLUMNS = ("model", "profile", "twin (zero-skip)", "ratio", "firing rate", "break-even rate", "T_s", "break-even T_s")
 
@@ -32,7 +33,7 @@ def render(results_dir: Path) -> str:
     per_token = [row for row in rows if row["dataflow"] == "per-token"]
     table = bs.breakeven_table(r, per_token)[list(COLUMNS)]
     return "\n".join(["Per-token dataflow, monolithic memory, mean over seeds:", "",
-                      table.to_markdown(index=False, disable_numparse=True), "",
+                      md(table), "",
                       *bs.breakeven_lines(sweep, rows, budgets)])
 
 

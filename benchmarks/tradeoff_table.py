@@ -21,6 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from strl.reports.results import load_results  # noqa: E402
+from strl.reports.sections import md  # noqa: E402  (table pipes escaped)
 from strl.reports.tradeoff import dataflow_ratios, targets, tradeoff_table  # noqa: E402
 
 PROFILES = ("cmos45-fp32", "cmos45-int8", "loihi")
@@ -35,7 +36,7 @@ def render(results_dir: Path) -> str:
     cols += [c for p in PROFILES for c in (f"J {p}", f"/ twin {p}")] + ["loihi blocks on host"]
     pricing = sorted({p for p in df["pricing"] if p})
     lines = [f"Priced {'; '.join(pricing)}; `/ twin` against the row's own trained twin.", "",
-             df[cols].to_markdown(index=False, disable_numparse=True)]
+             md(df[cols])]
     lines += ["", *(f"- {t['target']}: {t['measured']}, "
                     + ("met" if t["met"] else f"missed ({t['gap']})") for t in targets(r))]
     for model in ("sd-causal-walls", "strl-causal-walls"):
