@@ -112,7 +112,12 @@ ENERGY = _obj(
     layers={"type": "array", "maxItems": 100_000,
             "items": _obj(("name", "kind"), name=TEXT, kind=TEXT, placement={"type": ["string", "null"]},
                           energy_joules={"type": "object", "additionalProperties": NONNEG})},
-    spike_budget=_obj(firing_rate=FRACTION_OR_NULL, spikes_per_synapse_per_inference=NONNEG_OR_NULL))
+    spike_budget=_obj(firing_rate=FRACTION_OR_NULL, spikes_per_synapse_per_inference=NONNEG_OR_NULL),
+    model={"type": "object"}, uncounted={"type": "array"})
+# a report of schema 2 or 3 holds its counts, which the studies price again (strl.energy.report.reprice)
+ENERGY["if"] = {"required": ["schema_version"], "properties": {"schema_version": {"minimum": 2}}}
+ENERGY["then"] = {"required": ["checkpoint", "kind", "model", "split", "t_steps", "tokens", "trajectories",
+                               "layers", "totals", "dataflow", "uncounted"]}
 
 BASELINES = _obj(("majority", "repeat", "table", "tokens"), majority=FRACTION, repeat=FRACTION, table=FRACTION,
                  tokens=INT)

@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from strl.errors import StrlError
+from strl.locks import LOCK_NAME
 from strl.reports import schema
 from strl.reports.render import render
 from strl.reports.results import load_results
@@ -38,7 +39,8 @@ def _energy(k: int) -> dict:
               for i, p in enumerate(("cmos45-fp32", "loihi"))}
     ann = {p: {**v, "joules_per_decision": 4 * v["joules_per_decision"]} for p, v in priced.items()}
     return {"schema_version": 3, "checkpoint": "best.pt", "kind": "strl", "split": "test", "t_steps": 4,
-            "tokens": 100, "trajectories": 3, "energy": priced, "ann_baseline": {"dense_same_network": {"energy": ann}},
+            "model": {"kind": "strl", "d_model": 16}, "uncounted": [], "tokens": 100, "trajectories": 3,
+            "energy": priced, "ann_baseline": {"dense_same_network": {"energy": ann}},
             "pricing": {"dataflow": "per-token", "memory": "monolithic", "ann": "dense"},
             "dataflow": {"name": "per-token", "memory_organisation": "monolithic", "parameters": 1000},
             "totals": {"firing_rate": 0.2}, "layers": [{"name": "blocks.0.attn", "kind": "attention",
@@ -147,6 +149,7 @@ CASES: list[tuple[str, Callable[[Path], None], str]] = [
      r"pricing\.memory: missing"),
     ("layers-a-dict", _edit(EN, lambda e: _set(e, "layers", {"name": "x"})), r"layers: an object where"),
     ("energy-empty-list", _edit(EN, lambda e: _set(e, "energy", [])), r"energy: a list where an object belongs"),
+    ("energy-counts-missing", _edit(EN, lambda e: _drop(e, "t_steps")), r"energy\.json: t_steps: missing"),
     ("control-character-in-text", _edit("grid.json", lambda g: _set(g, "models.dt.obs", "xy\x1b[31m")),
      r"models\.dt\.obs"),
     ("lone-surrogate", _raw("baselines-xy.json", b'{"majority": 0.3, "repeat": 0.3, "table": 0.3, "tokens": 1, '
@@ -227,7 +230,9 @@ def test_run_refuses_a_corrupt_grid_json_in_out(tmp_path: Path) -> None:
                           "--out", str(out), "--cache-dir", str(tmp_path / "cache")], capture_output=True, text=True)
     assert res.returncode == 2 and res.stderr.count("\n") == 1, res.stderr
     assert "grid.json: not valid JSON" in res.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["grid.json"] and not (tmp_path / "cache").exists()
+    # nothing written but the folder's lock (strl.locks: the file stays, its lock goes with the process)
+    assert sorted(p.name for p in out.iterdir() if p.name != LOCK_NAME) == ["grid.json"]
+    assert (out / "grid.json").read_text() == '{"preset": "tiny", "seeds": ' and not (tmp_path / "cache").exists()
 
 
 def test_scan_counts_depth_and_strings_on_the_bytes() -> None:
