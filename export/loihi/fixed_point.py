@@ -41,6 +41,7 @@ pure-Python transcription of the same equations, kept beside it and compared bit
 from __future__ import annotations
 
 import functools
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Literal, Sequence, get_args
@@ -318,6 +319,26 @@ def _dense_acc(layer: LayerParams, x: np.ndarray) -> np.ndarray:
     return acc.reshape(x.shape[:-1] + (layer.n_out,))
 
 
+@functools.cache
+def _blas_controller() -> object | None:
+    """threadpoolctl's handle on the BLAS libraries loaded (numpy's), or None without threadpoolctl
+    (the Lava interpreter installs this package without dependencies)."""
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:  # pragma: no cover - the Lava interpreter
+        return None
+    return ThreadpoolController()
+
+
+def one_blas_thread() -> AbstractContextManager[object]:
+    """The context `run_chain` computes in: numpy's BLAS on one thread. Its products are small
+    (T B x 200 x 200: 80 MFLOP for one sequence of 1000 steps) and a BLAS thread pool that waits
+    for a second core loses far more than it gains: 28 ms against 0.82 ms for that product on a
+    2-core AMD EPYC shared with other jobs (OpenBLAS 0.3.31, SkylakeX kernels, load average 12)."""
+    controller = _blas_controller()
+    return nullcontext() if controller is None else controller.limit(limits=1, user_api="blas")
+
+
 def dense_current(layer: LayerParams, x: np.ndarray) -> np.ndarray:
     """Synaptic input a = (W x) scaled by 2^weight_exp, for x of shape (..., n_in); int64."""
     return _shift(_dense_acc(layer, x).astype(np.int64), layer.weight_exp)
@@ -540,6 +561,11 @@ def run_chain(
     """
     backend = resolve_backend(backend)
     inp = _check_input(layers, x)
+    with one_blas_thread():
+        return _run_chain(layers, inp, delay, record, backend)
+
+
+def _run_chain(layers: Sequence[LayerParams], inp: np.ndarray, delay: bool, record: bool, backend: str) -> ChainTrace:
     small = inp.shape[1] * max(layer.n_out for layer in layers) <= SKEW_MAX_ELEMENTS
     if backend == "ufunc" and small and len(layers) > 1 and len({(layer.du, layer.dv) for layer in layers}) == 1:
         return _run_skewed(layers, inp, delay=delay, record=record)
