@@ -131,7 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             root = args.out
         else:
             root = args.results
-        md = render(root)
+        md = render(root, progress=True)  # a bar over its steps: the render takes a minute
         summary = {"report": str(md), "html": str(md.with_suffix(".html"))}
         emit(to_json(summary) if args.format == "json" else f"report: {md}", args.output)
         return 0

@@ -6,6 +6,7 @@ sections are here; each study or data source adds its own (`strl.reports.grid.re
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 from markdown.extensions import Extension
@@ -190,19 +191,33 @@ def _dense_ann_lines(results: Results) -> list[str]:
             "That dense ANN is priced, not trained; the trained twin is the row above."]
 
 
-def render(root: Path) -> Path:
-    """Write root/reproduction.md, root/reproduction.html and root/figures/*.png; return the .md path."""
+def render(root: Path, progress: bool = False) -> Path:
+    """Write root/reproduction.md, root/reproduction.html and root/figures/*.png; return the .md path.
+    `progress`: a bar over its steps once the results are read (the tables, each section, the
+    comparison figures, each model's figures, the last figures, the pages; strl.progress)."""
+    from strl.progress import bar
+
     declared = report_sections()
     results = load_results(root, {sec.study: sec.study_schema for sec in declared if sec.study})
     sections = [sec for sec in declared if sec.applies(results)]
     figs = Path(root) / "figures"
     check_inside(figs / "figure.png", root)  # figures/ a link out of the folder: refused before any write
     figs.mkdir(parents=True, exist_ok=True)
-    parts = _intro_sections(results, sections)
-    for sec in sections:
-        parts += sec.parts(results, figs)
-    parts += _figure_sections(results, figs)
-    return _write_report(Path(root), "\n\n".join(parts) + "\n")
+    with bar(total=len(sections) + len(results.runs) + 4, desc="render", unit="step", enabled=progress) as steps:
+        def step(name: str) -> None:  # the step just done, and the one now running
+            steps.update(1)
+            steps.set_postfix_str(name, refresh=False)
+
+        steps.set_postfix_str("tables", refresh=False)
+        parts = _intro_sections(results, sections)
+        for sec in sections:
+            step(sec.name)
+            parts += sec.parts(results, figs)
+        parts += _figure_sections(results, figs, step)
+        step("reproduction.md and .html")
+        md = _write_report(Path(root), "\n\n".join(parts) + "\n")
+        steps.update(1)
+    return md
 
 
 def _setup_paragraph(results: Results) -> str:
@@ -238,8 +253,10 @@ def _intro_sections(results: Results, sections: list[Section]) -> list[str]:
     ]
 
 
-def _figure_sections(results: Results, figs: Path) -> list[str]:
-    """The comparison figures, each model's per-epoch table and figures, then closed loop and energy."""
+def _figure_sections(results: Results, figs: Path, step: Callable[[str], None] = lambda name: None) -> list[str]:
+    """The comparison figures, each model's per-epoch table and figures, then closed loop and energy;
+    `step(name)` is called as each group of figures begins (render's bar)."""
+    step("comparison figures")
     mazes = tables.maze_models(results)
     parts = []
     if results.runs:
@@ -251,7 +268,9 @@ def _figure_sections(results: Results, figs: Path) -> list[str]:
                            k=key: plots.plot_compare(results, compare, k, ax), (7, 4.2))
             parts.append(f"![{key}](figures/{name})")
     for model in results.runs:
+        step(f"{model} figures")
         parts += _model_sections(results, figs, model)
+    step("closed-loop and energy figures")
     if mazes:
         parts.append("## Figures: closed loop and energy")
         name = _figure(figs / "closed-loop.png", lambda ax: plots.plot_closed_loop(results, ax),

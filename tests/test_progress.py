@@ -99,3 +99,20 @@ def test_train_writes_a_line_per_epoch_and_phase_to_a_log(tmp_path: Path) -> Non
     assert any(line.startswith("closed loop: 2 episodes") for line in after), text
     assert any(line.startswith("train strl:") for line in lines), text  # the bar names the family
     assert any(line.startswith("mazes:") for line in lines), text  # the dataset was built here, with its bar
+
+
+def test_render_shows_its_steps(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 28: `strl-reproduce render` (a minute on the committed results) said nothing until it
+    ended; its bar counts the steps (loading, tables, sections, each model's figures, the pages)."""
+    from strl.reports.cli import main
+    from strl.reports.grid import GridSpec, run_grid
+
+    spec = GridSpec(preset="tiny", seeds=1, models=("strl-causal",), epochs=1, max_steps=2, mazes=40, t_max=30,
+                    rollouts=2, rollout_t_max=20, energy_trajectories=3)
+    run_grid(spec, tmp_path, cache_dir=tmp_path / "cache", progress=False, energy=None)
+    capsys.readouterr()
+    assert main(["render", str(tmp_path), "--format", "json"]) == 0
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("render:")]
+    done, total = re.search(r"(\d+)/(\d+)", lines[-1]).groups()
+    assert done == total and int(total) >= 1 + 4  # one model's figures and the four fixed steps
+    assert lines[-1].rstrip("]").endswith("reproduction.md and .html")
