@@ -78,7 +78,7 @@ def _fixed_point(ckpt: Any, args: argparse.Namespace) -> dict[str, Any]:
     from strl.export.loihi.fixed_strl import export_fixed_point
 
     return export_fixed_point(ckpt, _need_output(args), force=args.force, verify=args.verify, split=args.split,
-                              limit=args.limit, batch_size=args.batch_size, cache_dir=args.cache_dir)
+                              limit=args.limit, batch_size=args.batch_size, cache_dir=args.cache_dir, progress=True)
 
 
 def _fixed_point_table(summary: dict[str, Any]) -> str:

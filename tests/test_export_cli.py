@@ -89,3 +89,12 @@ def test_onnx_verify_shows_progress(trained_run: Path, tmp_path: Path, capsys: p
     assert lines and "\r" not in captured.err
     done, total = lines[-1].split("|")[-1].split()[0].split("/")
     assert done == total and int(total) >= 1
+
+
+def test_fixed_point_verify_shows_progress(trained_run: Path, tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """`--to fixed-point --verify` (make run's last minute and a half) had no word either."""
+    assert main(["--to", "fixed-point", str(trained_run / "best.pt"), "-o", str(tmp_path / "fp"), "--verify",
+                 "--limit", "5", "--batch-size", "2", "--cache-dir", str(tmp_path / "cache"), "--format", "json"]) == 0
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("verify fixed point:")]
+    assert lines and lines[-1].split("|")[-1].split()[0] == "3/3"  # 5 trajectories, 2 a batch

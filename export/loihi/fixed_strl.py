@@ -109,20 +109,28 @@ def compare(model: nn.Module, quantized: Any, batches: Iterable[dict[str, Tensor
 
 
 def verify_batches(ckpt: Any, split: str | None = None, limit: int | None = None, batch_size: int = 64,
-                   cache_dir: Path | None = None) -> tuple[str, str, Iterator[dict[str, Tensor]]]:
+                   cache_dir: Path | None = None, progress: str | None = None,
+                   ) -> tuple[str, str, Iterator[dict[str, Tensor]]]:
     """(dataset name, split, batches) of a split of the checkpoint's own data (default: its
-    held-out split), at most `limit` trajectories (`strl.sources.dataset_for`)."""
+    held-out split), at most `limit` trajectories (`strl.sources.dataset_for`); `progress`: the
+    name of a bar over the batches (strl.progress), or None."""
+    from strl.progress import bar
+
     ds = dataset_for(ckpt, cache_dir)
     split = split or ds.held_out
-    return ds.name, split, iter_batches(ds.split(split), ckpt.normalization, ckpt.model_config.n_actions,
-                                        batch_size, limit=limit)
+    traj = ds.split(split)
+    n = len(traj) if limit is None else min(limit, len(traj))
+    batches = iter_batches(traj, ckpt.normalization, ckpt.model_config.n_actions, batch_size, limit=limit)
+    return ds.name, split, bar(batches, total=-(-n // batch_size), desc=progress or "", unit="batch",
+                               enabled=progress is not None)
 
 
 def export_fixed_point(ckpt: Any, out_dir: Path, *, force: bool = False, verify: bool = False, split: str | None = None,
                        limit: int | None = None, batch_size: int = 64, cache_dir: Path | None = None,
-                       backend: Backend = "auto") -> dict[str, Any]:
+                       backend: Backend = "auto", progress: bool = False) -> dict[str, Any]:
     """Quantise a spiking checkpoint, write out_dir/fixed_point.{npz,json}; with verify also run
-    fixed point against float on `split` and write out_dir/verify.json. Returns the summary."""
+    fixed point against float on `split` and write out_dir/verify.json (`progress`: a bar over
+    its batches). Returns the summary."""
     from strl.export.output import OutputError, atomic_output, check_targets
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
@@ -138,7 +146,8 @@ def export_fixed_point(ckpt: Any, out_dir: Path, *, force: bool = False, verify:
     summary: dict[str, Any] = {"folder": str(out_dir), "files": [str(f) for f in files],
                                "layers": quantized.report_rows()}
     if verify:
-        name, split, batches = verify_batches(ckpt, split, limit, batch_size, cache_dir)
+        name, split, batches = verify_batches(ckpt, split, limit, batch_size, cache_dir,
+                                              "verify fixed point" if progress else None)
         report = compare(model, quantized, batches, backend=backend)
         summary["verify"] = {"dataset": name, "split": split, **report.to_dict()}
         with atomic_output(out_dir / "verify.json", force) as tmp:
