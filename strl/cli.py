@@ -294,6 +294,7 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
         from strl.checkpoint import load_checkpoint
         from strl.device import autocast, resolve_device
         from strl.evaluate import evaluate
+        from strl.progress import phase_lines
         from strl.sources import dataset_for
 
         device = resolve_device(args.device)
@@ -304,7 +305,7 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
         ckpt = replace(ckpt, train_config=replace(ckpt.train_config, **over))
         dataset = dataset_for(ckpt, args.cache_dir)
         split = args.split or dataset.held_out
-        with autocast(device, args.precision):
+        with phase_lines(), autocast(device, args.precision):  # a line per phase: the split, the closed loop
             metrics = evaluate(dataset, ckpt.build_model(device), ckpt, args.target_return, split, args.rollout)
         result = {"checkpoint": str(args.checkpoint), "kind": ckpt.kind, "attention": ckpt.model_config.attention,
                   "dataset": dataset.name, "split": split, **metrics}

@@ -116,3 +116,14 @@ def test_render_shows_its_steps(tmp_path: Path, capsys: pytest.CaptureFixture[st
     done, total = re.search(r"(\d+)/(\d+)", lines[-1]).groups()
     assert done == total and int(total) >= 1 + 4  # one model's figures and the four fixed steps
     assert lines[-1].rstrip("]").endswith("reproduction.md and .html")
+
+
+def test_eval_writes_a_line_per_phase(trained_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from strl.cli import eval_main
+
+    assert eval_main([str(trained_run / "best.pt"), "--cache-dir", str(tmp_path / "cache"), "--rollouts", "2",
+                      "--format", "json"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert [line.split(":")[0] for line in err] == ["test split", "closed loop"], err
+    logging.getLogger("strl.evaluate").info("after the command")  # no longer listened to
+    assert capsys.readouterr().err == ""
