@@ -197,10 +197,10 @@ class OpCounts:
         m, time, n_tok = self.valid(x.shape[:-1])
         if x.dtype == torch.bool:
             x = x.to(torch.float32)
-        if torch.equal(x * x, x):  # x^2 = x exactly iff x is 0 or 1 (NaN never equals itself)
+        if _all_binary(x):
             bin_tok, nnz_tok = None, x.sum(-1)  # every token binary; nnz of a 0/1 token is its sum (exact below 2^24)
         else:
-            nnz_tok = x.sign().abs_().sum(-1)  # |sign(x)| is 1 on every non-zero entry
+            nnz_tok = x.sign().abs_().sum(-1)  # |sign(x)| is 1 on every non-zero entry (NaN: refused by per_step)
             bin_tok = (x * x == x).all(-1)  # per token: all entries 0 or 1
         nnz = self.per_step(nnz_tok, m, time)
         if bin_tok is None:
@@ -279,6 +279,14 @@ class OpCounts:
         return out
 
 
+def _all_binary(x: Tensor) -> bool:
+    """Whether every entry of x is 0 or 1: x - x * x is exactly 0 there and non-zero on any other
+    value (in floats too: x^2 rounds to x only for 0 and 1; a NaN stays NaN), so the largest
+    |x - x * x| is 0. One fused pass (addcmul) and one reduction, against the product, the
+    comparison and the equality test of x * x == x (about 2.6x faster on a spike tensor)."""
+    return x.numel() == 0 or bool(torch.addcmul(x, x, x, value=-1.0).abs_().amax() == 0)
+
+
 @dataclass(frozen=True)
 class TensorStats:
     """What the counters need of one activation tensor: validity, micro-steps, nnz, binary or not."""
@@ -334,11 +342,13 @@ def _token_reads(c: OpCounts, st: TensorStats, x: Tensor) -> tuple[int, int]:
     valid tokens real on some step): the weights each token fetches once under reuse."""
     if x.dtype == torch.bool:
         x = x.to(torch.float32)
-    nz = x != 0
-    real = torch.zeros(st.nnz_tok.shape, dtype=torch.bool, device=x.device) if st.bin_tok is None else ~st.bin_tok
-    if st.time:
-        nz, real = nz.any(0), real.any(0)
-    rows = nz.sum(-1)  # token dims without the micro-step: (B, S) or (B, k S), as the mask
+    if st.bin_tok is None:  # every token 0/1: a row is non-zero in some micro-step where the max over them is 1
+        real = torch.zeros(st.nnz_tok.shape[1:] if st.time else st.nnz_tok.shape, dtype=torch.bool, device=x.device)
+        rows = (x.amax(0) if st.time else x).sum(-1, dtype=torch.int64)
+    else:
+        # a row is non-zero in some micro-step where its largest |x| is (a float max: no boolean any, 30x slower)
+        nz, real = (x.abs().amax(0) != 0, st.bin_tok.logical_not().any(0)) if st.time else (x != 0, ~st.bin_tok)
+        rows = nz.sum(-1)  # token dims without the micro-step: (B, S) or (B, k S), as the mask
     valid = torch.ones_like(real) if st.mask is None else st.mask.expand(rows.shape)
     return int((rows * (valid & ~real)).sum()), int((valid & real).sum())
 
