@@ -91,6 +91,10 @@ GRID_MODELS: dict[str, dict] = {
                                        "model": {"t_steps": t, "lif_learn": "both"},
                                        "train": {"spike_penalty": float(lam)}}
        for t in (1, 2) for lam in (2, 8)},
+    # which half of it counts: the leak alone (PLIF) and the threshold alone at T_s 2, penalty 2
+    **{f"sd-walls-t2-l2-learn-{learn}": {"kind": "spike-driven", "attention": "causal", "obs": "xy+walls",
+                                         "model": {"t_steps": 2, "lif_learn": learn}, "train": {"spike_penalty": 2.0}}
+       for learn in ("leak", "threshold")},
 }
 MAZE2D_STEPS, MAZE2D_SEED = 1_000_000, 0  # the regenerated maze2d-umaze-v1 (D4RL's size; `strl-data maze2d`)
 

@@ -42,7 +42,8 @@ def test_a_row_s_train_overrides_reach_train_config(monkeypatch: pytest.MonkeyPa
     assert (twin.spike_penalty, twin.epochs) == (0.0, 3)
     assert {m for m, s in GRID_MODELS.items() if "train" in s} == {
         f"sd-walls-t{t}-l{lam}" for t in (1, 2, 4) for lam in (0, 2, 8, 32)} | {
-        f"sd-walls-t{t}-l{lam}-learn" for t in (1, 2) for lam in (2, 8)}
+        f"sd-walls-t{t}-l{lam}-learn" for t in (1, 2) for lam in (2, 8)} | {
+        f"sd-walls-t2-l2-learn-{learn}" for learn in ("leak", "threshold")}
     assert GRID_MODELS["sd-walls-t1-l8-learn"] == {**GRID_MODELS["sd-walls-t1-l8"],
                                                    "model": {"t_steps": 1, "lif_learn": "both"}}
     learn = _captured_model(monkeypatch, spec, "sd-walls-t2-l2-learn", tmp_path)
