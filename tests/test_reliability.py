@@ -352,3 +352,25 @@ def test_killing_strl_data_leaves_no_pool_worker_behind(tmp_path: Path) -> None:
     for w in left:
         os.kill(w, signal.SIGKILL)
     assert not left, f"pool workers still alive 10 s after the kill: {left}"
+
+
+# --- the default run keeps one case per command; the whole matrix runs under `make test-slow` ---
+# (applied here, after every case is defined, so cases added above join the matrix unmarked)
+def _slow_after_first(test: object, key: object) -> None:
+    """Mark every parametrized case of `test` `slow` but the first one of each `key(value)`."""
+    marks = test.pytestmark  # type: ignore[attr-defined]
+    i = next(i for i, m in enumerate(marks) if m.name == "parametrize")
+    argname, values = marks[i].args[:2]
+    seen: set[object] = set()
+    params = []
+    for v in values:
+        k = key(v)  # type: ignore[operator]
+        params.append(v if k not in seen else pytest.param(v, marks=pytest.mark.slow))
+        seen.add(k)
+    marks[i] = pytest.mark.parametrize(argname, params, **marks[i].kwargs).mark
+
+
+_slow_after_first(test_refused_in_one_line_and_inputs_untouched, lambda case: CASES[case][0][0])  # per command
+_slow_after_first(test_edited_checkpoint_is_refused_by_every_command, lambda what: "every command")
+_slow_after_first(test_render_refuses_a_malformed_grid_json, lambda grid: "render")
+_slow_after_first(test_a_broken_cache_entry_is_rebuilt_with_a_notice, lambda how: "strl-data")
