@@ -35,6 +35,7 @@ from strl.decode import WindowPolicy
 from strl.device import model_device, move_batch
 from strl.errors import DataError
 from strl.maze import ACTIONS, Maze, MazeEnv, astar
+from strl.progress import bar, listening
 from strl.trajectories import Normalization, PolicyWindow, Trajectories, iter_batches, model_inputs
 
 __all__ = [
@@ -120,6 +121,7 @@ def rollout(model: nn.Module, mazes: list[Maze], norm: Normalization, data_cfg: 
     policy = WindowPolicy(model, window, norm, max_len, mode)
     done_at = np.full(n, -1)
     g = np.full(n, target_return, np.float32)
+    steps = bar(total=t_max, desc="closed loop", unit="step", enabled=listening())  # while a command shows progress
     for t in range(t_max):
         window.observe(t, np.array([observe(e.maze.grid, *e.pos, data_cfg.obs) for e in envs],
                                    np.float32).reshape(n, -1), g)
@@ -131,8 +133,10 @@ def rollout(model: nn.Module, mazes: list[Maze], norm: Normalization, data_cfg: 
             if done:
                 done_at[i] = t + 1
         window.act(t, active, actions)
+        steps.update(1)
         if (done_at >= 0).all():
             break
+    steps.close()
     optimal = np.array([len(astar(m)) - 1 for m in mazes], dtype=np.float64)
     success = done_at >= 0
     taken = np.where(success, done_at, 0).astype(np.float64)

@@ -9,7 +9,8 @@ The phases between bars (an epoch's validation, the test split, the closed loop,
 `logging` records of the `strl` loggers at INFO: a library module logs them whether or not
 anyone listens; a command that shows progress listens inside `phase_lines()`, which writes each
 record as one line on stderr (above a running bar on a terminal) and stops listening when the
-block ends. Without it (the tests, a library call) the records go nowhere.
+block ends. Without it (the tests, a library call) the records go nowhere. A library loop with
+no progress flag of its own (the closed loop) shows a bar while `listening()`.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from typing import Any, TextIO
 
 from tqdm import tqdm
 
-__all__ = ["LOG_EVERY_S", "is_terminal", "bar", "phase_lines"]
+__all__ = ["LOG_EVERY_S", "is_terminal", "bar", "phase_lines", "listening"]
 
 LOG_EVERY_S = 30.0  # a bar in a log: at most one line this often (and one when it closes)
 _LOGGER = "strl"  # every module's logger (`logging.getLogger(__name__)`) is under it
@@ -105,3 +106,9 @@ def phase_lines(enabled: bool = True) -> Iterator[None]:
     finally:
         logger.removeHandler(handler)
         logger.setLevel(level)
+
+
+def listening() -> bool:
+    """Is a command showing progress (inside `phase_lines`)? A library loop without a progress
+    flag of its own shows its bar then."""
+    return any(isinstance(h, _PhaseHandler) for h in logging.getLogger(_LOGGER).handlers)

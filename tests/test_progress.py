@@ -124,6 +124,9 @@ def test_eval_writes_a_line_per_phase(trained_run: Path, tmp_path: Path, capsys:
     assert eval_main([str(trained_run / "best.pt"), "--cache-dir", str(tmp_path / "cache"), "--rollouts", "2",
                       "--format", "json"]) == 0
     err = capsys.readouterr().err.splitlines()
-    assert [line.split(":")[0] for line in err] == ["test split", "closed loop"], err
+    phases, bars = [line for line in err if "|" not in line], [line for line in err if "|" in line]
+    assert [line.split(":")[0] for line in phases] == ["test split", "closed loop"], err
+    # the closed loop's bar over its steps (the horizon is the checkpoint's: 20), ended where the episodes ended
+    assert bars and all(line.startswith("closed loop:") for line in bars) and "/20 " in bars[-1], err
     logging.getLogger("strl.evaluate").info("after the command")  # no longer listened to
     assert capsys.readouterr().err == ""
