@@ -5,8 +5,8 @@
 Reads `benchmarks/results/{train_paper,train,decode,decode_spike_driven,data,energy,fixed_point}.json`
 (each written by its own script, with the machine and commit it ran on; `decode_spike_driven.json`
 is a `bench_decode.py --models spike-driven` run, whose rows join decode.json's, and
-`fixed_point_amd_epyc.json` a `bench_fixed_point.py` run on an AMD EPYC, whose rows replace the
-Xeon's; `train_paper.json` is a `bench_train.py --presets tiny small paper` run, whose tiny and
+`fixed_point_amd_epyc.json` and `energy_amd_epyc.json` runs of their scripts on an AMD EPYC,
+whose rows replace the Xeon's; `train_paper.json` is a `bench_train.py --presets tiny small paper` run, whose tiny and
 small rows a later `train.json` replaces) and writes, under self-explaining keys, every figure
 issue 12 asks for, each with the file, commit and date it came from:
   train_step_speedup_vs_spikingjelly, train_step_speedup_vs_reference, train_flop_fraction_of_matmul,
@@ -112,7 +112,7 @@ def fixed_point_figures(blob: dict[str, Any]) -> dict[str, Any]:
 
 SOURCES = {"train_paper": train_figures, "train": train_figures, "decode": decode_figures,
            "decode_spike_driven": decode_figures, "data": data_figures,
-           "energy": energy_figures,
+           "energy": energy_figures, "energy_amd_epyc": energy_figures,
            "fixed_point": fixed_point_figures, "fixed_point_amd_epyc": fixed_point_figures}
 
 
