@@ -195,8 +195,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         if args.format == "json":
             emit(to_json({"best": str(result.best), "history": result.history, **result.test}), args.output)
         else:
-            tables = _summary(dataset.name, model_cfg.kind, result.test)
-            emit(render_table(f"{model_cfg.kind} training", result.history) + tables, args.output)
+            tables = _summary(dataset.name, fam.name, result.test)  # the family (ann, spike-driven, ...), not the kind
+            emit(render_table(f"{fam.label} training", result.history) + tables, args.output)
         return 0
 
     return run_main("strl-train", body)

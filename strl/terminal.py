@@ -125,8 +125,11 @@ def _widths(columns: Sequence[_Column], width: int) -> list[int]:
 
 
 def _render(title: str, columns: Sequence[_Column], width: int) -> str:
+    """One table; a title wider than the table goes on its own lines above it (rich would wrap it
+    to the table's width)."""
     widths = _widths(columns, width)
-    table = Table(title=title)
+    above = "" if len(title) <= _span(widths) else "\n".join(wrap_lines([title], width)) + "\n"
+    table = Table(title=None if above else title)
     for c, w in zip(columns, widths):
         table.add_column(c.header, width=w, justify="right" if c.numeric else "left",
                          no_wrap=not c.prose, overflow="fold")
@@ -135,7 +138,7 @@ def _render(title: str, columns: Sequence[_Column], width: int) -> str:
     console = Console(width=max(width, _span(widths)), file=io.StringIO(), force_terminal=False, color_system=None,
                       record=True)  # recorded, not printed
     console.print(table)
-    return console.export_text()
+    return above + console.export_text()
 
 
 def fit_table(title: str, header: Sequence[str], rows: Sequence[Sequence[str]], width: int | None = None) -> str:

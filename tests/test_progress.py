@@ -130,3 +130,16 @@ def test_eval_writes_a_line_per_phase(trained_run: Path, tmp_path: Path, capsys:
     assert bars and all(line.startswith("closed loop:") for line in bars) and "/20 " in bars[-1], err
     logging.getLogger("strl.evaluate").info("after the command")  # no longer listened to
     assert capsys.readouterr().err == ""
+
+
+def test_the_ann_twin_s_bar_and_table_name_its_family(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 28: the ANN twin's bar said "train strl" (its kind); the bar and the table name the family."""
+    from strl.cli import train_main
+
+    assert train_main(["--model", "ann", "--preset", "tiny", "--mazes", "40", "--cache-dir", str(tmp_path / "cache"),
+                       "--max-steps", "1", "--rollouts", "1", "--rollout-t-max", "5",
+                       "--out", str(tmp_path / "ann")]) == 0
+    captured = capsys.readouterr()
+    assert any(line.startswith("train ann:") for line in captured.err.splitlines()), captured.err
+    assert "train strl" not in captured.err
+    assert "ANN twin (STRL, ReLU, one pass) training" in " ".join(captured.out.split())  # the title may wrap
