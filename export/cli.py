@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -256,6 +258,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise UserError(str(exc)) from None
         except OSError as exc:  # h5py, onnx or the file system refusing a path
             raise UserError(f"cannot write {args.output}: {exc.strerror or str(exc).splitlines()[0]}") from None
+        except RuntimeError as exc:  # h5py reports a failed flush (a full disk) so, with the errno in its text
+            code = re.search(r"\berrno = (\d+)", str(exc))
+            if code is None:
+                raise
+            raise UserError(f"cannot write {args.output}: {os.strerror(int(code.group(1)))}") from None
         show(summary)
         return 0
 

@@ -12,6 +12,7 @@ code is refused before anything runs. Anything that is not a checkpoint of ours 
 
 from __future__ import annotations
 
+import io
 import os
 import pickle
 import re
@@ -114,7 +115,9 @@ def save_checkpoint(
     }
     if resume is not None:
         blob["resume"] = to_cpu(resume)  # optimiser state lives on the training device
-    atomic_write(path, lambda fh: torch.save(blob, fh))
+    buf = io.BytesIO()  # serialised in memory first: torch's zip writer reports a full disk as a bare RuntimeError
+    torch.save(blob, buf)  # ("unexpected pos ..."); a plain write of the bytes raises OSError ENOSPC, named by path
+    atomic_write(path, lambda fh: fh.write(buf.getbuffer()))
 
 
 # the first bytes of the files a user may give by mistake, and what each is

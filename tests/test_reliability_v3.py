@@ -29,9 +29,11 @@ def _run(argv: list[str], timeout: float = 300, **kw) -> subprocess.CompletedPro
 
 
 def _one_line(proc: subprocess.CompletedProcess, needle: str) -> None:
-    lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and not re.match(r"^(mazes|counting)\b", ln)]
+    """Exit 2 and one error line, the last on stderr (progress lines of the work before may precede it)."""
+    lines = [ln for ln in proc.stderr.replace("\r", "\n").splitlines() if ln.strip()]
+    errors = [ln for ln in lines if "error:" in ln]
     assert proc.returncode == 2, proc.stderr[-2000:]
-    assert len(lines) == 1 and "error:" in lines[0] and needle in lines[0], proc.stderr[-2000:]
+    assert len(errors) == 1 and errors[0] == lines[-1] and needle in errors[0], proc.stderr[-2000:]
     assert "Traceback" not in proc.stderr
 
 
@@ -391,3 +393,40 @@ def test_checkpoint_sizes_are_checked_before_anything_is_allocated(field: str, v
     assert "invalid checkpoint contents" in proc.stdout
     peak, control_peak = int(proc.stdout.split()[-1]), int(control.stdout.split()[-1])
     assert peak < control_peak + 200, (peak, control_peak)  # MiB: nothing the size of the config was allocated
+
+
+# ---------------------------------------------------------- a real full disk: a small tmpfs where one may mount it
+@pytest.fixture()
+def small_fs(tmp_path: Path):
+    """A 1300 KiB tmpfs (root on Linux); skipped where it cannot be mounted (the injected cases above run there)."""
+    where = tmp_path / "fs"
+    where.mkdir()
+    if not sys.platform.startswith("linux") or os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a small tmpfs needs root on Linux")
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1300k", "tmpfs", str(where)], capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()[:200]}")
+    try:
+        yield where
+    finally:
+        subprocess.run(["umount", str(where)], capture_output=True)
+
+
+def test_a_full_tmpfs_keeps_the_old_segments_export(trained_run: Path, small_fs: Path) -> None:
+    out = small_fs / "m.nir"
+    first = _run(["strl-export", "--to", "nir", str(trained_run / "best.pt"), "-o", str(out), "--segments"])
+    assert first.returncode == 0, first.stderr[-2000:]
+    before = _digest(small_fs)
+    assert shutil.disk_usage(small_fs).free < sum((small_fs / k).stat().st_size for k in before)  # no room twice
+    again = _run(["strl-export", "--to", "nir", str(trained_run / "best.pt"), "-o", str(out), "--segments", "--force"])
+    _one_line(again, "No space left on device")
+    assert _digest(small_fs) == before
+    assert sorted(p.name for p in small_fs.iterdir()) == ["m.nir", "m.nir.host.json", "m.segments"]
+
+
+def test_training_on_a_full_tmpfs_is_one_line(small_fs: Path, tmp_path: Path) -> None:
+    (small_fs / "filler").write_bytes(b"\0" * (shutil.disk_usage(small_fs).free - 16 * 1024))
+    proc = _run(["strl-train", *TINY, "--cache-dir", str(tmp_path / "cache"), "--out", str(small_fs / "run")])
+    _one_line(proc, "No space left on device")
+    assert "best.pt" in proc.stderr or "last.pt" in proc.stderr
+    assert sorted(p.name for p in small_fs.iterdir()) == ["filler"]  # no temp file, no half-written checkpoint
