@@ -14,6 +14,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -274,8 +275,15 @@ _TORCHRUN = "TORCHELASTIC_RUN_ID"  # strl.distributed.IN_TORCHRUN (not imported:
 def _os_error(exc: OSError) -> str:
     """An OSError on a write (a full disk, a read-only file system, a quota) in one line naming the path."""
     where = exc.filename if exc.filename else None
-    why = exc.strerror or _one_line(exc)
+    code = exc.errno or _errno_in(exc)  # h5py's OSErrors give theirs only inside a multi-line text
+    why = os.strerror(code) if code else (str(exc.strerror or "").strip().splitlines() or [""])[0] or _one_line(exc)
     return f"{where}: {why}" if where else why
+
+
+def _errno_in(exc: BaseException) -> int | None:
+    """The errno an HDF5 error names in its text ('errno = 28'), or None."""
+    found = re.search(r"\berrno = (\d+)", str(exc))
+    return int(found.group(1)) if found else None
 
 
 def run_main(prog: str, body: Callable[[], int]) -> int:
@@ -295,6 +303,13 @@ def run_main(prog: str, body: Callable[[], int]) -> int:
     except OSError as exc:
         kept = "; any earlier version of the file is unchanged" if exc.filename else ""  # strl.files' atomic writes
         _say(f"{prog}: error: {_os_error(exc)}{kept}")
+        return 2
+    except RuntimeError as exc:  # h5py's failed flush (a full disk): a RuntimeError with the errno in its text
+        code = _errno_in(exc)
+        if code is None:
+            raise
+        where = re.search(r"\bfilename = '([^']*)'", str(exc))
+        _say(f"{prog}: error: {where.group(1) + ': ' if where else ''}{os.strerror(code)}")
         return 2
     except KeyboardInterrupt:
         if _TORCHRUN not in os.environ:  # under torchrun the launcher says it, once (strl.distributed.launch)

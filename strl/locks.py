@@ -81,8 +81,11 @@ def folder_lock(folder: str | os.PathLike[str], what: str = "folder") -> Iterato
                   file=sys.stderr)
         fh.seek(0)
         fh.truncate()
-        fh.write(f"{os.getpid()}\n")
-        fh.flush()
+        try:  # the holder's id is for the messages only: a full disk must not stop the command here
+            fh.write(f"{os.getpid()}\n")
+            fh.flush()
+        except OSError:
+            pass
         try:
             yield folder
         finally:

@@ -430,3 +430,28 @@ def test_training_on_a_full_tmpfs_is_one_line(small_fs: Path, tmp_path: Path) ->
     _one_line(proc, "No space left on device")
     assert "best.pt" in proc.stderr or "last.pt" in proc.stderr
     assert sorted(p.name for p in small_fs.iterdir()) == ["filler"]  # no temp file, no half-written checkpoint
+
+
+def test_an_hdf5_full_disk_error_is_one_line_and_other_runtime_errors_stay_bugs(capsys) -> None:
+    from strl.cliutil import run_main
+
+    text = ("Can't decrement id ref count (file write failed: time = Mon Dec 21 21:31:06 2026\n, filename = "
+            "'/data/.m.hdf5.x.tmp', file descriptor = 3, errno = 28, error message = 'No space left on device')")
+
+    def full() -> int:
+        raise RuntimeError(text)
+
+    assert run_main("strl-x", full) == 2
+    assert capsys.readouterr().err == f"strl-x: error: /data/.m.hdf5.x.tmp: {os.strerror(errno.ENOSPC)}\n"
+
+    def h5_oserror() -> int:  # h5py's OSError: no errno of its own, the errno inside a two-line text
+        raise OSError(None, text)
+
+    assert run_main("strl-x", h5_oserror) == 2
+    assert capsys.readouterr().err == f"strl-x: error: {os.strerror(errno.ENOSPC)}\n"
+
+    def bug() -> int:
+        raise RuntimeError("a bug keeps its traceback")
+
+    with pytest.raises(RuntimeError, match="a bug"):
+        run_main("strl-x", bug)
