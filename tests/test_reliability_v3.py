@@ -66,13 +66,12 @@ def _output_case(args: list[str], absent: str | None, ckpt: Path, tmp_path: Path
     def sub(a: str) -> str:
         return a.replace("CKPT", str(ckpt)).replace("FILE", str(tmp_path / "file")).replace("OUT", str(out))
 
-    t0 = time.perf_counter()
     proc = _run([args[0], *(sub(a) for a in args[1:])])
     _one_line(proc, "file")
     assert (tmp_path / "file").read_text() == "a regular file\n"
     if absent is not None:
         assert not Path(sub(absent)).exists(), f"{absent} written before the refusal"
-    assert time.perf_counter() - t0 < 120  # refused before any training or counting, not after
+    assert not any(ln.startswith(("train ", "counting")) for ln in proc.stderr.splitlines())  # no work began
 
 
 @pytest.mark.parametrize("case", list(OUTPUT_CASES))
