@@ -92,7 +92,8 @@ def _lif(cfg: ModelConfig, theta: float | None = None) -> LIF | ReLUNeuron:
     it has no threshold, so `theta` does not apply: see the module docstring for LIF_attn's)."""
     if cfg.neuron == "relu":
         return ReLUNeuron()
-    return LIF(cfg.alpha, cfg.theta if theta is None else theta, cfg.surrogate, cfg.surrogate_slope)
+    return LIF(cfg.alpha, cfg.theta if theta is None else theta, cfg.surrogate, cfg.surrogate_slope,
+               learn=cfg.lif_learn)
 
 
 class SpikeDrivenBlock(nn.Module):
