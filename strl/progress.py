@@ -3,7 +3,9 @@
 On a terminal a bar is tqdm's own, redrawn in place. Where stderr is not a terminal (`make run`'s
 log, `strl-train ... 2> log`) a redrawn bar would be one endless line of carriage returns, and
 tqdm's `disable=None` turns it off, which leaves a log silent for minutes. There `bar` writes
-its state as a plain line at most every `LOG_EVERY_S` seconds and once when it closes.
+its state as a plain line every `LOG_EVERY_S` seconds (`$STRL_PROGRESS_EVERY` when set) and once
+when it closes, if it ran that long: work shorter than that adds no line to a log, so a command
+refused after a quick step (the dataset built, then a bad setting) still says only its one line.
 
 The phases between bars (an epoch's validation, the test split, the closed loop, a render) are
 `logging` records of the `strl` loggers at INFO: a library module logs them whether or not
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import io
 import logging
+import os
 import sys
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
@@ -24,9 +27,12 @@ from typing import Any, TextIO
 
 from tqdm import tqdm
 
-__all__ = ["LOG_EVERY_S", "is_terminal", "bar", "phase_lines", "listening"]
+from strl.errors import ConfigError
 
-LOG_EVERY_S = 30.0  # a bar in a log: at most one line this often (and one when it closes)
+__all__ = ["LOG_EVERY_S", "EVERY_ENV", "is_terminal", "log_every", "bar", "phase_lines", "listening"]
+
+LOG_EVERY_S = 30.0  # a bar in a log: one line this often once it has run this long (and one when it closes)
+EVERY_ENV = "STRL_PROGRESS_EVERY"  # seconds, overriding LOG_EVERY_S (0: every update)
 _LOGGER = "strl"  # every module's logger (`logging.getLogger(__name__)`) is under it
 
 
@@ -65,17 +71,33 @@ def _state(line: str) -> str:
     return head + "|" + ", ".join(tail.rstrip("]").split(", ")[2:])
 
 
+def log_every() -> float:
+    """Seconds between a bar's lines in a log: $STRL_PROGRESS_EVERY, else LOG_EVERY_S."""
+    text = os.environ.get(EVERY_ENV)
+    if text is None:
+        return LOG_EVERY_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 <= value < float("inf"):
+        raise ConfigError(f"${EVERY_ENV}={text!r}: give the seconds between progress lines, a number >= 0")
+    return value
+
+
 def bar(iterable: Iterable[Any] | None = None, *, total: int | None = None, desc: str, unit: str = "it",
-        enabled: bool = True, initial: int = 0, unit_scale: bool = False, every_s: float = LOG_EVERY_S) -> tqdm:
-    """A tqdm bar on stderr named `desc`: redrawn on a terminal, a plain line at most every
-    `every_s` seconds (and its final state) elsewhere; nothing at all unless `enabled`."""
+        enabled: bool = True, initial: int = 0, unit_scale: bool = False, every_s: float | None = None) -> tqdm:
+    """A tqdm bar on stderr named `desc`: redrawn on a terminal; elsewhere a plain line every
+    `every_s` seconds (default `log_every()`) once it has run that long, and its final state then;
+    nothing at all unless `enabled`."""
     kw: dict[str, Any] = {"total": total, "desc": desc, "unit": unit, "initial": initial, "unit_scale": unit_scale}
     if not enabled:
         return tqdm(iterable, disable=True, **kw)
     if is_terminal():
         return tqdm(iterable, file=sys.stderr, **kw)
-    return tqdm(iterable, file=_Lines(sys.stderr), mininterval=every_s, maxinterval=every_s, miniters=1, ascii=True,
-                ncols=80, **kw)
+    every = log_every() if every_s is None else every_s
+    return tqdm(iterable, file=_Lines(sys.stderr), mininterval=every, maxinterval=max(every, 1.0), miniters=1,
+                delay=every, ascii=True, ncols=80, **kw)
 
 
 class _PhaseHandler(logging.Handler):

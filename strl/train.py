@@ -44,7 +44,7 @@ from strl.errors import ConfigError
 from strl.evaluate import evaluate, evaluate_split, masked_loss_and_correct
 from strl.files import remove_stale_temps, write_json, write_text
 from strl.lif import set_lif_kernel
-from strl.progress import bar, phase_lines
+from strl.progress import bar, is_terminal, phase_lines
 from strl.sources import Dataset
 from strl.trajectories import iter_batches, model_inputs, to_batch, trim_batch
 
@@ -392,7 +392,7 @@ def _train_epochs(run: _Run, state: ResumeState, progress: bool) -> None:
         t0 = time.perf_counter()
         _train_steps(run, state, steps, epoch, k0)
         if run.ranks.main:  # validation, the best checkpoint and the history: rank 0 alone
-            steps.set_postfix(epoch=epoch + 1, phase="validation")  # drawn now (in a log: a line)
+            steps.set_postfix(epoch=epoch + 1, phase="validation", refresh=is_terminal())  # a log: the epoch's line
             _close_epoch(run, state, epoch, t0)
             _log.info(_epoch_line(state.history[-1], math.ceil(run.total / run.steps_per_epoch)))
         state.end_epoch()

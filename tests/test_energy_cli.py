@@ -299,6 +299,7 @@ def test_report_fits_100_columns_with_every_layer_name_whole(report_json: dict, 
     per-layer table; the per-layer count of neurons is named for what it is (neurons x tokens), and
     the progress bars for what they count (the model, the baseline)."""
     monkeypatch.setenv("COLUMNS", "100")
+    monkeypatch.setenv("STRL_PROGRESS_EVERY", "0")  # the bars' lines at every update (the counting takes a second)
     assert main(_run(ckpts, "--baseline", str(ckpts["dt"]), "--allow-other-twin")) == 0
     captured = capsys.readouterr()
     text = captured.out

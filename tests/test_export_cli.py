@@ -13,6 +13,7 @@ import pytest
 
 from strl.export.cli import _render, main
 from strl.locks import LOCK_NAME
+from strl.progress import EVERY_ENV
 
 BIN = Path(sys.executable).parent
 
@@ -79,9 +80,11 @@ def test_a_failed_export_keeps_a_folder_that_was_there(trained_run: Path, tmp_pa
     assert left == ["keep.txt"] and (out / "keep.txt").read_text() == "mine\n"
 
 
-def test_onnx_verify_shows_progress(trained_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_onnx_verify_shows_progress(trained_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                    monkeypatch: pytest.MonkeyPatch) -> None:
     """Issue 28: `--to onnx --verify` ran its comparison without a word; its bar (stderr not a
-    terminal: lines) names what it does and ends at the split's batch count."""
+    terminal: lines, here at every update) names what it does and ends at the split's batch count."""
+    monkeypatch.setenv(EVERY_ENV, "0")
     assert main(["--to", "onnx", str(trained_run / "best.pt"), "-o", str(tmp_path / "m.onnx"), "--verify",
                  "--cache-dir", str(tmp_path / "cache"), "--format", "json"]) == 0
     captured = capsys.readouterr()
@@ -91,9 +94,10 @@ def test_onnx_verify_shows_progress(trained_run: Path, tmp_path: Path, capsys: p
     assert done == total and int(total) >= 1
 
 
-def test_fixed_point_verify_shows_progress(trained_run: Path, tmp_path: Path,
-                                           capsys: pytest.CaptureFixture[str]) -> None:
+def test_fixed_point_verify_shows_progress(trained_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
     """`--to fixed-point --verify` (make run's last minute and a half) had no word either."""
+    monkeypatch.setenv(EVERY_ENV, "0")
     assert main(["--to", "fixed-point", str(trained_run / "best.pt"), "-o", str(tmp_path / "fp"), "--verify",
                  "--limit", "5", "--batch-size", "2", "--cache-dir", str(tmp_path / "cache"), "--format", "json"]) == 0
     lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("verify fixed point:")]
