@@ -259,9 +259,9 @@ def _one_line(exc: BaseException) -> str:
 
 
 def _say(line: str) -> None:
-    """A command's one-line error on stderr; on a torchrun rank other than 0, left for the launcher
-    instead (strl.distributed), so that a refusal every rank meets is printed once."""
-    if _TORCHRUN in os.environ and os.environ.get("RANK", "0") != "0":
+    """A command's one-line error on stderr; on a torchrun rank, through the launcher's record
+    (strl.distributed.report_rank_error), so that a refusal every rank meets is printed once."""
+    if _TORCHRUN in os.environ:
         from strl.distributed import report_rank_error
 
         report_rank_error(line)

@@ -32,7 +32,7 @@ from strl.errors import ConfigError
 from strl.families import family_of
 
 __all__ = ["Ranks", "from_env", "shard", "all_sum", "barrier", "wrap", "check_family", "check_rank_work", "close",
-           "launch", "quiet_rank", "report_rank_error", "die_with_launcher", "IN_TORCHRUN"]
+           "launch", "report_rank_error", "die_with_launcher", "IN_TORCHRUN"]
 
 IN_TORCHRUN = "TORCHELASTIC_RUN_ID"  # set by torchrun in every rank's environment
 
@@ -129,19 +129,18 @@ RANK_ERRORS = "STRL_RANK_ERRORS"  # where ranks other than 0 leave their one-lin
 LAUNCHER_PID = "STRL_LAUNCHER_PID"  # the launcher each rank must die with
 
 
-def quiet_rank() -> bool:
-    """Is this process a torchrun rank other than 0? Its one-line errors then go to the launcher's
-    folder (`RANK_ERRORS`) instead of stderr, so a refusal every rank meets is printed once."""
-    return IN_TORCHRUN in os.environ and int(os.environ.get("RANK", "0")) != 0
-
-
 def report_rank_error(line: str) -> None:
-    """Leave this rank's one-line error where the launcher looks (stderr when launched otherwise)."""
+    """A rank's one-line error: rank 0 prints it; every rank also leaves it where the launcher looks
+    (`RANK_ERRORS`), so that the launcher prints another rank's line only when rank 0 printed none
+    (rank 0 may be stopped by the launcher after printing, its exit code then a signal's)."""
+    rank = os.environ.get("RANK", "0")
+    if rank == "0":
+        print(line, file=sys.stderr)
     folder = os.environ.get(RANK_ERRORS)
     if folder and os.path.isdir(folder):
-        with open(os.path.join(folder, f"rank-{os.environ.get('RANK', '0')}.txt"), "w", encoding="utf-8") as fh:
+        with open(os.path.join(folder, f"rank-{rank}.txt"), "w", encoding="utf-8") as fh:
             fh.write(line + "\n")
-    else:
+    elif rank != "0":
         print(line, file=sys.stderr)
 
 
@@ -209,19 +208,17 @@ def launch(nproc: int, module: str, argv: Sequence[str], held: Sequence[os.PathL
 
 
 def _rank_failure(exc: Any, errors: str, prog: str) -> int:
-    """The exit code of a failed launch, and its line where rank 0 printed none: rank 0's own code
-    when it failed (it printed its line), else the first other rank's line and code."""
+    """The exit code of a failed launch (a rank's positive code, rank 0's first: 2 for a refusal),
+    and its one line where rank 0 printed none: the first other rank's, else what stopped."""
     failures = dict(exc.failures)  # global rank -> ProcessFailure
-    first = failures.get(0)
-    if first is not None and first.exitcode > 0:
-        return int(first.exitcode)  # rank 0 printed its one line (a refusal) or its traceback (a bug)
-    for name in sorted(os.listdir(errors)):
-        with open(os.path.join(errors, name), encoding="utf-8") as fh:
-            print(fh.read().strip(), file=sys.stderr)
-        break
-    else:
-        rank, f = min(failures.items())
-        how = f"exit code {f.exitcode}" if f.exitcode > 0 else f"signal {-f.exitcode}"
-        print(f"{prog}: error: data-parallel process {rank} stopped ({how})", file=sys.stderr)
-    codes = [f.exitcode for f in failures.values() if f.exitcode > 0]
+    said = sorted(os.listdir(errors))
+    if "rank-0.txt" not in said:
+        if said:
+            with open(os.path.join(errors, said[0]), encoding="utf-8") as fh:
+                print(fh.read().strip(), file=sys.stderr)
+        else:
+            rank, f = min(failures.items())
+            how = f"exit code {f.exitcode}" if f.exitcode > 0 else f"signal {-f.exitcode}"
+            print(f"{prog}: error: data-parallel process {rank} stopped ({how})", file=sys.stderr)
+    codes = [f.exitcode for _, f in sorted(failures.items()) if f.exitcode > 0]
     return int(codes[0]) if codes else 1
