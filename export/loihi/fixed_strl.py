@@ -25,6 +25,7 @@ from strl.export.loihi.fixed_paper import FixedPointSTRL
 from strl.export.loihi.fixed_point import Backend, resolve_backend
 from strl.lif import LIF
 from strl.sources import dataset_for
+from strl.terminal import wrap_lines
 from strl.trajectories import iter_batches
 
 __all__ = ["FixedPointSTRL", "AgreementReport", "FixedPointFamily", "fixed_point_family", "fixed_point_model",
@@ -170,10 +171,13 @@ def render_table(summary: dict[str, Any]) -> str:
         cells = [f"{v[k]:.5f}" if k == "spike_agreement" else f"{v[k]:.4f}" for k in keys] if v else ["-"] * 3
         lines.append(f"{row['layer']:22} {row['kind']:{kw}} {row['vth']:>6} {row['weight_exp']:>5} {err:>9} "
                      f"{cells[0]:>9} {cells[1]:>7} {cells[2]:>7}")
+    notes = []
     if "verify" in summary:
         r = summary["verify"]
-        lines += ["", f"{r['split']} split, {r['tokens']} tokens: action agreement {r['action_agreement']:.4f}; "
-                      f"accuracy float {r['float_accuracy']:.4f}, fixed point {r['fixed_accuracy']:.4f}; "
-                      f"graded inputs clipped {r['graded_clipped']}"]
-    lines += ["", "wrote " + ", ".join(summary["files"])]
+        notes += [f"{r['split']} split, {r['tokens']} tokens: action agreement {r['action_agreement']:.4f}; "
+                  f"accuracy float {r['float_accuracy']:.4f}, fixed point {r['fixed_accuracy']:.4f}; "
+                  f"graded inputs clipped {r['graded_clipped']}"]
+    notes.append("wrote " + ", ".join(summary["files"]))
+    for note in notes:  # the sentences wrap at the terminal's width (strl.terminal), the table above is narrower
+        lines += ["", *wrap_lines([note])]
     return "\n".join(lines)
