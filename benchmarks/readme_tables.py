@@ -6,7 +6,7 @@ Each table sits between `<!-- NAME:start ... -->` and `<!-- NAME:end -->`, in RE
 under docs/ (one block may sit in several of them), and is the output of one script: grid-table
 (benchmarks/grid_table.py; README.md and docs/reproduction.md), energy-table (energy_table.py),
 dataflow-table (energy_dataflows.py, seed 0 of the grid), tradeoff-table (tradeoff_table.py),
-breakeven-table (breakeven_table.py), sparsity-table (sparsity_table.py), nir-matrix
+breakeven-table (breakeven_table.py), sparsity-table and sparsity-headline (sparsity_table.py), nir-matrix
 (nir_matrix.py's committed JSON) and, when `runs/demo` holds the `make run` checkpoints,
 demo-energy-table (energy_dataflows.py --run-dir runs/demo). `--check` changes nothing and
 exits 1 if a committed-file table differs (tests/test_readme_tables.py runs the same check).
@@ -56,6 +56,7 @@ def committed_blocks() -> dict[str, str]:
         "tradeoff-table": _script("tradeoff_table").render(RESULTS),
         "breakeven-table": _script("breakeven_table").render(RESULTS),
         "sparsity-table": _script("sparsity_table").render(RESULTS / "sparsity"),
+        "sparsity-headline": _script("sparsity_table").headline(RESULTS / "sparsity"),
         "nir-matrix": matrix.render(m["results"], m["not_installed"]),
     }
 

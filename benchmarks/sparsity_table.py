@@ -1,4 +1,4 @@
-"""The activity-regularisation block of docs/energy.md: the study's summary from its committed results
+"""The activity-regularisation blocks (docs/energy.md's summary, the README's headline) from its committed results
 (reports/sparsity.py over reports/results/sparsity; nothing measured here).
 
     .venv/bin/python benchmarks/sparsity_table.py [--results reports/results/sparsity]
@@ -24,6 +24,13 @@ def render(results_dir: Path) -> str:
         return "_no activity-regularisation study in the results_"
     numbers = sparsity.study_numbers(load_results(results_dir))
     return "\n".join(sparsity.summary_lines(numbers))
+
+
+def headline(results_dir: Path) -> str:
+    """The README's one sentence on the study (sparsity-headline block)."""
+    if not (results_dir / "grid.json").is_file():
+        return "_no activity-regularisation study in the results_"
+    return sparsity.headline(sparsity.study_numbers(load_results(results_dir)))
 
 
 def main(argv: list[str] | None = None) -> int:

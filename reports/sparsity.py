@@ -501,6 +501,29 @@ def summary_lines(numbers: dict[str, Any]) -> list[str]:
     return lines + learn_lines(pts) + weaker_twin_lines(pts)
 
 
+def headline(numbers: dict[str, Any]) -> str:
+    """One sentence on the study's nearest point to the target (its ratio to the strongest fair twin on
+    each target profile, its success against the twin's) and whether the target is met; the README
+    holds it (benchmarks/sparsity_table.py)."""
+    v = numbers["verdict"]
+    c = v.get("closest")
+    if v["met_anywhere"]:
+        return "A spiking policy meets the target of <= 0.5x its strongest fair twin at that twin's success."
+    if c is None:
+        return "No point of the study has both twins priced yet."
+    learn = c.get("lif_learn", "none")
+    what = (f"T_s {c['t_steps']}, activity penalty {c['spike_penalty']:g}"
+            + ("" if learn == "none" else f", {_LEARN_WORDS[learn]}"))
+    costs = " and ".join(f"{e['ratio']:.2f}x on {q}" for q, e in c["profiles"].items())
+    twins = sorted({e["twin"] for e in c["profiles"].values()})
+    gaps = sorted({e["success_gap_points"] for e in c["profiles"].values()})
+    return (f"In the activity-regularisation study (the spike-driven STRL with walls observed, tiny preset, "
+            f"{HEADLINE_MEMORY} memory) the spiking policy nearest the target ({what}; "
+            f"{100 * c['success']:.1f}% closed-loop success, "
+            f"{gaps[0]:+.1f} points from its twin's) costs {costs} against its strongest fair twin "
+            f"({', '.join(twins)}): the target of <= {TARGET['over_twin']}x is missed.")
+
+
 def learn_lines(pts: list[dict], memory: str = HEADLINE_MEMORY) -> list[str]:
     """Each point whose LIFs learn leak or threshold beside the fixed-neuron point at the same (T_s,
     penalty): firing rate, closed-loop success and the ratio to the strongest fair twin on each target

@@ -12,7 +12,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = ["grid-table", "energy-table", "dataflow-table", "tradeoff-table", "breakeven-table", "sparsity-table",
-             "nir-matrix"]
+             "sparsity-headline", "nir-matrix"]
+SENTENCES = {"sparsity-headline"}  # generated prose, not a table
 
 
 def _readme_tables():
@@ -45,8 +46,10 @@ def test_generated_table_is_its_script_output(tables, name: str) -> None:
 def test_the_readme_keeps_one_generated_results_table() -> None:
     mod = _readme_tables()
     readme = (ROOT / "README.md").read_text()
-    held = [n for n in [*COMMITTED, "demo-energy-table"] if mod.read_block(readme, n) is not None]
+    tables = [n for n in [*COMMITTED, "demo-energy-table"] if n not in SENTENCES]
+    held = [n for n in tables if mod.read_block(readme, n) is not None]
     assert held == ["grid-table"]
+    assert mod.homes("sparsity-headline") == [ROOT / "README.md"]  # the study's best fair ratio, in words
     assert ROOT / "docs" / "reproduction.md" in mod.homes("grid-table")
     assert mod.homes("demo-energy-table") == [ROOT / "docs" / "energy.md"]
 
