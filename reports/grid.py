@@ -306,4 +306,3 @@ def _dataset(spec: GridSpec, data_cfg: DataConfig, maze2d: bool, cache_dir: Path
         return load_or_build(data_cfg, cache_dir, progress=progress)[0]
     return load_training_data(f"maze2d:{os.fspath(maze2d_file(spec, cache_dir))}", data_cfg,
                               cache_dir, obs=data_cfg.obs)
-
