@@ -118,6 +118,9 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--lif-kernel", choices=["eager", "compiled"], default=None,
                    help="LIF kernel while training: compiled (TorchInductor) gives the same result "
                         "faster (default: eager)")
+    p.add_argument("--step-kernel", choices=["eager", "fused"], default="eager",
+                   help="the training step: fused compiles it whole, attention through scaled_dot_product_attention "
+                        "(TorchInductor; equal to fp32 rounding, faster once compiled; default: eager)")
     p.add_argument("--spike-penalty", type=finite_float(at_least=0.0), default=None, metavar="LAMBDA",
                    help="activity regularisation (strl/activity.py): add LAMBDA x the LIFs' mean firing rate over "
                         "valid tokens to the loss (spiking models only; default 0: off)")
@@ -184,7 +187,12 @@ def train_main(argv: Sequence[str] | None = None) -> int:
             over = {"prev_action_input": False, **bits} if args.no_prev_action else dict(bits)
             if args.attention_scale is not None:
                 over["attention_scale"] = args.attention_scale
-            model_cfg, train_cfg = replace(run.model, **over), run.train
+            model_cfg, train_cfg = replace(run.model, **over), replace(run.train, step_kernel=args.step_kernel)
+            if args.step_kernel == "fused" and _no_compiler(device):  # the eager step: the same to fp32 rounding
+                if owner:
+                    print("strl-train: --step-kernel fused needs a C++ compiler (TorchInductor) and none was found; "
+                          "training with the eager step", file=sys.stderr)
+                train_cfg = replace(train_cfg, step_kernel="eager")
             result = train(model_cfg, data_cfg, train_cfg, args.out, dataset=dataset, cache_dir=args.cache_dir,
                            resume=not args.no_resume,
                            device=device, precision=args.precision)

@@ -195,6 +195,10 @@ class TrainConfig:
     # How the LIFs compute while training (strl.lif): "eager" or "compiled" (TorchInductor; the
     # same spikes and, at our layer widths, the same gradients bit for bit; faster once compiled).
     lif_kernel: Literal["eager", "compiled"] = "eager"
+    # How the whole step computes (strl.model.set_step_kernel): "eager" (the reference), or "fused":
+    # attention through scaled_dot_product_attention, forward and backward compiled as one graph
+    # (equal to fp32 rounding; overrides lif_kernel, whose LIF loop it compiles inside the graph).
+    step_kernel: Literal["eager", "fused"] = "eager"
     # Activity regularisation (strl.activity): lambda times the LIFs' firing rate over valid tokens
     # added to the loss (0: off, today's training); with spike_target, lambda * relu(rate - target).
     spike_penalty: float = 0.0
@@ -203,6 +207,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.lif_kernel not in ("eager", "compiled"):
             raise ConfigError(f"lif_kernel must be 'eager' or 'compiled', got {self.lif_kernel!r}")
+        if self.step_kernel not in ("eager", "fused"):
+            raise ConfigError(f"step_kernel must be 'eager' or 'fused', got {self.step_kernel!r}")
         if not (isinstance(self.spike_penalty, (int, float)) and math.isfinite(self.spike_penalty)
                 and self.spike_penalty >= 0):
             raise ConfigError(f"spike_penalty must be a finite number >= 0, got {self.spike_penalty}")

@@ -15,17 +15,19 @@ paper's 99.64% needs (docs/model.md). Padded keys are always masked.
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from strl.config import ModelConfig
 from strl.errors import ConfigError
 from strl.graph import CHIP, GRADED, HOST, ROOT, Family, Layer
-from strl.lif import LIF
+from strl.lif import LIF, set_lif_kernel
 
 __all__ = ["STRL", "TokenEmbedding", "AttentionCore", "ResidualAdd", "ReLUNeuron", "attention_mask",
-           "make_lif", "layers",
+           "make_lif", "layers", "set_step_kernel", "STEP_KERNELS",
            "embed_layers",
            "FAMILY", "ANN_TWIN"]
 
@@ -93,11 +95,20 @@ class AttentionCore(nn.Module):
     host boundary. Inputs: queries (T_s, B, S, d) and keys, values (T_s, B, S_k, d) spikes
     (S_k = S, except when `strl.decode` feeds one new query against cached keys), `allowed`
     (B, 1, S, S_k); output (T_s, B, S, d).
+
+    `kernel` says how forward computes, never what: "eager" (the default and the reference) the
+    products and softmax below; "sdpa", inside a compiled graph only (`set_step_kernel`'s fused
+    step), `torch.nn.functional.scaled_dot_product_attention` on strided views (T_s B, h, S, d_h)
+    of the (T_s, B, S, d) inputs, `allowed` as its boolean attn_mask and 1 / sqrt(d_h) as its scale
+    (the learnable gain folded into Q): the same arithmetic to fp32 rounding (the softmax sums in
+    another order). Called eagerly (evaluation, rollouts, counting on the training model) an "sdpa"
+    core computes the reference path, so those numbers stay the eager ones bit for bit.
     """
 
     def __init__(self, n_heads: int, learnable_scale: bool = False) -> None:
         super().__init__()
         self.n_heads = n_heads
+        self.kernel: Literal["eager", "sdpa"] = "eager"
         # the variant attention_scale="learnable": logits g_h Q K^T / sqrt(d_h), g_h starting at 1
         self.gain = nn.Parameter(torch.ones(n_heads)) if learnable_scale else None
 
@@ -111,6 +122,14 @@ class AttentionCore(nn.Module):
     def forward(self, q: Tensor, k: Tensor, v: Tensor, allowed: Tensor) -> Tensor:
         t, b, s, d = q.shape
         h = self.n_heads
+        if self.kernel == "sdpa" and torch.compiler.is_compiling():
+            # (T_s B, h, S, d_h) views, no copies; 4-D, which TorchInductor's attention lowering takes
+            q, k, v = (x.reshape(t * b, x.shape[2], h, d // h).transpose(1, 2) for x in (q, k, v))
+            if self.gain is not None:
+                q = q * self.gain[:, None, None]
+            mask = allowed.expand(t, b, 1, s, k.shape[2]).reshape(t * b, 1, s, k.shape[2])
+            out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, scale=1.0 / math.sqrt(d // h))
+            return out.transpose(1, 2).reshape(t, b, s, d)
         q, k, v = (x.reshape(t, b, x.shape[2], h, d // h).transpose(2, 3) for x in (q, k, v))  # (T, B, h, S, d_h)
         root = math.sqrt(d // h)
         if root == 2 ** round(math.log2(root)):  # a power of two: q / root is exact, and S_k / d_h times less work
@@ -203,6 +222,30 @@ class STRL(nn.Module):
         for block in self.blocks:
             x = block(x, allowed)
         return self.head(x.mean(0))  # (B, S, |A|)
+
+
+STEP_KERNELS: tuple[str, ...] = ("eager", "fused")
+
+
+def set_step_kernel(model: nn.Module, kernel: str) -> nn.Module:
+    """The module a training step calls for model under the named kernel (TrainConfig.step_kernel).
+
+    "eager": model itself (the reference). "fused": `torch.compile(model)`, sharing model's
+    parameters (checkpoints and evaluation keep using model, uncompiled), with every attention core
+    through scaled_dot_product_attention ("sdpa" above) and every LIF on its eager loop, which the
+    graph takes in (the compiled LIF kernel's own autograd node would split it): TorchInductor
+    fuses the LIF micro-steps, masks, residual sums and LayerNorms around the products, forward and
+    backward (AOTAutograd). Equal to the eager step to fp32 rounding (tests/test_fused.py); needs a
+    C++ compiler; the first step compiles (tens of seconds), a new batch shape once more."""
+    if kernel not in STEP_KERNELS:
+        raise ConfigError(f"unknown step kernel {kernel!r}; choose one of {', '.join(STEP_KERNELS)}")
+    if kernel == "eager":
+        return model
+    set_lif_kernel(model, "eager")
+    for mod in model.modules():
+        if isinstance(mod, AttentionCore):
+            mod.kernel = "sdpa"
+    return torch.compile(model)
 
 
 # ------------------------------------------------------------------------ the family description

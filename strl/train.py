@@ -44,6 +44,7 @@ from strl.errors import ConfigError
 from strl.evaluate import evaluate, evaluate_split, masked_loss_and_correct
 from strl.files import remove_stale_temps, write_json, write_text
 from strl.lif import set_lif_kernel
+from strl.model import set_step_kernel
 from strl.progress import bar, is_terminal, phase_lines
 from strl.sources import Dataset
 from strl.trajectories import iter_batches, model_inputs, to_batch, trim_batch
@@ -118,7 +119,8 @@ class ResumeState:
 
 # Settings that change only the final evaluation or how fast the same numbers come (strl.lif: the
 # compiled kernel gives the eager one's results): a resumed run may change them.
-RESUMABLE_CHANGES = frozenset({"train.rollouts", "train.rollout_t_max", "train.lif_kernel", "train.eval_batch_size"})
+RESUMABLE_CHANGES = frozenset({"train.rollouts", "train.rollout_t_max", "train.lif_kernel", "train.step_kernel",
+                               "train.eval_batch_size"})
 
 
 def settings_difference(previous: Any, model_cfg: ModelConfig, data_cfg: DataConfig,
@@ -318,6 +320,7 @@ def train(
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total)
     state = _start_state(out_dir, model, opt, sched, model_cfg, data_cfg, train_cfg, resume, ranks)
     net = wrap(model, ranks, dev)  # the model itself on one process; DDP over the ranks otherwise
+    net = set_step_kernel(net, train_cfg.step_kernel)  # "fused": the step compiled whole (model stays eager)
     run = _Run(model_cfg, data_cfg, train_cfg, out_dir, train_set, val_set, norm, info, model, net, opt, sched, dev,
                precision, ranks, steps_per_epoch, total)
     with phase_lines(progress and ranks.main):  # stderr not a terminal: a line per epoch and per phase
