@@ -8,6 +8,9 @@ random batch of B sequences of length S (all positions valid). Three builds of t
 each run in its own fresh process so that its peak memory is its own:
   strl          the project's LIF with the compiled kernel (`set_lif_kernel(model, "compiled")`:
                 one autograd node over the T_s micro-steps, forward and backward compiled)
+  strl-fused    the whole step compiled (`set_step_kernel(model, "fused")`, `strl-train --step-kernel
+                fused`): one TorchInductor graph over forward and backward, attention through
+                scaled_dot_product_attention, the LIF loops fused inside it; equal to fp32 rounding
   eager         the eager kernel (a Python loop of autograd ops per micro-step: the reference
                 the tests compare with, and all the project had before)
   strl-bf16     the compiled kernel under bf16 autocast (`strl-train --precision bf16`): mixed
@@ -53,8 +56,9 @@ from strl.config import run_config  # noqa: E402
 from strl.device import autocast  # noqa: E402
 from strl.evaluate import masked_loss_and_correct  # noqa: E402
 from strl.lif import LIF, set_lif_kernel  # noqa: E402
+from strl.model import set_step_kernel  # noqa: E402
 
-VARIANTS = ("strl", "eager", "spikingjelly", "strl-bf16")
+VARIANTS = ("strl", "eager", "spikingjelly", "strl-bf16", "strl-fused")
 
 
 class _SpikingJellyLIF(nn.Module):
@@ -89,7 +93,7 @@ def build(preset: str, variant: str) -> nn.Module:
         if isinstance(mod, LIF) and variant == "spikingjelly":
             parent, _, child = name.rpartition(".")
             setattr(model.get_submodule(parent) if parent else model, child, _SpikingJellyLIF(mod))
-    return model
+    return set_step_kernel(model, "fused") if variant == "strl-fused" else model
 
 
 def batch(cfg, b: int, s: int) -> dict[str, torch.Tensor]:
@@ -161,7 +165,7 @@ def worker(preset: str, variant: str, b: int, s: int, steps: int, repeats: int, 
     out = {"seconds_per_step": min(rounds), "rounds": rounds, "first_step_seconds": first, "peak_rss_mb": peak / 1024,
            "rss_growth_mb": (peak - rss0) / 1024,
            "profile_self_cpu_share": profile_shares(model, opt, bt, steps, precision)}
-    if variant == "strl":
+    if variant in ("strl", "strl-fused"):
         flops = step_flops(preset, bt)
         dense = matmul_flops_per_second()
         out.update({"flops_per_step": flops, "achieved_gflops": flops / min(rounds) / 1e9,
@@ -243,13 +247,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--passes", type=int, default=2, help="fresh processes per variant, interleaved; the best is kept")
+    p.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS),
+                   help="the builds to run (default: all; strl, the ratios' base, is always run)")
     p.add_argument("--json", type=Path, default=default_path("train"))
     p.add_argument("--worker", nargs=2, metavar=("PRESET", "VARIANT"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:
         print(json.dumps(worker(*args.worker, args.batch, args.seq, args.steps, args.repeats, args.threads)))
         return 0
-    variants = [v for v in VARIANTS if v != "spikingjelly" or _have_spikingjelly()]
+    variants = [v for v in VARIANTS if (v == "strl" or v in args.variants) and (v != "spikingjelly"
+                                                                               or _have_spikingjelly())]
     rows = {}
     for preset in args.presets:
         row: dict = {}
@@ -264,19 +271,20 @@ def main(argv: list[str] | None = None) -> int:
                     row[v]["passes_seconds_per_step"].append(run["seconds_per_step"])
         for v in variants[1:]:
             row[v]["same_as_strl"] = check_same(preset, v, min(args.batch, 8), min(args.seq, 50))
-        for ours in ("strl", "strl-bf16"):
-            prefix = "" if ours == "strl" else "bf16_"
+        for ours in (x for x in ("strl", "strl-bf16", "strl-fused") if x in row):
+            prefix = {"strl": "", "strl-bf16": "bf16_", "strl-fused": "fused_"}[ours]
             for v in (x for x in ("eager", "spikingjelly", "strl") if x in row and x != ours):
                 row[f"{prefix}train_step_speedup_vs_{v}"] = row[v]["seconds_per_step"] / row[ours]["seconds_per_step"]
                 row[f"{prefix}peak_rss_ratio_vs_{v}"] = row[ours]["peak_rss_mb"] / row[v]["peak_rss_mb"]
         rows[preset] = row
         ratios = ", ".join(f"{k} {v:.2f}x" for k, v in row.items() if "train_step" in k)
-        frac = row["strl"]["train_flop_fraction_of_matmul"]
+        fracs = ", ".join(f"{v} {row[v]['train_flop_fraction_of_matmul']:.1%}" for v in ("strl", "strl-fused")
+                          if v in row)
         print(f"{preset}: strl {row['strl']['seconds_per_step'] * 1e3:.1f} ms/step; {ratios}; "
-              f"{frac:.1%} of matmul FLOP/s")
+              f"of matmul FLOP/s: {fracs}")
     out = {"schema_version": 1, "benchmark": "bench_train", "machine": machine(("torch", "numpy", "spikingjelly")),
            "settings": {"batch": args.batch, "seq": args.seq, "steps": args.steps, "repeats": args.repeats,
-                        "threads": args.threads,
+                        "threads": args.threads, "variants": variants,
                         "passes": args.passes},
            "presets": rows}
     print(f"wrote {write_json(args.json, out)}")
