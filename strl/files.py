@@ -27,7 +27,8 @@ from typing import IO, Any
 
 from strl.errors import StrlError
 
-__all__ = ["atomic_path", "atomic_write", "check_inside", "remove_stale_temps", "write_text", "write_json"]
+__all__ = ["atomic_path", "atomic_write", "check_inside", "remove_stale_temps", "write_text", "write_json",
+           "write_hdf5"]
 
 PathLike = str | os.PathLike[str]
 
@@ -102,6 +103,21 @@ def atomic_write(path: PathLike, write: Callable[[IO[bytes]], Any], *, root: Pat
     """Call write(binary file object) on a temp file, then rename it into place (inside `root`, if given)."""
     with atomic_path(path, root=root) as tmp, open(tmp, "wb") as fh:
         write(fh)
+
+
+def write_hdf5(path: PathLike, build: Callable[[Any], Any]) -> None:
+    """Build an HDF5 file in memory (`build(file_like)`: h5py.File or nir.write on an io.BytesIO), then
+    write its bytes to `path` with one plain write. The HDF5 library never touches the disk, so a
+    full disk is an OSError of that write (one line upstream), not a crash inside libhdf5 (it
+    segfaulted on ENOSPC). `path` is usually an atomic_path temp file."""
+    import io
+
+    buf = io.BytesIO()
+    build(buf)
+    with open(path, "wb") as fh:
+        fh.write(buf.getbuffer())
+        fh.flush()
+        os.fsync(fh.fileno())
 
 
 def write_text(path: PathLike, text: str, *, root: PathLike | None = None) -> None:

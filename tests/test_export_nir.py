@@ -285,8 +285,8 @@ def test_failed_write_leaves_nothing(ckpt, tmp_path: Path, monkeypatch: pytest.M
 
     def flaky(path, graph, *a, **k):  # the whole graph and sidecar succeed, the second segment fails
         calls["n"] += 1
-        if calls["n"] == 3:
-            Path(path).write_bytes(b"partial")
+        if calls["n"] == 3:  # the writer builds each file in memory (strl.files.write_hdf5): a part of it there
+            path.write(b"partial") if hasattr(path, "write") else Path(path).write_bytes(b"partial")
             raise OSError("disk full")
         return real_write(path, graph, *a, **k)
 

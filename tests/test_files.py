@@ -92,3 +92,42 @@ def test_a_write_under_root_refuses_a_folder_that_links_out(tmp_path: Path) -> N
     write_text(link, "replaced", root=root)  # the rename replaces the link itself, never follows it
     assert not (outside / "target.txt").exists() and link.read_text() == "replaced" and not link.is_symlink()
     assert check_inside(root / "a" / "b.txt", root) == root / "a" / "b.txt"
+
+
+def test_write_hdf5_builds_in_memory_and_a_failed_write_is_an_oserror(tmp_path: Path,
+                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """The HDF5 library writes into memory only; the one plain write carries a full disk as an OSError."""
+    import builtins
+
+    import h5py
+    import numpy as np
+
+    from strl.files import write_hdf5
+
+    def build(buf) -> None:
+        assert not isinstance(buf, (str, Path))  # libhdf5 never gets a path
+        with h5py.File(buf, "w") as f:
+            f.create_dataset("x", data=np.arange(5), compression="gzip")
+
+    write_hdf5(tmp_path / "a.h5", build)
+    with h5py.File(tmp_path / "a.h5", "r") as f:
+        assert list(f["x"][()]) == [0, 1, 2, 3, 4]
+    real_open = builtins.open
+
+    class Full:
+        def __init__(self, fh):
+            self.fh = fh
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.fh.close()
+
+        def write(self, data):
+            raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(builtins, "open", lambda p, mode="r", *a, **k: Full(real_open(p, mode, *a, **k))
+                        if "w" in mode and str(p).endswith("b.h5") else real_open(p, mode, *a, **k))
+    with pytest.raises(OSError, match="No space"):
+        write_hdf5(tmp_path / "b.h5", build)

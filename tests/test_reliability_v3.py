@@ -343,8 +343,8 @@ def test_a_full_disk_during_a_segments_export_keeps_the_old_export(trained_run: 
 
     def fills_up(path, graph):  # the disk fills while the third file (a segment) is written
         calls.append(path)
-        if len(calls) == 3:
-            Path(path).write_bytes(b"partial")
+        if len(calls) == 3:  # each file is built in memory first (strl.files.write_hdf5): a part of it there
+            path.write(b"partial") if hasattr(path, "write") else Path(path).write_bytes(b"partial")
             _enospc()
         real(path, graph)
 

@@ -82,6 +82,7 @@ from strl.export.loihi.families import fixed_point_family
 from strl.export.loihi.fixed_point import Backend, LayerParams, SignMode, run_chain
 from strl.export.loihi.quantize import QuantizationError, QuantLayer, checked_dense, leak_to_dv
 from strl.families import family_of
+from strl.files import write_hdf5
 from strl.graph import CHIP
 
 # Network(..., reset_interval=T_s, reset_offset=1): per-token resets aligned (tested against Lava)
@@ -237,30 +238,34 @@ def write_netx(segment: NetxSegment, path: Path) -> None:
     """Write one segment as a netx HDF5 file at path (the caller makes it atomic)."""
     import h5py
 
-    with h5py.File(path, "w") as f:
-        layer = f.create_group("layer")
-        g = layer.create_group("0")  # shape-only input layer: the network's input port
-        _string(g, "type", "input")
-        g.create_dataset("shape", data=np.array([segment.n_in]))
-        for i, nl in enumerate(segment.layers, start=1):
-            p = nl.params
-            g = layer.create_group(str(i))
-            _string(g, "type", "dense")
-            g.create_dataset("shape", data=np.array([p.n_out]))
-            g.create_dataset("weight", data=p.weights.astype(np.int16), compression="gzip")  # |w| <= 256
-            if p.bias_mant.any():
-                g.create_dataset("bias", data=p.bias_mant.astype(np.int16))  # 13-bit
-            n = g.create_group("neuron")
-            _string(n, "type", "CUBA")
-            for key, value in (("iDecay", p.du + NETX_IDECAY_OFFSET), ("vDecay", p.dv),
-                               ("vThMant", p.vth), ("refDelay", 1)):
-                n.create_dataset(key, data=np.int64(value))
-            n.create_dataset("gradedSpike", data=np.bool_(False))
-        f.attrs["strl"] = json.dumps({"segment": segment.name, "input": segment.input_kind, "source": segment.source,
-                                      "layers": [nl.lif for nl in segment.layers], "t_steps": segment.t_steps,
-                                      "per_token_reset": {"reset_interval": segment.t_steps,
-                                                          "reset_offset": NETX_RESET_OFFSET,
-                                                          "output_delay_per_layer": 1}})
+    def build(buf: Any) -> None:
+        with h5py.File(buf, "w") as f:
+            layer = f.create_group("layer")
+            g = layer.create_group("0")  # shape-only input layer: the network's input port
+            _string(g, "type", "input")
+            g.create_dataset("shape", data=np.array([segment.n_in]))
+            for i, nl in enumerate(segment.layers, start=1):
+                p = nl.params
+                g = layer.create_group(str(i))
+                _string(g, "type", "dense")
+                g.create_dataset("shape", data=np.array([p.n_out]))
+                g.create_dataset("weight", data=p.weights.astype(np.int16), compression="gzip")  # |w| <= 256
+                if p.bias_mant.any():
+                    g.create_dataset("bias", data=p.bias_mant.astype(np.int16))  # 13-bit
+                n = g.create_group("neuron")
+                _string(n, "type", "CUBA")
+                for key, value in (("iDecay", p.du + NETX_IDECAY_OFFSET), ("vDecay", p.dv),
+                                   ("vThMant", p.vth), ("refDelay", 1)):
+                    n.create_dataset(key, data=np.int64(value))
+                n.create_dataset("gradedSpike", data=np.bool_(False))
+            f.attrs["strl"] = json.dumps({"segment": segment.name, "input": segment.input_kind,
+                                          "source": segment.source, "layers": [nl.lif for nl in segment.layers],
+                                          "t_steps": segment.t_steps,
+                                          "per_token_reset": {"reset_interval": segment.t_steps,
+                                                              "reset_offset": NETX_RESET_OFFSET,
+                                                              "output_delay_per_layer": 1}})
+
+    write_hdf5(path, build)  # in memory, then one plain write (a full disk is an OSError, not a libhdf5 crash)
 
 
 def read_netx(path: Path) -> list[dict[str, Any]]:

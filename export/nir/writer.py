@@ -63,6 +63,7 @@ from strl.errors import ConfigError
 from strl.export.loihi import ACT_SHIFT, DECAY_UNITY
 from strl.export.output import OutputError, atomic_output, check_targets
 from strl.families import family_of
+from strl.files import write_hdf5
 from strl.graph import ROOT, Layer
 from strl.lif import LIF
 from strl.partition import CHIP, GRADED, host_units, partition
@@ -489,13 +490,13 @@ def write_nir(exported: ExportedGraph, out: Path, force: bool = False, segments:
     try:
         with ExitStack() as renames:  # each temp file is renamed onto its target when the block ends
             tmp = renames.enter_context(atomic_output(out, force))
-            nir.write(tmp, exported.graph)
+            write_hdf5(tmp, lambda buf: nir.write(buf, exported.graph))  # in memory, one plain write
             tmp = renames.enter_context(atomic_output(sidecar, force))
             tmp.write_text(json.dumps(side, indent=2) + "\n")
             if segs:
                 new_dir = Path(tempfile.mkdtemp(dir=seg_dir.parent, prefix=f".{seg_dir.name}.", suffix=".tmp"))
                 for s, t in zip(segs, targets[2:]):
-                    nir.write(new_dir / t.name, s.graph)
+                    write_hdf5(new_dir / t.name, lambda buf, g=s.graph: nir.write(buf, g))
                     _fsync(new_dir / t.name)
         if new_dir is not None:
             _swap_folder(new_dir, seg_dir)

@@ -34,7 +34,7 @@ import h5py
 import numpy as np
 
 from strl.errors import ConfigError
-from strl.files import atomic_path
+from strl.files import atomic_path, write_hdf5
 from strl.memory import require_memory
 
 __all__ = [
@@ -308,8 +308,12 @@ def _bar(total: int, enabled: bool):
 
 def write_d4rl(path: Path, data: dict[str, np.ndarray], attrs: dict[str, Any] | None = None) -> None:
     """Write arrays as a D4RL HDF5 file (gzip, as D4RL does), atomically (`strl.files`)."""
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
-        for key, value in data.items():
-            f.create_dataset(key, data=value, compression="gzip")
-        for key, value in (attrs or {}).items():
-            f.attrs[key] = value
+    def build(buf: Any) -> None:
+        with h5py.File(buf, "w") as f:
+            for key, value in data.items():
+                f.create_dataset(key, data=value, compression="gzip")
+            for key, value in (attrs or {}).items():
+                f.attrs[key] = value
+
+    with atomic_path(path) as tmp:
+        write_hdf5(tmp, build)  # built in memory: a full disk is an OSError, not a crash inside libhdf5
