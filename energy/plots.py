@@ -146,14 +146,23 @@ def write_plots(report: EnergyReport, out_dir: Path) -> list[Path]:
     from matplotlib.figure import Figure
 
     out_dir = Path(out_dir)
+    made = [d for d in (out_dir, *out_dir.parents) if not d.exists()]  # the folders this call creates
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    for name, fn in zip(PLOT_FILES, (plot_firing_rates, plot_energy_by_profile, plot_breakdown, plot_breakeven)):
-        fig = Figure(figsize=(10, 5), layout="constrained")
-        FigureCanvasAgg(fig)
-        fn(report, fig.add_subplot())
-        path = out_dir / name
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=100, format="png")
-        paths.append(path)
+    try:
+        for name, fn in zip(PLOT_FILES, (plot_firing_rates, plot_energy_by_profile, plot_breakdown, plot_breakeven)):
+            fig = Figure(figsize=(10, 5), layout="constrained")
+            FigureCanvasAgg(fig)
+            fn(report, fig.add_subplot())
+            path = out_dir / name
+            with atomic_path(path) as tmp:
+                fig.savefig(tmp, dpi=100, format="png")
+            paths.append(path)
+    except BaseException:
+        for d in made:  # a failed call (a full disk) leaves no empty folder of its own behind
+            try:
+                d.rmdir()
+            except OSError:
+                break
+        raise
     return paths

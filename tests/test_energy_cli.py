@@ -334,3 +334,20 @@ def test_literature_convention_beside_the_honest_count(report_json: dict) -> Non
     assert lit["baseline_joules_per_decision"] == pytest.approx(4.6e-12 * base["counts"]["mac_dense"] / base["tokens"])
     assert report_json["schema_version"] == 3 and report_json["policy"]["label"] == "STRL"
     assert base["policy"]["label"] == "DT"
+
+
+def test_failed_plots_leave_no_empty_folder(tmp_path, monkeypatch) -> None:
+    """write_plots removes the folders it made when a plot cannot be written (a full disk)."""
+    from strl.energy import plots
+
+    def full(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(plots, "plot_firing_rates", full)
+    with pytest.raises(OSError, match="No space"):
+        plots.write_plots(None, tmp_path / "a" / "b")  # the report is never read: the first plot fails
+    assert list(tmp_path.iterdir()) == []
+    (tmp_path / "kept").mkdir()
+    with pytest.raises(OSError):
+        plots.write_plots(None, tmp_path / "kept" / "new")
+    assert [p.name for p in tmp_path.iterdir()] == ["kept"] and not list((tmp_path / "kept").iterdir())
