@@ -2,13 +2,15 @@
 
     .venv/bin/python benchmarks/collect.py      (make bench runs it last)
 
-Reads `benchmarks/results/{train_paper,train,decode,decode_spike_driven,data,energy,fixed_point}.json`
+Reads `benchmarks/results/{train_paper,train,train_fused_amd_epyc,decode,decode_spike_driven,data,energy,
+fixed_point}.json`
 (each written by its own script, with the machine and commit it ran on; `decode_spike_driven.json`
 is a `bench_decode.py --models spike-driven` run, whose rows join decode.json's, and
 `fixed_point_amd_epyc.json` and `energy_amd_epyc.json` runs of their scripts on an AMD EPYC,
 whose rows replace the Xeon's; `train_paper.json` is a `bench_train.py --presets tiny small paper` run, whose tiny and
-small rows a later `train.json` replaces) and writes, under self-explaining keys, every figure
-issue 12 asks for, each with the file, commit and date it came from:
+small rows a later `train.json` replaces;
+`train_fused_amd_epyc.json` adds only its `--step-kernel fused` rows) and writes, under self-explaining keys,
+every figure issue 12 asks for, each with the file, commit and date it came from:
   train_step_speedup_vs_spikingjelly, train_step_speedup_vs_reference, train_flop_fraction_of_matmul,
   closed_loop_speedup_vs_recompute, decisions_per_second, maze_50k_seconds,
   counting_overhead_vs_inference, fixed_point_speedup_vs_lava.
@@ -71,7 +73,28 @@ def train_figures(blob: dict[str, Any]) -> dict[str, Any]:
                 "gflop_per_step": round(strl["flops_per_step"] / 1e9, 1),
                 "achieved_gflops": round(strl["achieved_gflops"], 1),
                 "matmul_2048_gflops": round(strl["matmul_2048_gflops"], 1)}
+        fused = row.get("strl-fused")
+        if fused is not None and "eager" in row:  # --step-kernel fused, a row of its own
+            out["train_step_speedup_vs_reference"][f"{preset} fused"] = {
+                "ratio": round(row["fused_train_step_speedup_vs_eager"], 2),
+                "strl_s_per_step": round(fused["seconds_per_step"], 4),
+                "peer_s_per_step": round(row["eager"]["seconds_per_step"], 4),
+                "strl_peak_rss_mb": round(fused["peak_rss_mb"]), "peer_peak_rss_mb": round(row["eager"]["peak_rss_mb"])}
+            if "achieved_gflops" in fused:
+                # against the higher matmul rate either process measured in the run: a process that measured
+                # its own rate low (load) would otherwise inflate its fraction
+                rate = max(fused["matmul_2048_gflops"], strl.get("matmul_2048_gflops", 0.0))
+                out["train_flop_fraction_of_matmul"][f"{preset} fused"] = {
+                    "fraction": round(fused["achieved_gflops"] / rate, 3),
+                    "gflop_per_step": round(fused["flops_per_step"] / 1e9, 1),
+                    "achieved_gflops": round(fused["achieved_gflops"], 1), "matmul_2048_gflops": round(rate, 1)}
     return out
+
+
+def fused_train_figures(blob: dict[str, Any]) -> dict[str, Any]:
+    """Only the `--step-kernel fused` rows of a bench_train.py run (its other rows stay those of train.json)."""
+    return {key: {row: v for row, v in rows.items() if row.endswith(" fused")}
+            for key, rows in train_figures(blob).items()}
 
 
 def decode_figures(blob: dict[str, Any]) -> dict[str, Any]:
@@ -110,7 +133,8 @@ def fixed_point_figures(blob: dict[str, Any]) -> dict[str, Any]:
                                                            "bit_exact": r["bit_exact"]} for r in blob["rows"]}}
 
 
-SOURCES = {"train_paper": train_figures, "train": train_figures, "decode": decode_figures,
+SOURCES = {"train_paper": train_figures, "train": train_figures, "train_fused_amd_epyc": fused_train_figures,
+           "decode": decode_figures,
            "decode_spike_driven": decode_figures, "data": data_figures,
            "energy": energy_figures, "energy_amd_epyc": energy_figures,
            "fixed_point": fixed_point_figures, "fixed_point_amd_epyc": fixed_point_figures}
