@@ -72,7 +72,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.baseline is not None:
                 raise UserError("reprice prices the counts a report holds: --baseline needs strl-energy report")
             pricing = Pricing(args.dataflow, args.memory, args.ann_pricing)
-            report = reprice(_read_report(args.checkpoint), profiles, chosen, pricing)
+            report = reprice(_read_report(args.checkpoint), profiles, chosen, pricing, label=str(args.checkpoint))
         else:
             report = build_report(args.checkpoint, args.split, profiles, chosen, baseline=args.baseline,
                                   max_trajectories=args.max_trajectories, batch_size=args.batch_size,
@@ -108,20 +108,11 @@ def _inside(path: Path, page_dir: Path) -> str:
 
 
 def _read_report(path: Path) -> dict:
-    """A saved JSON energy report, or a one-line error."""
-    import json
+    """A saved JSON energy report whose counts can be priced again, bounded and checked against its
+    schema (strl.energy.schema): a hand-edited one is refused in one line naming the file and the field."""
+    from strl.energy.schema import load_report
 
-    from strl.errors import DataError
-
-    try:
-        d = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataError(f"{path}: not a JSON energy report ({type(exc).__name__})") from None
-    if not isinstance(d, dict):
-        raise DataError(f"{path}: not a JSON energy report")
-    return d
+    return load_report(path, counted=True)
 
 
 if __name__ == "__main__":

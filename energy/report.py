@@ -41,6 +41,7 @@ from strl.energy.dataflow import DATAFLOWS
 from strl.energy.hooks import OpCounts, count_ops
 from strl.energy.literature import literature_energy
 from strl.energy.pricing import Pricing, Side, memory_summary, price_ann, price_layers, price_model, qnn_bits, ratio
+from strl.energy.schema import check_report
 from strl.errors import ConfigError, DataError
 from strl.families import family_of
 from strl.partition import partition
@@ -390,12 +391,16 @@ def _legacy_ann(layers: list[dict[str, Any]], ann: dict[str, Any]) -> dict[str, 
     return {**ann, "mac_nz": nz, "mac_nz_attention": att}
 
 
-def side_from_report(d: dict[str, Any]) -> Side:
-    """The counted side a saved report (schema 2 or 3) holds, to price again."""
-    if d.get("schema_version") not in (2, SCHEMA_VERSION):
-        raise DataError(f"energy report schema_version {d.get('schema_version')!r} cannot be priced again (2 or 3)")
+def side_from_report(d: dict[str, Any], label: str = "energy report") -> Side:
+    """The counted side a saved report (schema 2 or 3) holds, to price again; checked against the
+    report's schema first (strl.energy.schema.COUNTED), so a hand-edited one is one line naming
+    `label` and the field."""
+    check_report(d, label, counted=True)
     try:
         cfg = ModelConfig(**d["model"])
+    except (TypeError, ValueError) as exc:  # a field ModelConfig does not know, or refuses
+        raise DataError(f"{label}: model: not a model's config ({type(exc).__name__}: {str(exc)[:120]})") from None
+    try:
         layers = [{k: v for k, v in la.items() if k != "energy_joules"} for la in d["layers"]]
         totals = {k: v for k, v in d["totals"].items() if k != "ann_dense"}
         spiking = family_of(cfg).spiking
@@ -407,17 +412,23 @@ def side_from_report(d: dict[str, Any]) -> Side:
         return Side(layers, totals, int(d["tokens"]), int(d["trajectories"]), int(d["dataflow"]["parameters"]),
                     spiking, extra)
     except (KeyError, TypeError, ValueError) as exc:
-        raise DataError(f"not an energy report with its counts ({type(exc).__name__}: {exc})") from None
+        raise DataError(f"{label}: not an energy report with its counts ({type(exc).__name__}: {exc})") from None
 
 
-def _baseline_from_report(d: dict[str, Any]) -> Side | None:
+def _baseline_from_report(d: dict[str, Any], label: str = "energy report") -> Side | None:
+    """The counted baseline a report holds (`ann_baseline.checkpoint`), or None; `d` is schema-checked
+    (`side_from_report`), which types the fields read here."""
     b = (d.get("ann_baseline") or {}).get("checkpoint")
     if not b:
         return None
     if "parameters" not in b or "model" not in b:
         raise DataError("a schema-2 report's baseline holds no parameter count or model: count it again "
                         "(strl-energy report --baseline), or reprice the baseline's own report")
-    cfg = ModelConfig(**b["model"])
+    try:
+        cfg = ModelConfig(**b["model"])
+    except (TypeError, ValueError) as exc:  # a field ModelConfig does not know, or refuses
+        raise DataError(f"{label}: ann_baseline.checkpoint.model: not a model's config "
+                        f"({type(exc).__name__}: {str(exc)[:120]})") from None
     ann = {**b["counts"], "mac": b["counts"].get("mac_dense", b["counts"]["mac"])}
     totals = {**b["totals"], "ann": ann}
     extra = {"checkpoint": b["checkpoint"], "kind": b["kind"], "model": b["model"], "cfg": cfg,
@@ -426,9 +437,10 @@ def _baseline_from_report(d: dict[str, Any]) -> Side | None:
 
 
 def reprice(d: dict[str, Any], profiles: dict[str, CostProfile], chosen: list[CostProfile],
-            pricing: Pricing) -> EnergyReport:
+            pricing: Pricing, label: str = "energy report") -> EnergyReport:
     """A saved report's counts priced again under `pricing` on the chosen profiles (no checkpoint,
-    no data: the counts are exact and stored)."""
-    side, bside = side_from_report(d), _baseline_from_report(d)
+    no data: the counts are exact and stored); a report its schema refuses is one line naming
+    `label` (the file) and the field."""
+    side, bside = side_from_report(d, label), _baseline_from_report(d, label)
     data = d.get("dataset", {})
     return assemble(side, bside, profiles, chosen, pricing, data, d["split"])

@@ -1,68 +1,42 @@
 """What a results folder's JSON files must hold before any command reads them (issue 29): the folder
 is input a user may have edited, truncated or borrowed, so every file the commands read back
 (grid.json, each run's metrics.json, test_metrics.json and energy.json, baselines-<obs>.json, a
-study's <study>.json, sweep.json) is checked here on load, and a bad one is refused in one line
-naming the file and the field (`grid.json: models.dt.kind: missing`), never a traceback.
+study's <study>.json, sweep.json) is checked on load, and a bad one is refused in one line naming
+the file and the field (`grid.json: models.dt.kind: missing`), never a traceback.
 
-Library: jsonschema (Draft 2020-12). The schemas are data in the standard that describes JSON
-files (anyone can check a folder with them, in any language), the readers keep the plain dicts
-they index, and each error carries the path to its field (`absolute_path`), which is all the one
-line needs; pydantic would have turned every reader into attribute access on models for the same
-checks. Each schema states what the readers use (a file may hold more; only those fields are
-typed), with bounds wherever a value becomes a file name, an index or a loop.
-
-Before parsing, a file is refused when it is larger than `MAX_BYTES` or nested deeper than
-`MAX_DEPTH`, or when it holds a string longer than `MAX_STRING` bytes, a NUL character or half a
-surrogate pair, wherever it sits (all counted on the raw bytes, so a deep array is never built).
+The loader, its raw-bytes bounds and the schema building blocks are strl.schema's (jsonschema,
+Draft 2020-12; why there); energy.json's schema is strl.energy.schema's, which strl-energy reads
+its saved reports with too (re-exported here as `ENERGY`). The other files' schemas are here.
 """
 
 from __future__ import annotations
 
-import json
-import re
-from pathlib import Path
-from typing import Any
-
-import numpy as np
-from jsonschema import Draft202012Validator
-from jsonschema.exceptions import ValidationError, best_match
-
-from strl.errors import DataError
+from strl.energy.schema import ENERGY
+from strl.schema import (
+                         FRACTION,
+                         FRACTION_OR_NULL,
+                         INT,
+                         INT_OR_NULL,
+                         MAX_BYTES,
+                         MAX_DEPTH,
+                         MAX_STRING,
+                         NAME,
+                         NONNEG,
+                         NONNEG_OR_NULL,
+                         NUM,
+                         NUM_OR_NULL,
+                         POS,
+                         TEXT,
+                         check,
+                         load_json,
+                         nesting_depth,
+                         scan,
+)
+from strl.schema import named as _named
+from strl.schema import obj as _obj
 
 __all__ = ["MAX_BYTES", "MAX_DEPTH", "MAX_STRING", "GRID", "METRICS", "TEST_METRICS", "ENERGY", "BASELINES",
            "STUDY", "MAZE2D_STUDY", "SWEEP", "NAME", "load_json", "scan", "nesting_depth", "check"]
-
-MAX_BYTES = 16 * 2**20  # the largest committed file is 152 KB (a study.json); an energy.json is about 90 KB
-MAX_DEPTH = 24  # an energy.json nests 7 deep (ann_baseline.dense_same_network.energy.<p>.breakdown.<op>.count)
-MAX_STRING = 20_000  # bytes of any one string in the file (a report's notes are sentences)
-
-# a name that becomes a file or folder name (a grid row: <row>/seed<k>/, figures/curves-<row>-loss.png;
-# an energy profile: figures/energy-<profile>.png): no separator, no dot-only name, short
-# (`(?![\s\S])` ends the string: Python's `$` would let a trailing newline through)
-NAME = {"type": "string", "pattern": r"^[A-Za-z0-9][A-Za-z0-9._+-]{0,63}(?![\s\S])",
-        "description": "a name of letters, digits and . _ + - (at most 64, no path separator)"}
-TEXT = {"type": "string", "maxLength": 500, "pattern": r"^[^\x00-\x1f\x7f]*(?![\s\S])",
-        "description": "one line of text (at most 500 characters, no control characters)"}
-NUM = {"type": "number"}
-NUM_OR_NULL = {"type": ["number", "null"]}
-FRACTION = {"type": "number", "minimum": 0, "maximum": 1, "description": "a fraction from 0 to 1"}
-FRACTION_OR_NULL = {**FRACTION, "type": ["number", "null"]}
-NONNEG = {"type": "number", "minimum": 0, "description": "a number of at least 0"}
-NONNEG_OR_NULL = {**NONNEG, "type": ["number", "null"]}
-INT = {"type": "integer", "minimum": 0, "maximum": 2**53, "description": "a whole number from 0 to 2^53"}
-POS = {"type": "integer", "minimum": 1, "maximum": 1_000_000, "description": "a whole number from 1 to 1,000,000"}
-INT_OR_NULL = {"type": ["integer", "null"], "minimum": 0, "maximum": 2**53}
-
-
-def _obj(required: tuple[str, ...] = (), **props: dict) -> dict:
-    """An object that holds `required` and types `props` (other keys allowed: the writers add fields)."""
-    return {"type": "object", "required": list(required), "properties": props}
-
-
-def _named(value: dict, max_items: int = 10_000) -> dict:
-    """An object keyed by `NAME`s (grid rows, profiles)."""
-    return {"type": "object", "propertyNames": NAME, "additionalProperties": value, "maxProperties": max_items}
-
 
 ROW = _obj(("kind", "attention", "obs"), kind=TEXT, attention=TEXT, obs=TEXT, data=TEXT,
            model=_obj(prev_action_input={"type": "boolean"}, t_steps=POS, d_model=POS, n_layers=POS, n_heads=POS,
@@ -97,28 +71,6 @@ TEST_METRICS = _obj(
                      normalized_score=NUM_OR_NULL),
     best_epoch=INT_OR_NULL)
 
-PRICED = _named(_obj(("joules_per_decision",), joules_per_decision=NONNEG, joules_total=NONNEG), 100)
-ANN_SIDE = {"type": ["object", "null"], "properties": {"energy": PRICED}}
-ENERGY = _obj(
-    ("energy",),
-    schema_version=POS, checkpoint={"type": "string", "maxLength": 4096}, kind=TEXT, split=TEXT, t_steps=POS,
-    tokens=INT, trajectories=INT, energy=PRICED,
-    ann_baseline={"type": ["object", "null"],
-                  "properties": {"dense_same_network": ANN_SIDE, "zero_skip_same_network": ANN_SIDE}},
-    pricing={"type": ["object", "null"], "required": ["dataflow", "memory", "ann"],
-             "properties": {"dataflow": TEXT, "memory": TEXT, "ann": TEXT}},
-    dataflow=_obj(name=TEXT, memory_organisation=TEXT, parameters=INT),
-    totals=_obj(firing_rate=FRACTION_OR_NULL),
-    layers={"type": "array", "maxItems": 100_000,
-            "items": _obj(("name", "kind"), name=TEXT, kind=TEXT, placement={"type": ["string", "null"]},
-                          energy_joules={"type": "object", "additionalProperties": NONNEG})},
-    spike_budget=_obj(firing_rate=FRACTION_OR_NULL, spikes_per_synapse_per_inference=NONNEG_OR_NULL),
-    model={"type": "object"}, uncounted={"type": "array"})
-# a report of schema 2 or 3 holds its counts, which the studies price again (strl.energy.report.reprice)
-ENERGY["if"] = {"required": ["schema_version"], "properties": {"schema_version": {"minimum": 2}}}
-ENERGY["then"] = {"required": ["checkpoint", "kind", "model", "split", "t_steps", "tokens", "trajectories",
-                               "layers", "totals", "dataflow", "uncounted"]}
-
 BASELINES = _obj(("majority", "repeat", "table", "tokens"), majority=FRACTION, repeat=FRACTION, table=FRACTION,
                  tokens=INT)
 
@@ -139,116 +91,3 @@ SWEEP = _obj(("rows",), rows={"type": "array", "maxItems": 100_000, "items": _ob
     history={"type": "array", "maxItems": 1_000_000,
              "items": _obj(("step", "val_accuracy"), step=INT, val_accuracy=FRACTION)})})
 
-_VALIDATORS: dict[int, Draft202012Validator] = {}
-
-
-def scan(data: bytes) -> tuple[int, int]:
-    """(deepest nesting of `[` and `{` outside strings, longest string in bytes) of raw JSON, counted
-    on the bytes (numpy) so that nothing is parsed to count them: a quote preceded by an odd run of
-    backslashes is escaped; the others open and close strings."""
-    b = np.frombuffer(data, np.uint8)
-    quotes = np.flatnonzero(b == ord('"'))
-    if quotes.size and b"\\" in data:
-        idx = np.arange(b.size)
-        last_other = np.maximum.accumulate(np.where(b == ord("\\"), -1, idx))  # last non-backslash at or before i
-        before = quotes - 1
-        run = np.where(before >= 0, before - last_other[np.maximum(before, 0)], 0)  # backslashes just before
-        quotes = quotes[run % 2 == 0]
-    opens = np.flatnonzero((b == ord("[")) | (b == ord("{")))
-    closes = np.flatnonzero((b == ord("]")) | (b == ord("}")))
-    pos = np.concatenate([opens, closes])
-    step = np.concatenate([np.ones(opens.size, np.int64), -np.ones(closes.size, np.int64)])
-    order = np.argsort(pos, kind="stable")
-    outside = np.searchsorted(quotes, pos[order]) % 2 == 0  # an even number of quotes before: not in a string
-    depth = int(max(0, np.cumsum(step[order][outside]).max(initial=0)))
-    pairs = quotes[: quotes.size // 2 * 2].reshape(-1, 2)
-    longest = int((pairs[:, 1] - pairs[:, 0] - 1).max(initial=0))
-    return depth, longest
-
-
-def nesting_depth(data: bytes) -> int:
-    """The deepest nesting of `[` and `{` outside JSON strings in `data` (`scan`)."""
-    return scan(data)[0]
-
-
-# in the raw file: an escaped NUL, or half of a surrogate pair (what no UTF-8 text holds)
-_UNSAFE = re.compile(rb"\\u0000|\\u[dD][89abAB][0-9a-fA-F]{2}(?!\\u[dD][c-fC-F])"
-                     rb"|(?<!\\u[dD][89abAB][0-9a-fA-F]{2})\\u[dD][c-fC-F][0-9a-fA-F]{2}")
-
-
-def _where(err: ValidationError) -> str:
-    """The field's path: `models.dt.kind`, `test.confusion[2][1]`."""
-    out = ""
-    for p in err.absolute_path:
-        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
-    return out
-
-
-def _short(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
-_KINDS = {dict: "an object", list: "a list", str: "a string", bool: "true/false", int: "a whole number",
-          float: "a number", type(None): "null"}
-_TYPES = {"object": "an object", "array": "a list", "string": "a string", "boolean": "true/false",
-          "integer": "a whole number", "number": "a number", "null": "null"}
-
-
-def _message(err: ValidationError) -> str:
-    where = _where(err)
-    if err.validator == "required":
-        missing = next(k for k in err.validator_value if k not in err.instance)
-        return f"{where + '.' if where else ''}{missing}: missing"
-    head = f"{where}: " if where else ""
-    if err.validator == "type":
-        want = err.validator_value if isinstance(err.validator_value, list) else [err.validator_value]
-        return (f"{head}{_KINDS.get(type(err.instance), type(err.instance).__name__)} where "
-                f"{' or '.join(_TYPES.get(w, w) for w in want)} belongs")
-    what = err.schema.get("description") if isinstance(err.schema, dict) else None
-    if err.validator in ("minItems", "maxItems"):
-        what = what or f"{err.validator[:3]} {err.validator_value} items"
-        return f"{head}{len(err.instance)} items: not {what}"
-    if err.validator == "maxProperties":
-        return f"{head}{len(err.instance)} entries: more than {err.validator_value}"
-    return f"{head}{_short(err.instance)}: not {what or f'{err.validator} {_short(err.validator_value)}'}"
-
-
-def check(obj: Any, schema: dict, label: str) -> Any:
-    """`obj` when it satisfies `schema`, else a `DataError` of one line: `<label>: <field>: <what>`."""
-    validator = _VALIDATORS.get(id(schema))
-    if validator is None:
-        validator = _VALIDATORS.setdefault(id(schema), Draft202012Validator(schema))
-    err = best_match(validator.iter_errors(obj))
-    if err is not None:
-        raise DataError(f"{label}: {_message(err)}")
-    return obj
-
-
-def load_json(path: Path, schema: dict) -> Any:
-    """Read the JSON file at `path` and check it against `schema`: bounded in size and depth before
-    parsing, one `DataError` line naming the file (and the field) for anything else."""
-    path = Path(path)
-    try:
-        size = path.stat().st_size
-        if size > MAX_BYTES:
-            raise DataError(f"{path}: {size} bytes, larger than a results file may be ({MAX_BYTES})")
-        data = path.read_bytes()
-    except OSError as exc:
-        raise DataError(f"{path}: cannot be read ({exc.strerror or type(exc).__name__})") from None
-    if len(data) > MAX_BYTES:
-        raise DataError(f"{path}: larger than a results file may be ({MAX_BYTES} bytes)")
-    depth, longest = scan(data)
-    if depth > MAX_DEPTH:
-        raise DataError(f"{path}: nested {depth} deep (at most {MAX_DEPTH})")
-    if longest > MAX_STRING:
-        raise DataError(f"{path}: a string of {longest} bytes (at most {MAX_STRING})")
-    if _UNSAFE.search(data):
-        raise DataError(f"{path}: a string holding a NUL character or half a surrogate pair")
-    try:
-        obj = json.loads(data)
-    except json.JSONDecodeError as exc:
-        raise DataError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
-    except (ValueError, RecursionError) as exc:  # bad UTF-8, an integer of thousands of digits
-        raise DataError(f"{path}: not valid JSON ({type(exc).__name__})") from None
-    return check(obj, schema, str(path))

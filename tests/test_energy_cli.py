@@ -8,6 +8,7 @@ import json
 import re
 import subprocess
 import sys
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -351,3 +352,68 @@ def test_failed_plots_leave_no_empty_folder(tmp_path, monkeypatch) -> None:
     with pytest.raises(OSError):
         plots.write_plots(None, tmp_path / "kept" / "new")
     assert [p.name for p in tmp_path.iterdir()] == ["kept"] and not list((tmp_path / "kept").iterdir())
+
+
+# a committed report of schema 3 (an ANN twin's, priced on the four built-in profiles): strl-energy
+# reprice reads it back as a user would hand it over
+SAVED = Path(__file__).resolve().parents[1] / "reports" / "results" / "qnn-walls" / "seed0" / "energy.json"
+
+
+def _deep(d: dict) -> None:
+    d["uncounted"] = json.loads("[" * 30 + "]" * 30)
+
+
+def _set_in(path: str, value: object) -> Callable[[dict], None]:
+    def edit(d: dict) -> None:
+        *head, last = path.split(".")
+        for k in head:
+            d = d[int(k)] if isinstance(d, list) else d[k]
+        d[last] = value
+    return edit
+
+
+@pytest.mark.parametrize(("edit", "says"), [
+    (_deep, r"nested 31 deep \(at most 24\)"),
+    (_set_in("tokens", "many"), r": tokens: a string where a whole number belongs"),
+    (_set_in("layers.3.ac", None), r": layers\[3\]\.ac: null where a whole number belongs"),
+    (_set_in("model.d_model", -3), r": model\.d_model: -3: not a whole number from 1"),
+    (_set_in("totals.ann_dense", [1, 2]), r": totals\.ann_dense: a list where an object belongs"),
+    (_set_in("schema_version", 1), r": schema_version: 1: not 2 or 3"),
+    (_set_in("model.bogus", 1), r": model: not a model's config"),
+    (lambda d: d["dataflow"].pop("parameters"), r": dataflow\.parameters: missing"),
+])
+def test_reprice_refuses_a_hand_edited_report_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                          edit: Callable[[dict], None], says: str) -> None:
+    d = json.loads(SAVED.read_text())
+    edit(d)
+    bad, out = tmp_path / "energy.json", tmp_path / "again.json"
+    bad.write_text(json.dumps(d))
+    rc = main(["reprice", str(bad), "-o", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1, err
+    assert err.startswith(f"strl-energy: error: {bad}") and re.search(says, err), err
+    assert not out.exists()
+
+
+def test_reprice_reads_the_unedited_report(tmp_path: Path) -> None:
+    """The same file as the refusals above, unedited, prices again (what the edits break is theirs)."""
+    out = tmp_path / "again.json"
+    assert main(["reprice", str(SAVED), "--format", "json", "-o", str(out)]) == 0
+    again = json.loads(out.read_text())
+    assert again["tokens"] == json.loads(SAVED.read_text())["tokens"] and set(again["energy"]) >= {"loihi"}
+
+
+def test_library_readers_check_the_report(tmp_path: Path) -> None:
+    """`reprice` and `side_from_report` called as a library check the dict too (one line, the field)."""
+    from strl.energy.costs import load_profiles
+    from strl.energy.pricing import Pricing
+    from strl.energy.report import reprice, side_from_report
+    from strl.errors import DataError
+
+    d = json.loads(SAVED.read_text())
+    d["totals"]["ann_dense"]["mac"] = "lots"
+    profiles = load_profiles()
+    with pytest.raises(DataError, match=r"^mine\.json: totals\.ann_dense\.mac: a string where a whole number"):
+        reprice(d, profiles, [profiles["loihi"]], Pricing(), label="mine.json")
+    with pytest.raises(DataError, match=r"^energy report: totals\.ann_dense\.mac"):
+        side_from_report(d)

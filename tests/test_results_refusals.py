@@ -244,6 +244,8 @@ def test_scan_counts_depth_and_strings_on_the_bytes() -> None:
 
 
 def test_an_oversized_file_is_refused_before_it_is_read(folder: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(schema, "MAX_BYTES", 100)
+    import strl.schema as bounded  # the bounds are the shared loader's (reports.schema re-exports them)
+
+    monkeypatch.setattr(bounded, "MAX_BYTES", 100)
     with pytest.raises(StrlError, match=r"grid\.json: \d+ bytes, larger than a results file may be \(100\)"):
         load_results(folder)
