@@ -13,6 +13,11 @@ process. What a dead holder does leave is its process id in the file (a clean re
 it); the next owner finds it, says in one line on stderr that it recovered the stale lock, and
 goes on. The file itself stays (unlinking a lock file races with a third process opening it).
 Locks are advisory and POSIX-only (this project's launchers, torchrun and prctl, are Linux's).
+
+The lock is re-entrant per thread: `strl-train` holds its run folder and calls `strl.train.train()`,
+which takes the same lock so that a library caller is covered too; the thread that holds a folder
+enters it again without a second flock (which the kernel would refuse: two open files of one
+process conflict). Another thread, or another process, is refused.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from __future__ import annotations
 import fcntl
 import os
 import sys
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -31,6 +37,8 @@ __all__ = ["LOCK_NAME", "HELD_ENV", "FolderBusy", "folder_lock"]
 LOCK_NAME = ".strl.lock"
 # the folders a launcher holds for its child processes (torchrun ranks), os.pathsep-separated resolved paths
 HELD_ENV = "STRL_HELD_LOCKS"
+# resolved folder -> (process, thread) holding its lock here (the process: a forked child inherits the dict)
+_OWNED: dict[str, tuple[int, int]] = {}
 
 
 class FolderBusy(StrlError):
@@ -63,6 +71,11 @@ def folder_lock(folder: str | os.PathLike[str], what: str = "folder") -> Iterato
     if _held_by_launcher(folder):
         yield folder
         return
+    key = str(folder.resolve())
+    me = (os.getpid(), threading.get_ident())
+    if _OWNED.get(key) == me:  # this thread holds it already (strl-train, then train())
+        yield folder
+        return
     path = folder / LOCK_NAME
     fh = open(path, "a+", encoding="utf-8")
     try:
@@ -71,8 +84,9 @@ def folder_lock(folder: str | os.PathLike[str], what: str = "folder") -> Iterato
         except BlockingIOError:
             fh.seek(0)
             holder = fh.read().strip()
-            raise FolderBusy(f"{folder}: this {what} is in use by another strl command"
-                             f"{f' (process {holder})' if holder.isdigit() else ''}; wait for it to end or choose "
+            by = ("another call in this process" if holder == str(os.getpid()) else
+                  f"another strl command{f' (process {holder})' if holder.isdigit() else ''}")
+            raise FolderBusy(f"{folder}: this {what} is in use by {by}; wait for it to end or choose "
                              "another folder") from None
         fh.seek(0)
         previous = fh.read().strip()
@@ -86,9 +100,11 @@ def folder_lock(folder: str | os.PathLike[str], what: str = "folder") -> Iterato
             fh.flush()
         except OSError:
             pass
+        _OWNED[key] = me
         try:
             yield folder
         finally:
+            del _OWNED[key]
             fh.seek(0)
             fh.truncate()  # a clean release leaves no process id behind
             fh.flush()

@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,6 +45,7 @@ from strl.errors import ConfigError
 from strl.evaluate import evaluate, evaluate_split, masked_loss_and_correct
 from strl.files import remove_stale_temps, write_json, write_text
 from strl.lif import set_lif_kernel
+from strl.locks import folder_lock
 from strl.model import set_step_kernel
 from strl.progress import bar, is_terminal, phase_lines
 from strl.sources import Dataset
@@ -306,30 +308,33 @@ def train(
     dev, ranks = _process_device(dev)
     _check_activity(model_cfg, train_cfg)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    dataset = _checked_dataset(dataset, model_cfg, data_cfg, cache_dir, progress)
-    norm = dataset.normalization()
-    train_set, val_set = dataset.split("train"), dataset.split("val")
-    check_rank_work(len(train_set), train_cfg.batch_size, ranks.world)  # no rank steps on an empty batch
-    info = dataset.info()
+    # this call owns the run folder (issue 29): a second run into it is refused in one line (strl.locks);
+    # strl-train, which holds it already, enters it again; the other ranks of a data-parallel run follow rank 0
+    with folder_lock(out_dir, "run folder") if ranks.main else nullcontext():
+        dataset = _checked_dataset(dataset, model_cfg, data_cfg, cache_dir, progress)
+        norm = dataset.normalization()
+        train_set, val_set = dataset.split("train"), dataset.split("val")
+        check_rank_work(len(train_set), train_cfg.batch_size, ranks.world)  # no rank steps on an empty batch
+        info = dataset.info()
 
-    torch.manual_seed(train_cfg.seed)
-    model = set_lif_kernel(build_model(model_cfg), train_cfg.lif_kernel).to(dev)  # initialised on the CPU, then moved
-    opt = torch.optim.AdamW(model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
-    steps_per_epoch, total = _schedule_length(train_cfg, len(train_set))
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total)
-    state = _start_state(out_dir, model, opt, sched, model_cfg, data_cfg, train_cfg, resume, ranks)
-    net = wrap(model, ranks, dev)  # the model itself on one process; DDP over the ranks otherwise
-    net = set_step_kernel(net, train_cfg.step_kernel)  # "fused": the step compiled whole (model stays eager)
-    run = _Run(model_cfg, data_cfg, train_cfg, out_dir, train_set, val_set, norm, info, model, net, opt, sched, dev,
-               precision, ranks, steps_per_epoch, total)
-    with phase_lines(progress and ranks.main):  # stderr not a terminal: a line per epoch and per phase
-        _train_epochs(run, state, progress)
-        test = _final_evaluation(run, dataset) if evaluate_at_end and ranks.main else {}
-    barrier(ranks)
-    if test:
-        write_json(out_dir / "test_metrics.json", test)
-    return TrainResult(out_dir, run.best, run.last, state.history, test)
+        torch.manual_seed(train_cfg.seed)
+        # initialised on the CPU, then moved
+        model = set_lif_kernel(build_model(model_cfg), train_cfg.lif_kernel).to(dev)
+        opt = torch.optim.AdamW(model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
+        steps_per_epoch, total = _schedule_length(train_cfg, len(train_set))
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total)
+        state = _start_state(out_dir, model, opt, sched, model_cfg, data_cfg, train_cfg, resume, ranks)
+        net = wrap(model, ranks, dev)  # the model itself on one process; DDP over the ranks otherwise
+        net = set_step_kernel(net, train_cfg.step_kernel)  # "fused": the step compiled whole (model stays eager)
+        run = _Run(model_cfg, data_cfg, train_cfg, out_dir, train_set, val_set, norm, info, model, net, opt, sched, dev,
+                   precision, ranks, steps_per_epoch, total)
+        with phase_lines(progress and ranks.main):  # stderr not a terminal: a line per epoch and per phase
+            _train_epochs(run, state, progress)
+            test = _final_evaluation(run, dataset) if evaluate_at_end and ranks.main else {}
+        barrier(ranks)
+        if test:
+            write_json(out_dir / "test_metrics.json", test)
+        return TrainResult(out_dir, run.best, run.last, state.history, test)
 
 
 def _check_activity(model_cfg: ModelConfig, train_cfg: TrainConfig) -> None:
