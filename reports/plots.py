@@ -147,7 +147,14 @@ def plot_energy(results: Results, profile: str, ax: Axes) -> Axes:
     """Energy per decision of each model beside its own network priced as an ANN on one profile
     (zero-skipped for a one-pass ANN priced so, dense otherwise: the legend says which), mean over
     seeds, on a linear axis; the host's share hatched, the model's ratio to that ANN at each bar."""
-    has = lambda r: r.energy and profile in r.energy["energy"]  # noqa: E731
+    def has(r) -> bool:  # both sides priced on `profile` (a hand-edited report may lack one: left out)
+        if not r.energy or profile not in r.energy["energy"]:
+            return False
+        try:
+            return profile in ann_energy(r.energy)
+        except (KeyError, TypeError):
+            return False
+
     models = [m for m, runs in results.runs.items() if any(has(r) for r in runs)]
     y = np.arange(len(models))
     def mean_uj(side) -> np.ndarray:  # (models, 2): chip and host microjoules, mean over seeds

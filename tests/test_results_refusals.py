@@ -249,3 +249,15 @@ def test_an_oversized_file_is_refused_before_it_is_read(folder: Path, monkeypatc
     monkeypatch.setattr(bounded, "MAX_BYTES", 100)
     with pytest.raises(StrlError, match=r"grid\.json: \d+ bytes, larger than a results file may be \(100\)"):
         load_results(folder)
+
+
+def test_an_energy_report_without_its_ann_side_renders_without_that_bar(tmp_path: Path) -> None:
+    """Found by the fuzz test: an energy.json whose ann_baseline was dropped made the energy figure raise
+    KeyError; the figure now leaves out a run whose ANN side lacks the profile, and the report renders."""
+    root = write_folder(tmp_path / "results")
+    path = root / "strl-causal" / "seed0" / "energy.json"
+    report = json.loads(path.read_text())
+    del report["ann_baseline"]
+    path.write_text(json.dumps(report))
+    render(root)
+    assert (root / "reproduction.md").is_file()
