@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from strl.config import DataConfig, ModelConfig, TrainConfig, get_preset
 from strl.data import MazeDataset, build_dataset
+
+# Property tests draw the same examples on every run (derandomize): a failure in CI reruns to the same
+# example; STRL_HYPOTHESIS=explore draws new ones each run (how the fuzz tests look for new crashes).
+settings.register_profile("repeatable", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile("explore" if os.environ.get("STRL_HYPOTHESIS") == "explore" else "repeatable")
 
 
 @pytest.fixture(scope="session")
