@@ -28,18 +28,20 @@ from typing import IO, Any
 from strl.errors import StrlError
 
 __all__ = ["atomic_path", "atomic_write", "check_inside", "remove_stale_temps", "write_text", "write_json",
-           "write_hdf5"]
+           "write_hdf5", "fsync_path", "current_umask"]
 
 PathLike = str | os.PathLike[str]
 
 
-def _umask() -> int:
+def current_umask() -> int:
+    """The process's umask (read by setting and restoring it: there is no getter)."""
     mask = os.umask(0)
     os.umask(mask)
     return mask
 
 
-def _fsync(path: str) -> None:
+def fsync_path(path: PathLike) -> None:
+    """Flush a written file's data to disk by its path."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -67,8 +69,8 @@ def atomic_path(path: PathLike, *, root: PathLike | None = None) -> Iterator[Pat
     os.close(fd)
     try:
         yield Path(tmp)
-        _fsync(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())
+        fsync_path(tmp)
+        os.chmod(tmp, 0o666 & ~current_umask())
         os.replace(tmp, path)
     except OSError as exc:  # a full disk, a quota: named by the target, not the temp file (the target is untouched)
         Path(tmp).unlink(missing_ok=True)
@@ -109,15 +111,13 @@ def write_hdf5(path: PathLike, build: Callable[[Any], Any]) -> None:
     """Build an HDF5 file in memory (`build(file_like)`: h5py.File or nir.write on an io.BytesIO), then
     write its bytes to `path` with one plain write. The HDF5 library never touches the disk, so a
     full disk is an OSError of that write (one line upstream), not a crash inside libhdf5 (it
-    segfaulted on ENOSPC). `path` is usually an atomic_path temp file."""
+    segfaulted on ENOSPC). `path` is usually an atomic_path temp file, which fsyncs it."""
     import io
 
     buf = io.BytesIO()
     build(buf)
-    with open(path, "wb") as fh:
+    with open(path, "wb") as fh:  # flushed to disk by the caller (atomic_path, or fsync_path)
         fh.write(buf.getbuffer())
-        fh.flush()
-        os.fsync(fh.fileno())
 
 
 def write_text(path: PathLike, text: str, *, root: PathLike | None = None) -> None:

@@ -81,3 +81,15 @@ def trained_sd_run(tmp_path_factory: pytest.TempPathFactory, dataset: MazeDatase
     train(cfg, dataset.config, TrainConfig(epochs=1, batch_size=8, max_steps=3, rollouts=3, rollout_t_max=20), out,
           dataset=dataset, progress=False)
     return out
+
+
+@pytest.fixture(scope="session")
+def compiler() -> None:
+    """Skip where TorchInductor cannot compile here (no C++ compiler): the compiled LIF kernel and
+    the fused training step need it."""
+    import torch
+
+    try:
+        torch.compile(lambda x: x * 2.0 + 1.0, dynamic=True)(torch.ones(3))
+    except Exception as exc:  # noqa: BLE001 - any failure means: nothing compiles on this machine
+        pytest.skip(f"torch.compile does not work here: {type(exc).__name__}")

@@ -27,15 +27,6 @@ from strl.model import AttentionCore, set_step_kernel
 from strl.train import train
 
 
-@pytest.fixture(scope="module")
-def compiler() -> None:
-    """Skip where TorchInductor cannot compile here (no C++ compiler)."""
-    try:
-        torch.compile(lambda x: x * 2.0 + 1.0, dynamic=True)(torch.ones(3))
-    except Exception as exc:  # noqa: BLE001 - any failure means: no compiled step on this machine
-        pytest.skip(f"torch.compile does not work here: {type(exc).__name__}")
-
-
 def _batch(cfg: ModelConfig, b: int = 6, s: int = 12) -> dict[str, torch.Tensor]:
     """A random batch whose sequences have different lengths (right-padded, as strl.data pads)."""
     g = torch.Generator().manual_seed(1)

@@ -19,15 +19,6 @@ from strl.lif import LIF, set_lif_kernel
 from strl.train import train
 
 
-@pytest.fixture(scope="module")
-def compiler() -> None:
-    """Skip where TorchInductor cannot compile here (no C++ compiler)."""
-    try:
-        torch.compile(lambda x: x * 2.0 + 1.0, dynamic=True)(torch.ones(3))
-    except Exception as exc:  # noqa: BLE001 - any failure means: no compiled kernel on this machine
-        pytest.skip(f"torch.compile does not work here: {type(exc).__name__}")
-
-
 def _run(lif: LIF, x: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     x = x.clone().requires_grad_()
     y = lif(x)

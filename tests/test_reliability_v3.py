@@ -312,7 +312,7 @@ def test_a_full_disk_is_one_line_naming_the_file_and_the_old_file_stays(tmp_path
     out.write_text("the old output\n")
     assert data_main(["--mazes", "20", "--cache-dir", str(tmp_path / "cache")]) == 0  # the cache, while there is room
     capsys.readouterr()
-    monkeypatch.setattr(strl.files, "_fsync", _enospc)
+    monkeypatch.setattr(strl.files, "fsync_path", _enospc)
     rc = data_main(["--mazes", "20", "--cache-dir", str(tmp_path / "cache"), "-o", str(out), "--force"])
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("strl-data")]
     assert rc == 2

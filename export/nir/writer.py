@@ -63,7 +63,7 @@ from strl.errors import ConfigError
 from strl.export.loihi import ACT_SHIFT, DECAY_UNITY
 from strl.export.output import OutputError, atomic_output, check_targets
 from strl.families import family_of
-from strl.files import write_hdf5
+from strl.files import current_umask, fsync_path, write_hdf5
 from strl.graph import ROOT, Layer
 from strl.lif import LIF
 from strl.partition import CHIP, GRADED, host_units, partition
@@ -497,7 +497,7 @@ def write_nir(exported: ExportedGraph, out: Path, force: bool = False, segments:
                 new_dir = Path(tempfile.mkdtemp(dir=seg_dir.parent, prefix=f".{seg_dir.name}.", suffix=".tmp"))
                 for s, t in zip(segs, targets[2:]):
                     write_hdf5(new_dir / t.name, lambda buf, g=s.graph: nir.write(buf, g))
-                    _fsync(new_dir / t.name)
+                    fsync_path(new_dir / t.name)
         if new_dir is not None:
             _swap_folder(new_dir, seg_dir)
             new_dir = None
@@ -507,20 +507,10 @@ def write_nir(exported: ExportedGraph, out: Path, force: bool = False, segments:
     return targets
 
 
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _swap_folder(new: Path, target: Path) -> None:
     """Put the folder `new` in the place of `target` by renames (the old one is removed only once
     the new one is in place), with the mode a plain mkdir gives."""
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(new, 0o777 & ~mask)
+    os.chmod(new, 0o777 & ~current_umask())
     if not target.exists():
         os.rename(new, target)
         return
